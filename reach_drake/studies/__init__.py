@@ -1,0 +1,1 @@
+"""Entry points of studies and benchmarks (one module per subcommand)."""
