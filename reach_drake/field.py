@@ -433,3 +433,51 @@ def canonical_order(params: FieldParams) -> FieldParams:
         if single:
             new[n] = new[n][0]
     return replace(params, **new)
+
+
+# ------------------------------------------------------------------ ROM bounds
+def rom_bounds(
+    params: FieldParams, *, space: JointSpace = SPACE, coarse: int = 8, steps: int = 181
+) -> np.ndarray:
+    """Per-joint ROM bounds of the envelope by line search through the level set.
+
+    For each field: start at the most feasible point of a coarse ``coarse^4`` grid (the
+    envelope's "heart"), walk each joint's axis through it across the whole space in
+    ``steps`` points, and take the ends of the feasible run (f >= 0) that contains the
+    start (paper Sec. IV-C: "decode ROM bounds via line search through the level set").
+    A crossing is refined by linear interpolation of f between the bracketing samples.
+
+    Returns (8,) or (B, 8) in **degrees**: lower bounds of the 4 joints, then upper bounds
+    (the layout of :func:`reach_drake.anchors.anchor_vectors`). A field empty at its
+    heart gets the heart itself as both bounds.
+    """
+    a, single = _batch_view(params)
+    fc = evaluate_grid(params, coarse, space=space).reshape(-1, coarse**NUM_JOINTS)
+    grid = space.grid(coarse)
+    heart = grid[np.argmax(fc, axis=1)]  # (B, 4)
+    b = heart.shape[0]
+    t = np.linspace(0.0, 1.0, steps)
+    out = np.empty((b, 2 * NUM_JOINTS))
+    for j in range(NUM_JOINTS):
+        axis = space.lower[j] + t * space.span[j]  # (S,)
+        pts = np.repeat(heart[:, None, :], steps, axis=1)  # (B, S, 4)
+        pts[:, :, j] = axis
+        f = np.stack([evaluate(params[i] if not single else params, pts[i]) for i in range(b)])
+        start = np.clip(np.searchsorted(axis, heart[:, j]), 0, steps - 1)
+        for i in range(b):
+            fi, s0 = f[i], start[i]
+            if fi[s0] < 0:
+                out[i, j] = out[i, NUM_JOINTS + j] = np.rad2deg(heart[i, j])
+                continue
+            neg = np.flatnonzero(fi < 0)
+            below, above = neg[neg < s0], neg[neg > s0]
+            lo = space.lower[j] if below.size == 0 else _cross(axis, fi, below[-1], below[-1] + 1)
+            hi = space.upper[j] if above.size == 0 else _cross(axis, fi, above[0] - 1, above[0])
+            out[i, j], out[i, NUM_JOINTS + j] = np.rad2deg(lo), np.rad2deg(hi)
+    return out[0] if single else out
+
+
+def _cross(x, f, i0, i1):
+    """Zero crossing of f between samples i0 and i1 by linear interpolation."""
+    f0, f1 = f[i0], f[i1]
+    return x[i0] + (x[i1] - x[i0]) * (f0 / (f0 - f1))
