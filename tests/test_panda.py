@@ -1,12 +1,13 @@
 """Tests of the Panda model (models/panda) and reach_drake.systems.panda.
 
-Offline: the models must never reach for package://drake_models. Drake's PackageMap
-constructor itself refuses to run when DRAKE_ALLOW_NETWORK excludes ``package_map``
-(it registers the remote drake_models package eagerly), so a Parser cannot be *built*
-under DRAKE_ALLOW_NETWORK=none. The parse test therefore builds its Parser first and
-then sets DRAKE_ALLOW_NETWORK=none for the parse itself; the others unset the variable
-(whatever other test modules set) and rely on the model files holding no remote URL,
-which the first test checks.
+Offline: the models must never reach for package://drake_models. Drake 1.51's
+PackageMap constructor refuses to run when DRAKE_ALLOW_NETWORK excludes
+``package_map`` (it registers the remote drake_models package eagerly), so a Parser
+cannot be *built* under DRAKE_ALLOW_NETWORK=none. The parse test therefore builds its
+Parser first and sets DRAKE_ALLOW_NETWORK=none for the parse itself; the others unset
+the variable (whatever other test modules set) and rely on add_panda's own parsers
+having no drake_models package and on the model files holding no remote URL, which
+the first tests check.
 """
 
 import time
@@ -26,6 +27,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+import reach_drake.systems.panda as panda_module
 from reach_drake.systems.panda import (
     ARM_JOINT_NAMES,
     PANDA_PACKAGE_XML,
@@ -60,6 +62,20 @@ def test_model_files_hold_no_remote_urls():
         assert "drake_models" not in text, path
         assert "http://" not in text.replace("http://drake.mit.edu", ""), path
         assert "https://" not in text, path
+
+
+def test_add_panda_makes_parsers_without_remote_packages(monkeypatch, network_unrestricted):
+    made = []
+
+    def recording_parser(plant):
+        made.append(Parser(plant))
+        return made[-1]
+
+    monkeypatch.setattr(panda_module, "Parser", recording_parser)
+    add_panda(MultibodyPlant(time_step=0.0))
+    assert len(made) == 1
+    assert not made[0].package_map().Contains("drake_models")
+    assert made[0].package_map().Contains("reach_drake_panda")
 
 
 def test_model_parses_offline_with_published_limits(monkeypatch, network_unrestricted):

@@ -68,9 +68,10 @@ TARGET_MODEL_NAME = "panda_target"
 #: Franka's "ready" posture (franka_ros / libfranka examples): upright, hand down.
 Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
-#: A forward-reaching posture (hand horizontal, pointing along the base x axis), used
-#: with :data:`Q_READY` and the current posture as IK initial guesses.
-Q_REACH = np.array([0.0, 0.6, 0.0, -1.4, 0.0, 2.0, np.pi / 4])
+#: A presenting posture: tcp 0.65 m in front of the base at 0.33 m above it,
+#: approaching 45 deg down (the IK solution for p_WTarget = (0.45, -0.20, 1.05) in the
+#: default scene). An IK initial guess besides :data:`Q_READY` and the current posture.
+Q_REACH = np.array([0.0, 0.1, 0.0, -2.26, 0.0, 3.09, np.pi / 4])
 
 #: The scene's Panda base pose: on the table, facing the person (yaw = pi).
 X_W_PANDA_BASE_DEFAULT = RigidTransform(RollPitchYaw(0.0, 0.0, np.pi), [1.10, -0.20, 0.72])
@@ -108,7 +109,8 @@ def add_panda(
     Args:
         plant: the plant to add to.
         parser: a parser for ``plant`` (its package map gets ``reach_drake_panda``
-            if missing); a new one when None.
+            if missing); when None, a new one without the remote ``drake_models``
+            package.
         X_WBase: pose of the base in the world.
         with_target: also add and weld the target object.
     """
@@ -116,6 +118,10 @@ def add_panda(
         raise ValueError("add_panda needs a plant that is not finalized yet")
     if parser is None:
         parser = Parser(plant)
+        # Offline by construction: the models need nothing remote, and drake_models
+        # would download on first use. (DRAKE_ALLOW_NETWORK=none cannot guard this:
+        # with an empty download cache it makes Drake 1.51's Parser constructor raise.)
+        parser.package_map().Remove("drake_models")
     elif parser.plant() is not plant:
         raise ValueError("add_panda: `parser` was made for a different plant")
     package_map = parser.package_map()
@@ -521,7 +527,7 @@ class PandaPlanner(LeafSystem):
             T = self._segment_duration(q_next - q_start)
             coeffs.append(_quintic_to_rest(q_start, v_start, a_start, q_next, T))
             breaks.append(breaks[-1] + T)
-            q_start, v_start, a_start = q_next, 0 * v0, 0 * a0
+            q_start, v_start, a_start = q_next, np.zeros_like(v0), np.zeros_like(a0)
         return _JointPlan(np.array(breaks), np.array(coeffs), waypoints[-1].copy())
 
     def _path_is_clear(self, plan: _JointPlan) -> bool:
@@ -602,7 +608,9 @@ class PandaController(Diagram):
         vd_command = builder.AddNamedSystem("vd_command", Adder(3, n))
         inverse_dynamics = builder.AddNamedSystem(
             "inverse_dynamics",
-            InverseDynamics(self.control_plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics),
+            InverseDynamics(
+                self.control_plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics
+            ),
         )
         tau_max = np.array(
             [

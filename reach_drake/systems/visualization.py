@@ -161,7 +161,9 @@ class ReachabilityVisualizer(LeafSystem):
                     f"ReachabilityVisualizer: {name} must be a positive integer; got {value!r}"
                 )
         if not 0 <= min_p_bar <= 1:
-            raise ValueError(f"ReachabilityVisualizer: min_p_bar must be in [0, 1]; got {min_p_bar!r}")
+            raise ValueError(
+                f"ReachabilityVisualizer: min_p_bar must be in [0, 1]; got {min_p_bar!r}"
+            )
         self._meshcat = meshcat
         self._prefix = prefix.rstrip("/")
         self._max_outcomes = int(max_outcomes)
@@ -225,7 +227,8 @@ class ReachabilityVisualizer(LeafSystem):
 
     # ---------------------------------------------------------------- drawing
     def _draw_query(self, t: float, p_W: np.ndarray):
-        if self._drawn_query is not None and np.array_equal(p_W, self._drawn_query, equal_nan=True):
+        drawn = self._drawn_query
+        if drawn is not None and np.array_equal(p_W, drawn, equal_nan=True):
             return
         self._drawn_query = np.array(p_W, copy=True)
         visible = bool(np.all(np.isfinite(p_W)))
@@ -260,10 +263,11 @@ class ReachabilityVisualizer(LeafSystem):
         for k in range(first, len(outcomes)):
             path = self.outcome_path(k % self._max_outcomes)
             reached = bool(outcomes.y[k] == 1)
-            self._meshcat.SetTransform(path, RigidTransform(outcomes.p_W[k]), time_in_recording=t)
-            self._meshcat.SetProperty(f"{path}/reached", "visible", reached, time_in_recording=t)
-            self._meshcat.SetProperty(f"{path}/missed", "visible", not reached, time_in_recording=t)
-            self._meshcat.SetProperty(path, "visible", True, time_in_recording=t)
+            mc = self._meshcat
+            mc.SetTransform(path, RigidTransform(outcomes.p_W[k]), time_in_recording=t)
+            mc.SetProperty(f"{path}/reached", "visible", reached, time_in_recording=t)
+            mc.SetProperty(f"{path}/missed", "visible", not reached, time_in_recording=t)
+            mc.SetProperty(path, "visible", True, time_in_recording=t)
         self._drawn_outcomes = outcomes
 
     def _draw_envelope(self, t: float, envelope: ReachEnvelope):
