@@ -41,22 +41,24 @@ QUERY_RGBA = Rgba(1.0, 0.85, 0.0, 0.8)
 @dataclass(frozen=True)
 class ReachOutcomes:
     """Reach attempts so far: hand positions p_W (K, 3) [m] and outcomes y (K,),
-    1 = reached, 0 = missed, oldest first."""
+    1 = reached, 0 = missed, oldest first. Holds read-only copies."""
 
     p_W: np.ndarray
     y: np.ndarray
 
     def __post_init__(self):
-        p_W = np.asarray(self.p_W, dtype=float).reshape(-1, 3)
-        y = np.asarray(self.y, dtype=float).reshape(-1)
+        # Private read-only copies: the visualizer compares against what it drew.
+        p_W = np.array(self.p_W, dtype=float).reshape(-1, 3)
+        y = np.array(self.y, dtype=float).reshape(-1)
         if len(p_W) != len(y):
             raise ValueError(f"ReachOutcomes: {len(p_W)} positions but {len(y)} outcomes")
         if not np.all(np.isfinite(p_W)):
             raise ValueError(f"ReachOutcomes: non-finite position in {p_W}")
         if not np.all((y == 0) | (y == 1)):
             raise ValueError(f"ReachOutcomes: outcomes must be 0 or 1; got {y}")
-        object.__setattr__(self, "p_W", p_W)
-        object.__setattr__(self, "y", y)
+        for name, array in (("p_W", p_W), ("y", y)):
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
 
     @staticmethod
     def empty() -> "ReachOutcomes":
@@ -69,14 +71,14 @@ class ReachOutcomes:
 @dataclass(frozen=True)
 class ReachEnvelope:
     """An estimated envelope: hand positions p_W (P, 3) [m] of configurations and
-    their posterior mean reachability p_bar (P,) in [0, 1]."""
+    their posterior mean reachability p_bar (P,) in [0, 1]. Holds read-only copies."""
 
     p_W: np.ndarray
     p_bar: np.ndarray
 
     def __post_init__(self):
-        p_W = np.asarray(self.p_W, dtype=float).reshape(-1, 3)
-        p_bar = np.asarray(self.p_bar, dtype=float).reshape(-1)
+        p_W = np.array(self.p_W, dtype=float).reshape(-1, 3)
+        p_bar = np.array(self.p_bar, dtype=float).reshape(-1)
         if len(p_W) != len(p_bar):
             raise ValueError(f"ReachEnvelope: {len(p_W)} positions but {len(p_bar)} p_bar")
         if not np.all(np.isfinite(p_W)):
@@ -84,8 +86,9 @@ class ReachEnvelope:
         if not np.all((p_bar >= 0) & (p_bar <= 1)):
             bad = p_bar[~((p_bar >= 0) & (p_bar <= 1))][0]
             raise ValueError(f"ReachEnvelope: p_bar must lie in [0, 1]; got {bad}")
-        object.__setattr__(self, "p_W", p_W)
-        object.__setattr__(self, "p_bar", p_bar)
+        for name, array in (("p_W", p_W), ("p_bar", p_bar)):
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
 
     @staticmethod
     def empty() -> "ReachEnvelope":
