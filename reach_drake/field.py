@@ -409,8 +409,9 @@ def canonical_order(params: FieldParams) -> FieldParams:
     """Reorder primitives canonically: by joint pair, sign (negative first), then centre.
 
     The paper sorts ground-truth primitives "by joint pair and center location" so that
-    the decoder's k-th output always regresses a comparable primitive. Works on a batch
-    (each field sorted on its own; the shared structure must already be grouped).
+    the decoder's k-th output always regresses a comparable primitive. Absent primitives
+    (zero amplitude) go last in their group. Works on a batch (each field sorted on its
+    own; the shared structure must already be grouped).
     """
     key_struct = params.pairs[:, 0] * 10 + params.pairs[:, 1]
     order_struct = np.lexsort((params.signs, key_struct))
@@ -424,7 +425,8 @@ def canonical_order(params: FieldParams) -> FieldParams:
     for idx in groups.values():
         idx = np.asarray(idx)
         c = a["centers"][:, idx]  # (B, g, 2)
-        o = np.lexsort((c[..., 1], c[..., 0]), axis=-1)  # (B, g)
+        absent = a["amplitudes"][:, idx] <= 0
+        o = np.lexsort((c[..., 1], c[..., 0], absent), axis=-1)  # (B, g)
         perm[:, idx] = idx[o]
     new = {}
     for n in ("centers", "scales", "rotations", "amplitudes"):

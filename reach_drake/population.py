@@ -11,6 +11,9 @@ A generated user is a compositional field (:mod:`reach_drake.field`) built in fo
    inward (coupled restrictions such as reduced elbow extension during shoulder flexion);
    additive ones sit just outside an edge and grow the envelope there. Amplitudes are
    relative to the box's size, so a carve does not cut the envelope in two except rarely.
+   Each generic primitive is present with probability ``active_fraction``; an absent one
+   has zero amplitude at the centre of its pair's box, so a user's field is a box with a
+   few coupled restrictions, not 30 random bumps.
 
 The in-distribution generator (:func:`generate`) draws conditions from the training table
 with severities in [0, 1]. The out-of-distribution generator (:func:`generate_ood`) draws
@@ -63,6 +66,7 @@ class GeneratorConfig:
     min_volume: float = 0.002  # fraction of the 16^4 grid; emptier users are redrawn
     require_connected: bool = True  # redraw users whose 16^4 envelope is in several pieces
     primitive_gain: float = 1.0  # OOD users use 1.5
+    active_fraction: float = 0.2  # chance that a generic primitive is present
 
 
 @dataclass
@@ -119,6 +123,14 @@ def _one_user(rng, bounds_deg, couplings, cfg: GeneratorConfig, space: JointSpac
         plo, phi = lo[[i, j]], hi[[i, j]]
         half = 0.5 * pspan.min()
         scales[idx] = rng.uniform(*cfg.scale_range, size=2) * pspan
+        active = rng.random() < cfg.active_fraction
+        if not active and not (signs[idx] < 0 and (i, j) in coupled and (i, j) not in used):
+            # an absent primitive: zero amplitude at a canonical place (carries no information)
+            centers[idx] = (plo + phi) / 2
+            scales[idx] = 0.3 * pspan
+            rot[idx] = 0.0
+            amp[idx] = 0.0
+            continue
         if signs[idx] < 0:
             c = coupled.get((i, j))
             if c is not None and (i, j) not in used:

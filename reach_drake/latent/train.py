@@ -1,0 +1,323 @@
+"""Training of the auto-decoder (``reach-drake train``), paper Sec. IV-B and IV-C.
+
+Loss = w_box L_box + w_prim L_prim                      (Eq. 8, smooth-L1)
+     + w_field L_field                                  (field consistency, ours)
+     + w_dist L_dist                                    (Eq. 9, Hamming geometry)
+     + w_cov L_cov + w_prior L_prior                    (collapse / prior)
+     + w_triplet L_triplet(clinical anchors)            (Eq. 10 + triplet)
+     + w_biomech L_triplet(biomechanical anchors)       (same path; none shipped yet)
+
+The geometric term compares mean-normalised latent distances with mean-normalised
+Hamming distances of 16^4 occupancy signatures. Only grid cells whose occupancy varies
+across the population can differ between two users, so signatures keep those cells
+(a fixed random subset of ``geo_cells`` of them when there are more, an unbiased
+estimate of the normalised Hamming distance).
+
+``L_field`` is our addition to the paper's losses: smooth-L1 between tanh(f/tau) of the
+decoded and the true field at random configurations. Parameter regression alone weighs
+every parameter alike, while the envelope is far more sensitive to some (a subtractive
+amplitude) than to others (the rotation of a faint primitive); the field term spends the
+decoder's capacity where the geometry is. ``w_field=0`` gives the paper's objective.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class AnchorSet:
+    """Anchor variants a_k (K, 8) in degrees (lower bounds, then upper bounds) with the
+    condition (or mechanism) each belongs to. Clinical anchors come from
+    :mod:`reach_drake.anchors`; biomechanical anchors (ROM bounds of simulated muscle
+    weakness) plug in as another AnchorSet with ``kind="biomechanical"``."""
+
+    vectors: np.ndarray
+    labels: list[str]
+    kind: str = "clinical"
+
+
+@dataclass
+class TrainConfig:
+    """Training configuration; defaults are the paper's values where it gives them
+    (latent 16, 3 residual blocks of 512, sigma = 10 deg, margin 0.5, 10,000 users)."""
+
+    population_size: int = 10_000
+    population_seed: int = 0
+    seed: int = 0
+    epochs: int = 120
+    batch_size: int = 256
+    lr_decoder: float = 1e-3
+    lr_codes: float = 1e-2
+    code_init_std: float = 0.3
+    code_init: str = "pca"  # "pca": principal components of the targets; "random": N(0, std^2)
+    latent_dim: int = 16
+    hidden: int = 512
+    blocks: int = 3
+    w_box: float = 1.0
+    w_prim: float = 1.0
+    w_dist: float = 1.0
+    w_cov: float = 0.1
+    w_prior: float = 1e-3
+    w_triplet: float = 0.1
+    w_biomech: float = 0.1
+    w_field: float = 1.0
+    field_points: int = 256
+    field_tau: float = 0.1
+    triplet_margin: float = 0.5
+    anchor_sigma_deg: float = 10.0
+    anchor_confidence: float = 0.9
+    geo_cells: int = 8192
+    grid_n: int = 16
+    threads: int = 2
+
+
+@dataclass
+class TrainResult:
+    model: "object"
+    history: list[dict] = field(default_factory=list)
+    wall_time_s: float = 0.0
+
+
+def field_loss(codec, y_pred, y_true, cfg, generator):
+    """Smooth-L1 between tanh(f / tau) of decoded and true fields at random points."""
+    import torch
+
+    from ..field import evaluate_torch
+
+    pairs, signs = codec.structure
+    sp = codec.space
+    u = torch.rand(cfg.field_points, 4, generator=generator, dtype=y_pred.dtype)
+    q = torch.as_tensor(sp.lower, dtype=y_pred.dtype) + u * torch.as_tensor(sp.span, dtype=y_pred.dtype)
+    f_pred = evaluate_torch(codec.decode_torch(y_pred), q, signs=signs, pairs=pairs, alpha=codec.alpha)
+    with torch.no_grad():
+        f_true = evaluate_torch(codec.decode_torch(y_true), q, signs=signs, pairs=pairs, alpha=codec.alpha)
+    return torch.nn.functional.smooth_l1_loss(torch.tanh(f_pred / cfg.field_tau),
+                                              torch.tanh(f_true / cfg.field_tau))
+
+
+def _init_codes(y_true, cfg):
+    """Initial codes: the targets' top principal components, whitened (``"pca"``), or
+    isotropic noise (``"random"``); both start the codes at unit scale."""
+    import torch
+
+    n = y_true.shape[0]
+    if cfg.code_init == "random":
+        return torch.randn(n, cfg.latent_dim) * cfg.code_init_std
+    if cfg.code_init != "pca":
+        raise ValueError(f"code_init must be 'pca' or 'random'; got {cfg.code_init!r}")
+    yc = y_true - y_true.mean(0)
+    u, s, _ = torch.linalg.svd(yc, full_matrices=False)
+    k = min(cfg.latent_dim, u.shape[1])
+    z = torch.zeros(n, cfg.latent_dim)
+    z[:, :k] = u[:, :k] * np.sqrt(max(n - 1, 1))
+    return z
+
+
+def _signatures(occ: np.ndarray, cells: int, rng: np.random.Generator) -> np.ndarray:
+    frac = occ.mean(0)
+    varying = np.flatnonzero((frac > 0) & (frac < 1))
+    if varying.size > cells:
+        varying = np.sort(rng.choice(varying, size=cells, replace=False))
+    return occ[:, varying].astype(np.uint8)
+
+
+def _anchor_terms(bounds, anchor_sets, cfg):
+    """Per anchor set: (labels (N,), confident (N,)) from the soft assignment (Eq. 10)."""
+    from .losses import soft_assignment
+
+    out = []
+    for aset in anchor_sets:
+        p, _ = soft_assignment(bounds, aset.vectors, aset.labels, cfg.anchor_sigma_deg)
+        out.append((aset.kind, p.argmax(1), p.max(1) >= cfg.anchor_confidence))
+    return out
+
+
+def train(population, config: TrainConfig | None = None, *, anchor_sets: list[AnchorSet] | None = None,
+          progress: bool = True, geometric: bool = True):
+    """Train a :class:`~reach_drake.latent.model.LatentModel` on a population.
+
+    ``geometric=False`` drops every structuring term (geometry, covariance, anchors) --
+    the *Ours (no reg)* ablation of Table I.
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    from ..anchors import anchor_vectors
+    from ..field import occupancy_grid, rom_bounds
+    from .codec import ParamCodec
+    from .losses import covariance_loss, geometric_loss, hamming, prior_loss, recon_loss, triplet_loss
+    from .model import Decoder, LatentModel
+
+    cfg = config or TrainConfig()
+    t0 = time.time()
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    params = population.params
+    codec = ParamCodec(alpha=params.alpha)
+    n = len(population)
+    y_true = torch.as_tensor(codec.encode(params), dtype=torch.float32)
+
+    if anchor_sets is None:
+        a, labels = anchor_vectors()
+        anchor_sets = [AnchorSet(a, labels, "clinical")]
+    if geometric:
+        occ = occupancy_grid(params, cfg.grid_n)
+        sig = torch.as_tensor(_signatures(occ, cfg.geo_cells, rng))
+        del occ
+        bounds = rom_bounds(params)
+        anchors = [(kind, torch.as_tensor(lab), torch.as_tensor(conf))
+                   for kind, lab, conf in _anchor_terms(bounds, anchor_sets, cfg)]
+    decoder = Decoder(codec.dim, latent_dim=cfg.latent_dim, hidden=cfg.hidden, blocks=cfg.blocks)
+    codes = torch.nn.Parameter(_init_codes(y_true, cfg))
+    opt = torch.optim.Adam([
+        {"params": decoder.parameters(), "lr": cfg.lr_decoder},
+        {"params": [codes], "lr": cfg.lr_codes},
+    ])
+    steps_per_epoch = max(1, int(np.ceil(n / cfg.batch_size)))
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=[cfg.lr_decoder, cfg.lr_codes], total_steps=cfg.epochs * steps_per_epoch,
+        pct_start=0.05, final_div_factor=100.0)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    history = []
+    bar = tqdm(range(cfg.epochs), desc="train", disable=not progress, unit="epoch")
+    for epoch in bar:
+        perm = torch.randperm(n, generator=gen)
+        sums: dict[str, float] = {}
+        for s in range(0, n, cfg.batch_size):
+            idx = perm[s:s + cfg.batch_size]
+            z = codes[idx]
+            y = decoder(z)
+            l_box, l_prim = recon_loss(y, y_true[idx], codec.box_dims)
+            terms = {"box": l_box, "prim": l_prim}
+            loss = cfg.w_box * l_box + cfg.w_prim * l_prim
+            if cfg.w_field > 0:
+                terms["field"] = field_loss(codec, y, y_true[idx], cfg, gen)
+                loss = loss + cfg.w_field * terms["field"]
+            if geometric:
+                sg = sig[idx].float()
+                terms["dist"] = geometric_loss(z, hamming(sg))
+                terms["cov"] = covariance_loss(z)
+                terms["prior"] = prior_loss(z)
+                loss = loss + cfg.w_dist * terms["dist"] + cfg.w_cov * terms["cov"] + cfg.w_prior * terms["prior"]
+                for kind, lab, conf in anchors:
+                    t = triplet_loss(z, lab[idx], conf[idx], cfg.triplet_margin, generator=gen)
+                    terms[f"triplet_{kind}"] = t
+                    loss = loss + (cfg.w_triplet if kind == "clinical" else cfg.w_biomech) * t
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach()) * len(idx) / n
+            sums["total"] = sums.get("total", 0.0) + float(loss.detach()) * len(idx) / n
+        sums["epoch"] = epoch
+        history.append(sums)
+        bar.set_postfix({k: f"{v:.4f}" for k, v in sums.items() if k in ("total", "box", "prim", "dist")})
+    meta = {
+        "config": asdict(cfg),
+        "population": population.metadata(),
+        "geometric": geometric,
+        "hidden": cfg.hidden,
+        "blocks": cfg.blocks,
+        "final_losses": {k: v for k, v in history[-1].items() if k != "epoch"} if history else {},
+        "wall_time_s": time.time() - t0,
+        "anchor_sets": [a.kind for a in anchor_sets],
+    }
+    model = LatentModel(decoder=decoder.eval(), codes=codes.detach().clone(), codec=codec, metadata=meta)
+    return TrainResult(model=model, history=history, wall_time_s=time.time() - t0)
+
+
+def infer_codes(model, params, *, steps: int = 300, lr: float = 0.05, w_prior: float = 1e-3,
+                seed: int = 0, threads: int = 2):
+    """Auto-decoder inference for unseen users: codes minimising Eq. (8) (+ prior) with the
+    decoder frozen, all users optimised together. Returns (B, latent_dim) float32."""
+    import torch
+
+    from .losses import recon_loss
+
+    torch.set_num_threads(threads)
+    y_true = torch.as_tensor(model.codec.encode(params), dtype=torch.float32)
+    if y_true.ndim == 1:
+        y_true = y_true[None]
+    g = torch.Generator().manual_seed(seed)
+    start = model.codes.mean(0, keepdim=True).repeat(y_true.shape[0], 1)
+    z = torch.nn.Parameter(start + 0.01 * torch.randn(start.shape, generator=g))
+    opt = torch.optim.Adam([z], lr=lr)
+    dec = model.decoder.eval()
+    for p in dec.parameters():
+        p.requires_grad_(False)
+    try:
+        for _ in range(steps):
+            y = dec(z)
+            b, pr = recon_loss(y, y_true, model.codec.box_dims)
+            loss = (b + pr) * y_true.shape[0] + w_prior * (z**2).sum()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    finally:
+        for p in dec.parameters():
+            p.requires_grad_(True)
+    return z.detach()
+
+
+def evaluate_model(model, population, *, sample: int = 500, seed: int = 0) -> dict:
+    """Reconstruction IoU and islands of decoded training embeddings vs ground truth."""
+    from ..envelopes import count_islands_batch, iou
+    from ..field import occupancy_grid
+
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(len(population), size=min(sample, len(population)), replace=False))
+    truth = occupancy_grid(population.params[idx])
+    pred = occupancy_grid(model.decode(model.codes[idx]))
+    ious = np.array([iou(a, b) for a, b in zip(pred, truth)])
+    return {"train_iou": float(ious.mean()), "train_islands": float(count_islands_batch(pred).mean()),
+            "evaluated_users": int(len(idx))}
+
+
+# ------------------------------------------------------------------------ CLI
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = TrainConfig()
+    p.add_argument("--out", type=Path, default=Path("out/model.pt"),
+                   help="checkpoint path (a .json with the metadata is written beside it); "
+                        "the shipped model is reach_drake/data/default_model.pt (default: %(default)s)")
+    p.add_argument("--population-size", type=int, default=d.population_size,
+                   help="number of generated training users (default: %(default)s)")
+    p.add_argument("--population-seed", type=int, default=d.population_seed)
+    p.add_argument("--seed", type=int, default=d.seed, help="training seed (default: %(default)s)")
+    p.add_argument("--epochs", type=int, default=d.epochs, help="default: %(default)s")
+    p.add_argument("--quick", action="store_true",
+                   help="tiny run for smoke tests (600 users, 5 epochs, smaller decoder)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run(args) -> int:
+    from ..population import generate
+
+    cfg = TrainConfig(population_size=args.population_size, population_seed=args.population_seed,
+                      seed=args.seed, epochs=args.epochs)
+    if args.quick:
+        cfg.population_size, cfg.epochs, cfg.hidden, cfg.geo_cells = 600, 5, 128, 2048
+    for name in ("population_size", "epochs"):
+        if getattr(cfg, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1; got {getattr(cfg, name)}")
+    t0 = time.time()
+    print(f"generating {cfg.population_size} users (seed {cfg.population_seed}) ...", flush=True)
+    pop = generate(cfg.population_size, seed=cfg.population_seed)
+    res = train(pop, cfg, progress=not args.no_progress)
+    metrics = evaluate_model(res.model, pop, sample=min(500, len(pop)))
+    res.model.metadata["metrics"] = metrics
+    res.model.metadata["wall_time_s"] = time.time() - t0
+    path = res.model.save(args.out)
+    final = res.model.metadata["final_losses"]
+    print("final losses: " + ", ".join(f"{k}={v:.4f}" for k, v in sorted(final.items())))
+    print(f"train IoU {metrics['train_iou']:.3f}, islands {metrics['train_islands']:.2f} "
+          f"on {metrics['evaluated_users']} users")
+    print(f"wall time {time.time() - t0:.1f} s; checkpoint {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return 0
