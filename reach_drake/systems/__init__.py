@@ -1,0 +1,1 @@
+"""Drake systems: thin adapters (ports, state, events) around the pure layers."""
