@@ -155,7 +155,9 @@ class JointSpace:
         """m scrambled-Sobol (quasi-random, space-filling) configurations in Q."""
         from scipy.stats import qmc
 
-        u = qmc.Sobol(d=self.dim, scramble=True, seed=seed).random(int(m))
+        m = int(m)
+        # draw the next power of two (Sobol's balance properties need it) and keep m
+        u = qmc.Sobol(d=self.dim, scramble=True, seed=seed).random_base2(max(0, (m - 1).bit_length()))[:m]
         return self.lower + u * self.span
 
     def normalize(self, q) -> np.ndarray:
