@@ -1,0 +1,1005 @@
+"""Categorical belief over training embeddings and active query selection (paper Sec. V).
+
+The posterior is a categorical distribution over the N training embeddings z_1..z_N
+(Sec. V-A), held as unnormalised log-weights ``l`` (softmax gives p(z_i | D)). Each
+embedding's field f_i is known on a pool of M candidate configurations through the
+(N, M) matrix ``F`` (:class:`CandidatePool`), and anywhere else through an optional
+``field_fn``.
+
+Observation model and update (Eq. 2, 13, 14)::
+
+    p(y = 1 | q, z_i) = sigmoid(f_i(q) / gamma)
+    l_i <- l_i + eta * log p(y | q, z_i)          (eta <= 1 tempers the likelihood)
+
+Prediction and acquisition (Eq. 11, 12)::
+
+    p_bar(q) = sum_i w_i sigmoid(f_i(q) / gamma)   (Bayesian model averaging)
+    H(q)     = -p_bar log p_bar - (1 - p_bar) log(1 - p_bar)
+
+gated to candidates with ``|f_bar(q)| <= delta`` (f_bar = sum_i w_i f_i(q), Sec. V-B) and
+chosen greedily under a minimum distance (in normalised joint units,
+:meth:`~reach_drake.space.JointSpace.normalize`) to earlier queries. BALD
+(``H[p_bar] - sum_i w_i H[p_i]``) is the alternative acquisition.
+
+Two engines choose the next query and agree on it:
+
+* ``method="dense"`` (the reference) evaluates p_bar, f_bar (and for BALD the expected
+  entropy) for every candidate from float64 tables: O(N M) per cycle.
+* ``method="fast"`` (default) is exact too, and at N = 10,000, M = 4,096 two orders of
+  magnitude faster (``reach-drake bench speed``):
+
+  1. Pruning with a certificate. Embeddings far below the best in log-weight are left
+     out of the sums as long as their total mass is at most ``prune_mass`` (the dropped
+     mass is computed exactly); the kept ones live in a compact float32 table, so one
+     cycle costs O(kept x M) instead of O(N x M). Float32 rounding is bounded
+     rigorously, so every candidate's p_bar is known to lie in an interval.
+  2. Verification. Candidates are taken best score upper bound first and their p_bar,
+     f_bar are computed exactly (all N embeddings, float64 sums) until no unverified
+     candidate can beat the best verified one; the gate uses the exact f_bar. The few
+     verified candidates whose scores tie to float32 precision are re-evaluated from
+     the float64 definition, so the pick is the dense engine's argmax.
+  3. A policy tree. From a fixed prior the first picks depend only on the outcomes, so
+     the first ``tree_depth`` levels are precomputed once per prior, when the posterior
+     is still broad and sums are most expensive.
+
+Numbers: the bank ``F`` is stored in float32 (field values in rad; float32 carries 1e-7
+relative precision) and both engines treat those float32 values as exact; log-weights,
+weights and all sums are float64.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.special import entr, expit
+
+from .space import SPACE, JointSpace
+
+FieldFn = Callable[[np.ndarray], np.ndarray]
+"""``field_fn(q: (k, 4)) -> (N, k)``: the N embeddings' field values at configurations q."""
+
+_U32 = 2.0**-24  # unit roundoff of float32
+_METHODS = ("fast", "dense")
+_ACQUISITIONS = ("entropy", "bald")
+
+
+# --------------------------------------------------------------------- elementwise math
+def log_sigmoid(z) -> np.ndarray:
+    """log sigmoid(z), stable for any finite z: min(z, 0) - log1p(exp(-|z|))."""
+    z = np.asarray(z, dtype=float)
+    t = np.abs(z)
+    np.negative(t, out=t)
+    np.exp(t, out=t)
+    np.log1p(t, out=t)
+    return np.subtract(np.minimum(z, 0.0), t, out=t)
+
+
+def binary_entropy(p) -> np.ndarray:
+    """Binary entropy in nats (Eq. 12), 0 at p in {0, 1}; p is clipped into [0, 1]."""
+    p = np.clip(np.asarray(p, dtype=float), 0.0, 1.0)
+    return entr(p) + entr(1.0 - p)
+
+
+def _entropy_interval(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (min, max) of the binary entropy over p in [lo, hi] (H is unimodal at 1/2)."""
+    lo = np.clip(lo, 0.0, 1.0)
+    hi = np.clip(hi, 0.0, 1.0)
+    h_lo, h_hi = binary_entropy(lo), binary_entropy(hi)
+    upper = np.where(hi < 0.5, h_hi, np.where(lo > 0.5, h_lo, math.log(2.0)))
+    return np.minimum(h_lo, h_hi), upper
+
+
+def _scaled(f: np.ndarray, gamma: float) -> np.ndarray:
+    """f / gamma in float64. Every code path divides the same way, so engines agree bitwise."""
+    return np.divide(f, gamma, dtype=np.float64)
+
+
+_CONTROLLER = None
+
+
+def _blas_threads(n: int | None):
+    """Context limiting BLAS to n threads (no-op for None or without threadpoolctl)."""
+    global _CONTROLLER
+    if n is None:
+        return contextlib.nullcontext()
+    if _CONTROLLER is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+            _CONTROLLER = False
+        else:
+            _CONTROLLER = ThreadpoolController()
+    if _CONTROLLER is False:
+        return contextlib.nullcontext()
+    return _CONTROLLER.limit(limits=int(n), user_api="blas")
+
+
+# --------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class BeliefConfig:
+    """Hyperparameters of the belief and of the fast engine.
+
+    Field values are in radians (the base field is a soft distance to the box), so:
+
+    Attributes:
+        gamma: boundary softness of Eq. (2) [rad]. 0.05 rad (2.9 deg): an attempt
+            0.1 rad inside the envelope succeeds with p = 0.88, 0.1 rad outside with 0.12.
+        eta: likelihood tempering of Eq. (14), 0 < eta <= 1 (1 = plain Bayes). 0.5 halves
+            each observation's log-likelihood, so a contradicted embedding keeps
+            sqrt(p) of its weight rather than p (no collapse on one noisy outcome).
+        delta: entropy gate of Sec. V-B [rad]: only candidates with |f_bar| <= delta
+            compete. 0.3 rad (17 deg) keeps the band where the boundary is uncertain;
+            None disables the gate. If no eligible candidate passes, the gate is dropped
+            for that pick (plain entropy over the eligible candidates).
+        min_distance: minimum Euclidean distance in normalised joint units ([0, 1] per
+            joint) between a new query and every earlier query (and the other picks of a
+            batch). 0.1 (10% of each joint's range) excludes about two neighbours of
+            each query in a 4,096-point uniform pool. If every candidate is excluded the
+            constraint is dropped for that pick.
+        acquisition: ``"entropy"`` (Eq. 12, the paper's) or ``"bald"``.
+        method: ``"fast"`` (pruned, certified engine) or ``"dense"`` (reference).
+        prune_mass: fast engine only: the running sums leave out the embeddings with the
+            largest log-weight gaps as long as their total posterior mass is at most this
+            fraction (the dropped mass is computed exactly and widens the bounds). Smaller
+            keeps more rows per cycle, larger verifies more candidates exactly; the pick
+            is the dense engine's either way. 2e-3: a few candidates verified per pick.
+        block_rows: fast engine only: rows per float32 partial sum (the rounding bound,
+            (block_rows + 2) * 2^-24 of the mass, is proportional to it; partial sums are
+            accumulated in float64).
+        tree_depth: fast engine only: after a reset, the picks of the first
+            ``tree_depth`` cycles depend only on the prior and the outcomes, so they are
+            precomputed for all 2^tree_depth - 1 outcome histories (a policy tree, built
+            once per prior) and a session that follows the tree pays one O(N) update per
+            cycle there. 0 disables.
+        blas_threads: BLAS threads while an engine works (restored afterwards); None
+            leaves the process setting. 1 by default: the fast engine's products are
+            small and latency-bound, and a second thread on a shared 2-core machine mostly
+            waits (a 128-row product took 20 ms instead of 0.05 ms with 2 threads under
+            load).
+    """
+
+    gamma: float = 0.05
+    eta: float = 0.5
+    delta: float | None = 0.3
+    min_distance: float = 0.1
+    acquisition: str = "entropy"
+    method: str = "fast"
+    prune_mass: float = 2e-3
+    block_rows: int = 256
+    tree_depth: int = 6
+    blas_threads: int | None = 1
+
+    def __post_init__(self):
+        if not (np.isfinite(self.gamma) and self.gamma > 0):
+            raise ValueError(f"gamma must be a finite positive number; got {self.gamma!r}")
+        if not (np.isfinite(self.eta) and 0 < self.eta <= 1):
+            raise ValueError(f"eta must be in (0, 1]; got {self.eta!r}")
+        if self.delta is not None and not (self.delta > 0):
+            raise ValueError(f"delta must be positive or None; got {self.delta!r}")
+        if not (np.isfinite(self.min_distance) and self.min_distance >= 0):
+            raise ValueError(f"min_distance must be finite and >= 0; got {self.min_distance!r}")
+        if self.acquisition not in _ACQUISITIONS:
+            raise ValueError(f"acquisition must be one of {_ACQUISITIONS}; got {self.acquisition!r}")
+        if self.method not in _METHODS:
+            raise ValueError(f"method must be one of {_METHODS}; got {self.method!r}")
+        if not (0 < self.prune_mass < 0.5):
+            raise ValueError(f"prune_mass must be in (0, 0.5); got {self.prune_mass!r}")
+        if int(self.block_rows) != self.block_rows or self.block_rows < 1:
+            raise ValueError(f"block_rows must be a positive integer; got {self.block_rows!r}")
+        if int(self.tree_depth) != self.tree_depth or not 0 <= self.tree_depth <= 16:
+            raise ValueError(f"tree_depth must be an integer in [0, 16]; got {self.tree_depth!r}")
+        if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads
+                                              or self.blas_threads < 1):
+            raise ValueError(f"blas_threads must be a positive integer or None; got {self.blas_threads!r}")
+
+
+# ---------------------------------------------------------------------- candidate pool
+class CandidatePool:
+    """M candidate configurations and the (N, M) field values of the N embeddings there.
+
+    Args:
+        configs: (M, 4) configurations in ``space`` [rad].
+        F: (N, M) field values f_i(q_j) [rad], finite; stored as float32 (transposed,
+            candidate-major, so one candidate's N values are contiguous).
+        field_fn: optional ``field_fn(q (k, 4)) -> (N, k)`` for configurations outside
+            the pool (updates and predictions at arbitrary q).
+        space: the joint space (default :data:`~reach_drake.space.SPACE`).
+
+    Raises ``ValueError`` on wrong shapes, configurations outside the space, or a
+    non-finite field value (naming its index).
+    """
+
+    def __init__(self, configs, F, *, field_fn: FieldFn | None = None, space: JointSpace = SPACE):
+        configs = np.asarray(configs, dtype=float)
+        if configs.ndim != 2:
+            raise ValueError(f"configs must have shape (M, {space.dim}); got {configs.shape}")
+        configs = space.validate(configs, what="configs")
+        F = np.asarray(F)
+        if F.ndim != 2 or F.shape[1] != configs.shape[0] or F.shape[0] < 1:
+            raise ValueError(f"F must have shape (N, M) = (N, {configs.shape[0]}) with N >= 1; "
+                             f"got {F.shape}")
+        _check_finite(F, "F")
+        self._configs = configs.copy()
+        self._configs.setflags(write=False)
+        self._normalized = space.normalize(configs)
+        self._normalized.setflags(write=False)
+        self._FT = np.ascontiguousarray(F.T, dtype=np.float32)
+        _check_finite(self._FT, "F (after conversion to float32)")
+        self._FT.setflags(write=False)
+        self.field_fn = field_fn
+        self.space = space
+        self._neighbors: dict[float, list[np.ndarray]] = {}
+
+    @staticmethod
+    def sample_configs(m: int = 4096, seed: int = 0, *, space: JointSpace = SPACE) -> np.ndarray:
+        """m configurations drawn uniformly from ``space`` with ``seed``, shape (m, 4)."""
+        if int(m) != m or m < 1:
+            raise ValueError(f"m must be a positive integer; got {m!r}")
+        return space.sample_uniform(np.random.default_rng(seed), int(m))
+
+    @classmethod
+    def from_field_fn(cls, field_fn: FieldFn, m: int = 4096, seed: int = 0, *,
+                      space: JointSpace = SPACE, chunk: int = 512) -> "CandidatePool":
+        """Sample m uniform configurations and evaluate ``field_fn`` there (in chunks)."""
+        configs = cls.sample_configs(m, seed, space=space)
+        parts = [np.asarray(field_fn(configs[s:s + chunk])) for s in range(0, len(configs), chunk)]
+        for k, part in enumerate(parts):
+            if part.ndim != 2 or part.shape[1] != len(configs[k * chunk:(k + 1) * chunk]):
+                raise ValueError(f"field_fn must return (N, k) arrays; got {part.shape}")
+        return cls(configs, np.concatenate(parts, axis=1), field_fn=field_fn, space=space)
+
+    @property
+    def configs(self) -> np.ndarray:
+        """(M, 4) candidate configurations [rad] (read-only)."""
+        return self._configs
+
+    @property
+    def normalized(self) -> np.ndarray:
+        """(M, 4) candidates in normalised joint units [0, 1]^4 (read-only)."""
+        return self._normalized
+
+    @property
+    def F(self) -> np.ndarray:
+        """(N, M) float32 field values (a read-only transposed view)."""
+        return self._FT.T
+
+    @property
+    def FT(self) -> np.ndarray:
+        """(M, N) float32 field values, candidate-major (read-only, C-contiguous)."""
+        return self._FT
+
+    @property
+    def n_fields(self) -> int:
+        return self._FT.shape[1]
+
+    @property
+    def size(self) -> int:
+        return self._FT.shape[0]
+
+    def __len__(self) -> int:
+        return self.size
+
+    def near(self, qn: np.ndarray, radius: float) -> np.ndarray:
+        """Mask (M,) of candidates closer than ``radius`` to qn (4,) in normalised units."""
+        d = self._normalized - qn
+        return np.einsum("ij,ij->i", d, d) < radius * radius
+
+    def neighbors(self, radius: float) -> list[np.ndarray]:
+        """For each candidate, the indices of candidates closer than ``radius`` (normalised).
+
+        Same rule as :meth:`near` (strict, squared distances computed alike); built once
+        per radius with a k-d tree and cached.
+        """
+        if radius not in self._neighbors:
+            from scipy.spatial import cKDTree
+
+            x = self._normalized
+            balls = cKDTree(x).query_ball_point(x, r=radius) if radius > 0 else [[]] * len(x)
+            out = []
+            for j, ball in enumerate(balls):
+                idx = np.asarray(ball, dtype=np.intp)
+                d = x[idx] - x[j]
+                out.append(np.sort(idx[np.einsum("ij,ij->i", d, d) < radius * radius]))
+            self._neighbors[radius] = out
+        return self._neighbors[radius]
+
+    def evaluate(self, q) -> np.ndarray:
+        """(N, k) field values at configurations q (k, 4) or (4,) via ``field_fn``."""
+        if self.field_fn is None:
+            raise ValueError("this pool has no field_fn, so it knows fields only at its own "
+                             "candidates; pass a pool index or build the pool with field_fn")
+        q = np.atleast_2d(self.space.validate(q))
+        if q.ndim != 2:
+            raise ValueError(f"q must have shape (k, 4) or (4,); got {q.shape}")
+        f = np.asarray(self.field_fn(q), dtype=np.float64)
+        if f.shape != (self.n_fields, q.shape[0]):
+            raise ValueError(f"field_fn returned shape {f.shape}; expected "
+                             f"(N, k) = {(self.n_fields, q.shape[0])}")
+        _check_finite(f, "field_fn output")
+        return f
+
+
+def _check_finite(a: np.ndarray, what: str) -> None:
+    if not np.all(np.isfinite(a)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+        raise ValueError(f"{what} has a non-finite value {a[bad]!r} at index {bad}")
+
+
+# ---------------------------------------------------------------- exact column stats
+def _active_rows(w: np.ndarray, z: float, rel: float = 1e-15) -> np.ndarray:
+    """Rows carrying all but at most ``rel`` of the mass z (each dropped row has w <= rel z / N)."""
+    return np.flatnonzero(w > rel * z / w.size)
+
+
+def _exact_columns(FT: np.ndarray, cols: np.ndarray, w: np.ndarray, z: float, gamma: float,
+                   *, rows: np.ndarray | None = None, bald: bool = False, var: bool = False,
+                   chunk: int = 256) -> dict[str, np.ndarray]:
+    """p_bar, f_bar (and E_i H[p_i], Var f) at pool columns ``cols``, float64 from the definition."""
+    out = {"p": np.empty(len(cols)), "f": np.empty(len(cols))}
+    if bald:
+        out["e"] = np.empty(len(cols))
+    if var:
+        out["var"] = np.empty(len(cols))
+    wr = w if rows is None else w[rows]
+    for s in range(0, len(cols), chunk):
+        c = cols[s:s + chunk]
+        f = FT[c].astype(np.float64) if rows is None else FT[np.ix_(c, rows)].astype(np.float64)
+        sig = expit(_scaled(f, gamma))
+        out["p"][s:s + chunk] = (sig @ wr) / z
+        fb = (f @ wr) / z
+        out["f"][s:s + chunk] = fb
+        if bald:
+            out["e"][s:s + chunk] = (binary_entropy(sig) @ wr) / z
+        if var:
+            out["var"][s:s + chunk] = np.maximum(((f - fb[:, None]) ** 2) @ wr / z, 0.0)
+    return out
+
+
+def _acquisition(p, f, e, eligible, cfg: BeliefConfig) -> np.ndarray:
+    """Gated acquisition scores with -inf for excluded candidates (gate fallback included)."""
+    h = binary_entropy(p)
+    if cfg.acquisition == "bald":
+        h = h - e
+    s = np.where(eligible, h, -np.inf)
+    if cfg.delta is not None:
+        gated = np.where(np.abs(f) <= cfg.delta, s, -np.inf)
+        if np.isfinite(gated).any():
+            return gated
+    return s
+
+
+# --------------------------------------------------------------------------- engines
+class _DenseEngine:
+    """Reference: every candidate's p_bar, f_bar (and E H[p_i]) from float64 tables, O(N M)."""
+
+    def __init__(self, pool: CandidatePool, cfg: BeliefConfig):
+        self.cfg = cfg
+        self.FT64 = pool.FT.astype(np.float64)
+        self.ST64 = np.empty_like(self.FT64)
+        self.HT64 = np.empty_like(self.FT64) if cfg.acquisition == "bald" else None
+        for s in range(0, pool.size, 256):
+            self.ST64[s:s + 256] = expit(_scaled(self.FT64[s:s + 256], cfg.gamma))
+            if self.HT64 is not None:
+                self.HT64[s:s + 256] = binary_entropy(self.ST64[s:s + 256])
+        self._stats = None
+
+    def sync(self, l: np.ndarray) -> None:
+        w = np.exp(l - l.max())
+        z = w.sum()
+        p = (self.ST64 @ w) / z
+        f = (self.FT64 @ w) / z
+        e = (self.HT64 @ w) / z if self.HT64 is not None else None
+        self._stats = (p, f, e)
+
+    def argmax(self, eligible: np.ndarray) -> int:
+        p, f, e = self._stats
+        return int(np.argmax(_acquisition(p, f, e, eligible, self.cfg)))
+
+    def predictive_estimate(self) -> tuple[np.ndarray, float]:
+        return self._stats[0].copy(), 0.0
+
+
+@dataclass
+class SelectionInfo:
+    """Diagnostics of the last pick (``Belief.last_selection``).
+
+    Attributes:
+        index: the chosen pool index.
+        from_tree: looked up in the precomputed policy tree (no other work done).
+        verified: candidates whose score was computed exactly for this pick (fast).
+        exact_ties: candidates re-evaluated from the float64 definition (float32 ties).
+        active_rows: embeddings in the fast engine's running sums.
+        bound: largest half-width of the bulk p_bar intervals.
+        gate_fallback: no eligible candidate passed the gate.
+    """
+
+    index: int
+    from_tree: bool = False
+    verified: int = 0
+    exact_ties: int = 0
+    active_rows: int = 0
+    bound: float = 0.0
+    gate_fallback: bool = False
+
+
+class _FastEngine:
+    """Certified engine over a pruned, compacted active set (see the module docstring).
+
+    Tables (float32): S (N, M) = sigmoid(F / gamma) row-major for the sums, ST (M, N)
+    candidate-major for verification, and for BALD the same two for the per-embedding
+    entropy H[sigmoid(F / gamma)].
+
+    Each sync prunes by log-weight gap: gaps are binned (``_BINS_PER_NAT`` bins per nat),
+    the mass per bin gives the smallest gap cut whose dropped mass is <= ``prune_mass``
+    times the total. The kept rows (the needed ones plus one nat of slack) live in a
+    compact table: rows that become needed are appended, and the table is rebuilt
+    smaller once the rows summed needlessly since the last rebuild would have paid for
+    copying (ski rental); while most rows are needed, S is used in place. Then
+    ``u = sum_kept w_i S_i`` in float32 blocks of ``block_rows`` rows summed in float64,
+    so every candidate's p_bar lies in ``[(u - r) / Z, (u + m_out + r) / Z]`` with m_out
+    the dropped mass (computed exactly) and r the float32 rounding bound.
+    """
+
+    _BINS_PER_NAT = 2
+    _NBINS = 128  # rows more than 63.5 nats below the best are always dropped
+    _COPY_COST = 5.0  # copying a row into the compact table costs about 5 row-sums
+
+    def __init__(self, pool: CandidatePool, cfg: BeliefConfig):
+        self.cfg = cfg
+        self.FT = pool.FT
+        n, m = pool.n_fields, pool.size
+        self.n, self.m = n, m
+        self.bald = cfg.acquisition == "bald"
+        self.S = np.empty((n, m), np.float32)
+        self.ST = np.empty((m, n), np.float32)
+        self.H = np.empty((n, m), np.float32) if self.bald else None
+        self.HT = np.empty((m, n), np.float32) if self.bald else None
+        self.colmax = np.empty(m)  # largest |F| per candidate: bounds f_bar rounding
+        step = max(1, (1 << 22) // n)
+        for s in range(0, m, step):
+            self.colmax[s:s + step] = np.abs(self.FT[s:s + step]).max(axis=1)
+            sig = expit(_scaled(self.FT[s:s + step], cfg.gamma))
+            self.ST[s:s + step] = sig
+            self.S[:, s:s + step] = sig.T
+            if self.bald:
+                h = binary_entropy(sig)
+                self.HT[s:s + step] = h
+                self.H[:, s:s + step] = h.T
+        self.rows: np.ndarray | None = None  # kept rows in table order; None = all rows
+        self._cap = int(0.6 * n)  # compact table capacity (rows); more kept rows use S itself
+        self._buf: list[np.ndarray] | None = None
+        self._rebuild(np.arange(n))
+        self.last: SelectionInfo | None = None
+
+    # ---- running sums
+    def _rebuild(self, rows: np.ndarray) -> None:
+        """Keep exactly ``rows`` (sorted): all rows through views, or a compact copy."""
+        self.waste = 0.0
+        if rows.size > self._cap:
+            self.rows, self.SC, self.HC = None, self.S, self.H
+            self.kept = np.ones(self.n, dtype=bool)
+            return
+        if self._buf is None:
+            # one buffer for the engine's lifetime, touched once: fresh allocations of this
+            # size cost page faults that dwarf the copy itself
+            self._buf = [np.ones((self._cap, self.m), np.float32) for _ in range(1 + self.bald)]
+        self.SC = self._buf[0]
+        np.take(self.S, rows, axis=0, out=self.SC[:rows.size], mode="clip")
+        if self.bald:
+            self.HC = self._buf[1]
+            np.take(self.H, rows, axis=0, out=self.HC[:rows.size], mode="clip")
+        self.rows = rows
+        self.kept = np.zeros(self.n, dtype=bool)
+        self.kept[rows] = True
+
+    def release(self) -> None:
+        """Drop the compact table (the next sync starts from the full tables)."""
+        self._rebuild(np.arange(self.n))
+
+    def _append(self, extra: np.ndarray) -> None:
+        """Add rows to the compact table (the full tables once it would overflow)."""
+        n0, n1 = self.rows.size, self.rows.size + extra.size
+        if n1 > self._cap:
+            self._rebuild(np.arange(self.n))
+            return
+        np.take(self.S, extra, axis=0, out=self.SC[n0:n1], mode="clip")
+        if self.bald:
+            np.take(self.H, extra, axis=0, out=self.HC[n0:n1], mode="clip")
+        self.rows = np.concatenate([self.rows, extra])
+        self.kept[extra] = True
+
+    def sync(self, l: np.ndarray) -> None:
+        """Prune, update the compact table if needed, and recompute the sums for l."""
+        nb, per = self._NBINS, self._BINS_PER_NAT
+        c = float(l.max())
+        gap = np.subtract(c, l)
+        w = np.exp(-gap)
+        z = float(w.sum())
+        np.multiply(gap, per, out=gap)
+        k = np.minimum(gap, nb - 1, out=gap).astype(np.intp)
+        mass = np.bincount(k, weights=w, minlength=nb)
+        dropped = np.append(np.cumsum(mass[::-1])[::-1][1:], 0.0)  # mass in bins > b
+        cut = min(int(np.argmax(dropped <= self.cfg.prune_mass * z)), nb - 2)
+        wide = min(cut + per, nb - 2)  # one nat of slack
+        counts = np.cumsum(np.bincount(k, minlength=nb))
+        n_need, n_wide = int(counts[cut]), int(counts[wide])
+        if self.rows is not None and int(np.count_nonzero(k[self.rows] <= cut)) < n_need:
+            self._append(np.flatnonzero((k <= wide) & ~self.kept))  # needed rows were outside
+        n_kept = self.n if self.rows is None else self.rows.size
+        # ski rental: compact once the rows summed needlessly would have paid for the copy
+        self.waste += n_kept - n_wide
+        if self.waste > self._COPY_COST * n_wide and n_wide < 0.6 * n_kept and n_wide <= self._cap:
+            self._rebuild(np.flatnonzero(k <= wide))
+        wk = w if self.rows is None else w[self.rows]
+        w32 = wk.astype(np.float32)
+        b = int(self.cfg.block_rows)
+        sc = self.SC[:wk.size]
+        hc = self.HC[:wk.size] if self.bald else None
+        u = np.zeros(self.m)
+        ue = np.zeros(self.m) if self.bald else None
+        for s in range(0, wk.size, b):
+            u += w32[s:s + b] @ sc[s:s + b]
+            if self.bald:
+                ue += w32[s:s + b] @ hc[s:s + b]
+        kk = min(b, wk.size) + 2  # terms, conversion of w to float32, float32 table entries
+        wsum = float(wk.sum())
+        self.rnd = kk * _U32 / (1 - kk * _U32) * wsum
+        # dropped mass; float64 sums of N terms are exact to N * 2^-53 relative
+        self.m_out = 0.0 if self.rows is None else max(z - wsum, 0.0) + 2 * self.n * 2.0**-53 * z
+        self.u, self.ue, self.w, self.z = u, ue, w, z
+
+    # ---- bounds
+    def _bulk_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """p_bar interval (lo, hi) of every candidate and, for BALD, lower bounds of E H[p_i]."""
+        z, r = self.z, self.rnd
+        lo = (self.u - r) / z
+        hi = (self.u + self.m_out + r) / z
+        elo = (self.ue - r) / z if self.bald else None
+        return lo, hi, elo
+
+    @property
+    def half_width(self) -> float:
+        """Half-width of every candidate's bulk p_bar interval."""
+        return (0.5 * self.m_out + self.rnd) / self.z
+
+    def predictive_estimate(self) -> tuple[np.ndarray, float]:
+        """Bulk p_bar on the pool (interval midpoint) and the interval's half-width."""
+        lo, hi, _ = self._bulk_bounds()
+        return np.clip(0.5 * (lo + hi), 0.0, 1.0), self.half_width
+
+    # ---- selection: minimise a loss; entropy: |p_bar - 1/2|, BALD: -(H[p_bar] - E H[p_i])
+    def _loss_lower(self) -> np.ndarray:
+        """Lower bound of every candidate's loss from the bulk intervals."""
+        z, r = self.z, self.rnd
+        if not self.bald:
+            a = self.u - 0.5 * z  # p_bar - 1/2 lies in [(a - r) / z, (a + m_out + r) / z]
+            d = np.maximum(a, -a - self.m_out)
+            d -= r
+            np.maximum(d, 0.0, out=d)
+            d /= z
+            return d
+        lo, hi, elo = self._bulk_bounds()
+        return elo - binary_entropy(np.clip(0.5, lo, hi))
+
+    def _loss_interval(self, plo, phi, elo=None, ehi=None) -> tuple[np.ndarray, np.ndarray]:
+        """Loss interval from intervals of p_bar (and of E H[p_i] for BALD)."""
+        if not self.bald:
+            lo = np.maximum(np.maximum(plo - 0.5, 0.5 - phi), 0.0)
+            hi = np.maximum(np.abs(plo - 0.5), np.abs(phi - 0.5))
+            return lo, hi
+        hlo, hhi = _entropy_interval(plo, phi)
+        return elo - hhi, ehi - hlo
+
+    def _verify32(self, cols: np.ndarray, w32: np.ndarray):
+        """Loss intervals and f_bar intervals at ``cols``: float32 products over all N rows.
+
+        Rounding: a float32 sum of N non-negative terms is within (N + 2) 2^-24 relative
+        (with the float32 rounding of w and of the table); f_bar's error is bounded by the
+        same factor times the column's largest |F|.
+        """
+        z = self.z
+        rel = (self.n + 2) * _U32 / (1 - (self.n + 2) * _U32)
+        tiny = self.n * 2.0**-126 / z  # float32 underflow of the smallest weights
+        p = (self.ST[cols] @ w32).astype(np.float64) / z
+        f = (self.FT[cols] @ w32).astype(np.float64) / z
+        if self.bald:
+            e = (self.HT[cols] @ w32).astype(np.float64) / z
+            lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny,
+                                         e * (1 - rel) - tiny, e * (1 + rel) + tiny)
+        else:
+            lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
+        return lo, hi, f, rel * self.colmax[cols] + tiny
+
+    def _verify64(self, cols: np.ndarray):
+        """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding)."""
+        w, z = self.w, self.z
+        rel = _U32 + self.n * 2.0**-52
+        p = (self.ST[cols].astype(np.float64) @ w) / z
+        f = (self.FT[cols].astype(np.float64) @ w) / z  # f_bar itself: F is exact in float32
+        if self.bald:
+            e = (self.HT[cols].astype(np.float64) @ w) / z
+            lo, hi = self._loss_interval(p * (1 - rel), p * (1 + rel), e * (1 - rel), e * (1 + rel))
+        else:
+            lo, hi = self._loss_interval(p * (1 - rel), p * (1 + rel))
+        return lo, hi, f, self.n * 2.0**-52 * self.colmax[cols]
+
+    def _fbar_all(self) -> np.ndarray:
+        """f_bar on the whole pool from the definition (float64)."""
+        out = np.empty(self.m)
+        for s in range(0, self.m, 256):
+            out[s:s + 256] = (self.FT[s:s + 256].astype(np.float64) @ self.w) / self.z
+        return out
+
+    def argmax(self, eligible: np.ndarray) -> int:
+        """The dense engine's pick, certified.
+
+        Candidates are verified (float32 products over all N rows, rigorous error bounds)
+        in order of their bulk loss lower bound until none left can beat the best
+        verified one; the gate uses the verified f_bar interval (float64 where it
+        straddles delta). Verified candidates still tied with the best are refined with
+        float64 sums and, if still tied, decided from the float64 definition.
+        """
+        cfg = self.cfg
+        # near p = 1/2 one ulp of H spans ~5e-9 in |p - 1/2|: such candidates count as tied
+        margin = 0.0 if self.bald else 1e-8
+        key_all = np.where(eligible, self._loss_lower(), np.inf)
+        key = key_all.copy()
+        w32 = self.w.astype(np.float32)
+        gate, fallback, settled = cfg.delta, False, False
+        best_hi, n_ver, batch = np.inf, 0, 2
+        found: list[tuple[np.ndarray, np.ndarray]] = []  # verified gate-passing (cols, loss lo)
+        while True:
+            live = np.flatnonzero(key <= best_hi + margin) if found else np.flatnonzero(key < np.inf)
+            if live.size and gate is not None and not found and n_ver >= 64 and not settled:
+                # a long walk through gated-out candidates: settle the gate for all at once
+                key[np.abs(self._fbar_all()) > gate] = np.inf
+                live, settled = live[np.isfinite(key[live])], True
+            if live.size == 0:
+                if not found and gate is not None:
+                    # no eligible candidate passes the gate: drop it (as the dense engine)
+                    gate, fallback, key = None, True, key_all.copy()
+                    continue
+                break
+            n = min(live.size, batch)
+            cols = live[np.argpartition(key[live], n - 1)[:n]] if live.size > n else live
+            batch = min(2 * batch, 64)
+            lo, hi, f, df = self._verify32(cols, w32)
+            n_ver += cols.size
+            key[cols] = np.inf
+            if gate is not None:
+                ok = np.abs(f) + df <= gate  # certainly inside the gate
+                unsure = ~ok & (np.abs(f) - df <= gate)
+                if unsure.any():  # the float32 interval straddles delta: decide in float64
+                    ok[unsure] = np.abs(self._verify64(cols[unsure])[2]) <= gate
+                cols, lo, hi = cols[ok], lo[ok], hi[ok]
+            if cols.size:
+                found.append((cols, lo))
+                best_hi = min(best_hi, float(hi.min()))
+        cols = np.concatenate([c for c, _ in found])
+        ties = np.sort(cols[np.concatenate([lo for _, lo in found]) <= best_hi + margin])
+        n_ties = 0
+        if ties.size > 1:  # refine with float64 sums
+            lo, hi, _, _ = self._verify64(ties)
+            ties = ties[lo <= float(hi.min()) + margin]
+        if ties.size > 1:  # equal to float32 precision: decide from the float64 definition
+            ex = _exact_columns(self.FT, ties, self.w, self.z, cfg.gamma, bald=self.bald)
+            score = binary_entropy(ex["p"]) - (ex["e"] if self.bald else 0.0)
+            n_ties = int(ties.size)
+            ties = ties[[int(np.argmax(score))]]
+        best = int(ties[0])
+        self.last = SelectionInfo(index=best, verified=n_ver, exact_ties=n_ties,
+                                  active_rows=self.n if self.rows is None else int(self.rows.size),
+                                  bound=self.half_width, gate_fallback=fallback)
+        return best
+
+
+# ---------------------------------------------------------------------------- belief
+@dataclass(frozen=True)
+class Observation:
+    """One calibration outcome: configuration q [rad], its pool index (or None), y in {0, 1}."""
+
+    q: np.ndarray
+    index: int | None
+    y: int
+
+
+class Belief:
+    """Categorical posterior over the pool's N embeddings (Sec. V-A) with active selection.
+
+    Args:
+        pool: the candidate pool (configurations and the (N, M) field values).
+        config: hyperparameters (:class:`BeliefConfig`).
+        prior_logits: (N,) prior log-weights (finite or -inf, at least one finite);
+            default zeros (uniform prior, as in the paper).
+
+    Typical cycle::
+
+        j = belief.select_queries(1)[0]     # next query (pool index)
+        belief.update(j, y)                 # outcome y in {0, 1} of the attempt
+    """
+
+    def __init__(self, pool: CandidatePool, config: BeliefConfig | None = None, prior_logits=None):
+        self.pool = pool
+        self.config = config if config is not None else BeliefConfig()
+        engine = _FastEngine if self.config.method == "fast" else _DenseEngine
+        self._engine = engine(pool, self.config)
+        self._nbrs = pool.neighbors(self.config.min_distance)
+        self._trees: dict[bytes, dict[tuple[int, ...], int]] = {}
+        self._last: SelectionInfo | None = None
+        self.reset(prior_logits)
+
+    # ---------------------------------------------------------------- state
+    def reset(self, prior_logits=None) -> None:
+        """Forget all observations and start again from ``prior_logits`` (default uniform).
+
+        With the fast engine and ``tree_depth > 0`` this builds the policy tree for the
+        prior the first time the prior is seen (cached for up to four priors).
+        """
+        n = self.pool.n_fields
+        if prior_logits is None:
+            l = np.zeros(n)
+        else:
+            l = np.array(prior_logits, dtype=float)
+            if l.shape != (n,):
+                raise ValueError(f"prior_logits must have shape ({n},); got {l.shape}")
+            if np.isnan(l).any() or np.isposinf(l).any():
+                bad = int(np.flatnonzero(np.isnan(l) | np.isposinf(l))[0])
+                raise ValueError(f"prior_logits[{bad}] = {l[bad]!r} is not a valid log-weight")
+            if not np.isfinite(l).any():
+                raise ValueError("prior_logits gives every embedding zero weight (all -inf)")
+        self._l = l
+        self._history: list[Observation] = []
+        self._eligible = np.ones(self.pool.size, dtype=bool)
+        self._synced = False
+        if isinstance(self._engine, _FastEngine):
+            self._engine.release()
+        self._tree, self._path = None, None
+        if self.config.method == "fast" and self.config.tree_depth > 0:
+            key = hashlib.sha1(l.tobytes()).digest()
+            if key not in self._trees:
+                if len(self._trees) >= 4:
+                    self._trees.pop(next(iter(self._trees)))
+                self._trees[key] = self._build_tree(self.config.tree_depth)
+            self._tree, self._path = self._trees[key], ()
+
+    def _build_tree(self, depth: int) -> dict[tuple[int, ...], int]:
+        """Picks for every outcome history of length < depth from the current (prior) state."""
+        tree: dict[tuple[int, ...], int] = {}
+        l0, e0 = self._l, self._eligible
+
+        def visit(path: tuple[int, ...], l: np.ndarray, eligible: np.ndarray) -> None:
+            self._l, self._eligible, self._synced = l, eligible, False
+            j = int(self._select(1)[0])
+            tree[path] = j
+            if len(path) + 1 < depth:
+                f = self.pool.FT[j]
+                after = eligible.copy()
+                after[self._nbrs[j]] = False
+                for y in (0, 1):
+                    visit(path + (y,), self._updated(l, f, y), after)
+
+        try:
+            visit((), l0, e0)
+        finally:
+            self._l, self._eligible, self._synced = l0, e0, False
+            self._engine.release()  # leave the tables as a session's start expects them
+        return tree
+
+    @property
+    def n_observations(self) -> int:
+        return len(self._history)
+
+    @property
+    def history(self) -> tuple[Observation, ...]:
+        return tuple(self._history)
+
+    @property
+    def logits(self) -> np.ndarray:
+        """The unnormalised log-weights l (a copy)."""
+        return self._l.copy()
+
+    @property
+    def log_weights(self) -> np.ndarray:
+        """Normalised log posterior log p(z_i | D) = l_i - logsumexp(l)."""
+        c = self._l.max()
+        return self._l - (c + math.log(np.exp(self._l - c).sum()))
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Posterior p(z_i | D) = softmax(l), sums to 1."""
+        w = np.exp(self._l - self._l.max())
+        return w / w.sum()
+
+    @property
+    def last_selection(self) -> SelectionInfo | None:
+        """Diagnostics of the last pick (None before the first)."""
+        return self._last
+
+    # --------------------------------------------------------------- update
+    def log_likelihood(self, f, y) -> np.ndarray:
+        """log p(y | q, z_i) of Eq. (13) for field values f (N,) at q: log sigmoid(+-f / gamma)."""
+        z = _scaled(f, self.config.gamma)
+        return log_sigmoid(z if y == 1 else -z)
+
+    def _updated(self, l: np.ndarray, f: np.ndarray, y: int) -> np.ndarray:
+        """Eq. (14): l + eta log p(y | q, z_i)."""
+        return l + self.config.eta * self.log_likelihood(f, y)
+
+    def update(self, q_or_index, y) -> None:
+        """Tempered Bayes update of Eq. (14) with outcome y in {0, 1} observed at a query.
+
+        ``q_or_index`` is a pool index (int) or a configuration (4,) [rad]; a configuration
+        equal to a pool candidate uses the pool's values, any other needs the pool's
+        ``field_fn``. Raises ``ValueError`` for y not in {0, 1}, an index out of range or a
+        configuration outside the joint space.
+        """
+        y = _check_outcome(y)
+        index, q, f = self._resolve(q_or_index)
+        if self._path is not None:
+            on_tree = index is not None and self._tree.get(self._path) == index
+            self._path = self._path + (y,) if on_tree else None
+        self._l = self._updated(self._l, f, y)
+        self._history.append(Observation(q=q, index=index, y=y))
+        if index is not None:
+            self._eligible[self._nbrs[index]] = False
+        else:
+            self._eligible &= ~self.pool.near(self.pool.space.normalize(q), self.config.min_distance)
+        self._synced = False
+
+    def _resolve(self, q_or_index) -> tuple[int | None, np.ndarray, np.ndarray]:
+        pool = self.pool
+        if isinstance(q_or_index, (int, np.integer)) and not isinstance(q_or_index, bool):
+            j = int(q_or_index)
+            if not 0 <= j < pool.size:
+                raise ValueError(f"pool index {j} out of range [0, {pool.size})")
+            return j, pool.configs[j].copy(), pool.FT[j]
+        q = np.asarray(q_or_index, dtype=float)
+        if q.shape != (pool.space.dim,):
+            raise ValueError(f"q must be a pool index or a configuration of shape "
+                             f"({pool.space.dim},); got {q_or_index!r}")
+        q = pool.space.validate(q)
+        hit = np.flatnonzero(np.all(pool.configs == q, axis=1))
+        if hit.size:
+            return int(hit[0]), q.copy(), pool.FT[int(hit[0])]
+        return None, q.copy(), pool.evaluate(q)[:, 0]
+
+    # ----------------------------------------------------------- selection
+    def select_queries(self, k: int = 1) -> np.ndarray:
+        """Greedy batch of k pool indices maximising the gated acquisition (Eq. 12).
+
+        Each pick is the best candidate at least ``min_distance`` (normalised units) from
+        every earlier query and every earlier pick of the batch; the posterior is not
+        updated between picks. Fallbacks: if no eligible candidate passes the gate the
+        gate is dropped for that pick; if no candidate is eligible the distance
+        constraint is dropped (a batch never repeats a candidate).
+        """
+        if int(k) != k or not 1 <= k <= self.pool.size:
+            raise ValueError(f"k must be an integer in [1, {self.pool.size}]; got {k!r}")
+        if k == 1 and self._path is not None and self._path in self._tree:
+            j = self._tree[self._path]
+            self._last = SelectionInfo(index=j, from_tree=True)
+            return np.asarray([j], dtype=np.int64)
+        return self._select(int(k))
+
+    def _select(self, k: int) -> np.ndarray:
+        with _blas_threads(self.config.blas_threads):
+            return self._select_unlimited(k)
+
+    def _select_unlimited(self, k: int) -> np.ndarray:
+        self._sync()
+        eligible = self._eligible.copy()
+        picked = np.zeros(self.pool.size, dtype=bool)
+        out = []
+        for _ in range(k):
+            mask = eligible & ~picked
+            if not mask.any():
+                mask = ~picked
+            j = self._engine.argmax(mask)
+            out.append(j)
+            picked[j] = True
+            eligible[self._nbrs[j]] = False
+        self._last = getattr(self._engine, "last", None) or SelectionInfo(index=out[-1])
+        return np.asarray(out, dtype=np.int64)
+
+    def next_query(self) -> tuple[int, np.ndarray]:
+        """The next query: (pool index, configuration (4,) [rad])."""
+        j = int(self.select_queries(1)[0])
+        return j, self.pool.configs[j].copy()
+
+    def acquisition_scores(self) -> np.ndarray:
+        """(M,) gated acquisition scores on the pool from the definition (-inf = excluded)."""
+        st = self._pool_stats(bald=self.config.acquisition == "bald")
+        return _acquisition(st["p"], st["f"], st.get("e"), self._eligible, self.config)
+
+    # ------------------------------------------------------- posterior summaries
+    def predictive(self, q=None) -> np.ndarray:
+        """p_bar of Eq. (11) on the pool (M,), or at configurations q (k, 4) via field_fn."""
+        if q is None:
+            return self._pool_stats()["p"]
+        w = self.weights
+        return w @ expit(_scaled(self.pool.evaluate(q), self.config.gamma))
+
+    def mean_field(self, q=None) -> np.ndarray:
+        """Posterior mean field f_bar = sum_i w_i f_i (Sec. III-C), pool (M,) or at q (k,)."""
+        if q is None:
+            return self._pool_stats()["f"]
+        return self.weights @ self.pool.evaluate(q)
+
+    def field_variance(self, q=None) -> np.ndarray:
+        """Posterior variance of f, sum_i w_i (f_i - f_bar)^2, pool (M,) or at q (k,)."""
+        if q is None:
+            return self._pool_stats(var=True)["var"]
+        f = self.pool.evaluate(q)
+        w = self.weights
+        fb = w @ f
+        return np.maximum(w @ (f - fb) ** 2, 0.0)
+
+    def lower_bound(self, level: float = 0.05, q=None) -> np.ndarray:
+        """Lower credible bound of f: the posterior ``level``-quantile of f(q) (pool or q).
+
+        The quantile of the categorical posterior: the smallest value t among the f_i(q)
+        with sum_{i: f_i(q) <= t} w_i >= level, so P(f(q) < bound) < level under the
+        belief. On the pool, embeddings carrying less than 1e-15 of the mass in total are
+        left out (the level is exact to that amount). Cost O(M n log n) for n embeddings
+        with non-negligible weight.
+        """
+        if not (np.isfinite(level) and 0 < level < 1):
+            raise ValueError(f"level must be in (0, 1); got {level!r}")
+        w = np.exp(self._l - self._l.max())
+        z = w.sum()
+        if q is None:
+            rows = _active_rows(w, z)
+            vals = self.pool.FT[:, rows].astype(np.float64)  # (M, n)
+        else:
+            rows = np.arange(w.size)
+            vals = self.pool.evaluate(q).T  # (k, N)
+        wr = w[rows] / z
+        out = np.empty(vals.shape[0])
+        for s in range(0, vals.shape[0], 256):
+            v = vals[s:s + 256]
+            order = np.argsort(v, axis=1, kind="stable")
+            cum = np.cumsum(wr[order], axis=1)
+            k = np.minimum((cum < level).sum(axis=1), v.shape[1] - 1)
+            idx = np.take_along_axis(order, k[:, None], axis=1)
+            out[s:s + 256] = np.take_along_axis(v, idx, axis=1)[:, 0]
+        return out
+
+    def _pool_stats(self, *, bald: bool = False, var: bool = False) -> dict[str, np.ndarray]:
+        w = np.exp(self._l - self._l.max())
+        z = float(w.sum())
+        rows = _active_rows(w, z)
+        return _exact_columns(self.pool.FT, np.arange(self.pool.size), w, z, self.config.gamma,
+                              rows=None if rows.size == w.size else rows, bald=bald, var=var)
+
+    def predictive_estimate(self) -> tuple[np.ndarray, float]:
+        """The engine's own p_bar on the pool and a rigorous bound on its error.
+
+        Returns (p (M,), bound) with |p - p_bar| <= bound for every candidate: the fast
+        engine's bulk estimate (no O(N M) work), or the dense engine's float64 values with
+        bound 0. Cheaper than :meth:`predictive`, which evaluates the definition.
+        """
+        self._sync()
+        return self._engine.predictive_estimate()
+
+    def _sync(self) -> None:
+        if not self._synced:
+            with _blas_threads(self.config.blas_threads):
+                self._engine.sync(self._l)
+            self._synced = True
+
+
+def _check_outcome(y) -> int:
+    if isinstance(y, (bool, np.bool_)):
+        return int(y)
+    try:
+        v = float(y)
+    except (TypeError, ValueError):
+        raise ValueError(f"y must be 0 or 1; got {y!r}") from None
+    if v not in (0.0, 1.0):
+        raise ValueError(f"y must be 0 or 1; got {y!r}")
+    return int(v)
