@@ -1,0 +1,289 @@
+"""Belief over embeddings (paper Sec. V): update, acquisition, selection, fast = dense."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.special import expit
+
+from reach_drake.belief import Belief, BeliefConfig, CandidatePool, binary_entropy, log_sigmoid
+from reach_drake.space import SPACE
+
+
+def pool_of(F, configs=None, seed=0, **kw):
+    F = np.asarray(F, dtype=float)
+    if configs is None:
+        configs = CandidatePool.sample_configs(F.shape[1], seed)
+    return CandidatePool(configs, F, **kw)
+
+
+def both(pool, **cfg):
+    return (Belief(pool, BeliefConfig(method="fast", **cfg)),
+            Belief(pool, BeliefConfig(method="dense", **cfg)))
+
+
+# ------------------------------------------------------------------ update (Eq. 13-14)
+def test_update_matches_hand_computed_tempered_bayes():
+    F = np.array([[0.30, -0.10, 0.05, 0.40, -0.20],
+                  [-0.25, 0.15, -0.05, 0.10, 0.30],
+                  [0.05, 0.05, 0.20, -0.30, 0.00]])
+    gamma, eta = 0.1, 0.7
+    prior = np.log([0.5, 0.3, 0.2])
+    obs = [(2, 1), (4, 0), (0, 1)]
+
+    def sig(x):
+        return 1.0 / (1.0 + math.exp(-x))
+
+    post = []
+    for i in range(3):  # p(z_i | D) ∝ p(z_i) prod_t p(y_t | q_t, z_i)^eta
+        v = math.exp(prior[i])
+        for j, y in obs:
+            p1 = sig(F[i, j] / gamma)
+            v *= (p1 if y == 1 else 1.0 - p1) ** eta
+        post.append(v)
+    post = np.array(post) / sum(post)
+
+    pool = pool_of(F)
+    for method in ("fast", "dense"):
+        b = Belief(pool, BeliefConfig(gamma=gamma, eta=eta, method=method), prior_logits=prior)
+        for j, y in obs:
+            b.update(j, y)
+        np.testing.assert_allclose(b.weights, post, rtol=1e-6)  # F is stored in float32
+        assert b.weights.sum() == pytest.approx(1.0, abs=1e-15)
+        np.testing.assert_allclose(np.exp(b.log_weights), b.weights, rtol=1e-12)
+        F32 = F.astype(np.float32).astype(float)
+        np.testing.assert_allclose(b.predictive(), post @ expit(F32 / gamma), rtol=1e-6)  # Eq. 11
+        fbar = post @ F32
+        np.testing.assert_allclose(b.mean_field(), fbar, rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(b.field_variance(), post @ (F32 - fbar) ** 2, rtol=1e-5, atol=1e-12)
+        assert b.n_observations == 3 and b.history[1].index == 4 and b.history[1].y == 0
+
+
+def test_log_sigmoid_is_stable_and_exact():
+    z = np.array([-1e4, -50.0, -1.0, 0.0, 1.0, 50.0, 1e4])
+    ref = -np.logaddexp(0.0, -z)
+    np.testing.assert_allclose(log_sigmoid(z), ref, rtol=1e-15, atol=0)
+    assert np.all(np.isfinite(log_sigmoid(z)))
+
+
+def test_update_at_a_configuration_uses_pool_values_or_field_fn():
+    F = np.array([[0.3, -0.2, 0.1], [-0.1, 0.2, 0.0]])
+    configs = CandidatePool.sample_configs(3, 5)
+    extra = SPACE.lower + 0.5 * SPACE.span
+
+    def field_fn(q):
+        q = np.atleast_2d(q)
+        return np.stack([np.full(len(q), 0.2), np.full(len(q), -0.3)])
+
+    pool = CandidatePool(configs, F, field_fn=field_fn)
+    a, b = Belief(pool), Belief(pool)
+    a.update(configs[1], 1)  # the same configuration as pool index 1
+    b.update(1, 1)
+    np.testing.assert_array_equal(a.logits, b.logits)
+    assert a.history[0].index == 1
+    a.update(extra, 0)
+    assert a.history[1].index is None
+    expected = b.logits + 0.5 * log_sigmoid(-np.array([0.2, -0.3]) / 0.05)
+    np.testing.assert_allclose(a.logits, expected, rtol=1e-12)
+    np.testing.assert_allclose(a.predictive(extra[None]), a.weights @ expit(field_fn(extra) / 0.05))
+
+
+# ---------------------------------------------------------------- acquisition (Eq. 12)
+def test_gate_excludes_candidates_far_from_the_boundary():
+    # candidate 0: the embeddings disagree (p_bar ~ 1/2, top entropy) but f_bar = 1.25 > delta
+    # candidate 1: p_bar ~ 0.81 and f_bar = 0.075 inside the gate; candidate 2: confident
+    F = np.array([[3.0, 0.10, 2.0],
+                  [-0.5, 0.05, 1.5]])
+    configs = np.array([SPACE.lower + f * SPACE.span for f in (0.2, 0.5, 0.8)])
+    pool = pool_of(F, configs)
+    for b in both(pool, delta=0.3):
+        assert b.select_queries(1)[0] == 1
+        assert np.isneginf(b.acquisition_scores()[[0, 2]]).all()
+    for b in both(pool, delta=None):
+        assert b.select_queries(1)[0] == 0
+    # no candidate inside the gate: fall back to plain entropy
+    for b in both(pool, delta=0.01):
+        assert b.select_queries(1)[0] == 0
+    fast, _ = both(pool, delta=0.01, tree_depth=0)
+    fast.select_queries(1)
+    assert fast.last_selection.gate_fallback
+
+
+def test_min_distance_spreads_a_batch_and_excludes_queried_neighbourhoods():
+    rng = np.random.default_rng(3)
+    m = 40
+    configs = CandidatePool.sample_configs(m, 1)
+    # a tight cluster of the three most uncertain candidates
+    centre = SPACE.lower + 0.5 * SPACE.span
+    configs[:3] = centre + np.array([0.0, 0.01, 0.02])[:, None] * SPACE.span
+    F = rng.normal(-1.0, 0.3, (20, m))
+    F[:10, :3] = 0.6
+    F[10:, :3] = -0.6  # half the embeddings reach the cluster, half do not
+    pool = pool_of(F, configs)
+    for b in both(pool, min_distance=0.1, delta=None):
+        picks = b.select_queries(3)
+        x = pool.normalized[picks]
+        d = np.linalg.norm(x[:, None] - x[None], axis=-1)[np.triu_indices(3, 1)]
+        assert (d >= 0.1).all(), d
+        assert picks[0] in (0, 1, 2) and not set(picks[1:]) & {0, 1, 2}
+        b.update(int(picks[0]), 1)
+        assert not set(b.select_queries(3)) & {0, 1, 2}
+    # every candidate within the distance of a query: the constraint is dropped
+    for b in both(pool, min_distance=10.0, delta=None, tree_depth=0):
+        b.update(0, 1)
+        assert len(set(b.select_queries(5))) == 5
+
+
+def test_bald_prefers_disagreement_over_aleatoric_noise():
+    # A (index 1): both hypotheses sit on the boundary (p_i = 1/2 each: noise, no disagreement)
+    # B (index 2): they disagree sharply; elsewhere they agree
+    F = np.array([[1.0, 0.0, 1.0, -1.0],
+                  [1.0, 0.0, -0.99, -1.0]])
+    pool = pool_of(F)
+    for b in both(pool, acquisition="bald", delta=None):
+        assert b.select_queries(1)[0] == 2
+        s = b.acquisition_scores()
+        assert s[2] == pytest.approx(math.log(2.0), abs=1e-6) and s[1] == pytest.approx(0.0, abs=1e-12)
+    for b in both(pool, acquisition="entropy", delta=None):
+        assert b.select_queries(1)[0] == 1  # entropy cannot tell noise from disagreement
+
+
+def test_lower_bound_is_the_posterior_quantile():
+    F = np.array([[-0.4, 0.1], [0.0, 0.2], [0.3, -0.5], [0.6, 0.4]])
+    pool = pool_of(F)
+    b = Belief(pool, prior_logits=np.log([0.1, 0.2, 0.3, 0.4]))
+    Ff = F.astype(np.float32).astype(float)
+    np.testing.assert_array_equal(b.lower_bound(0.05), Ff[[0, 2], [0, 1]])
+    np.testing.assert_array_equal(b.lower_bound(0.25), Ff[[1, 2], [0, 1]])
+    np.testing.assert_array_equal(b.lower_bound(0.65), Ff[[3, 3], [0, 1]])
+    assert (b.lower_bound(0.05) <= b.mean_field()).all()
+
+
+# ------------------------------------------------------------------------- stability
+@pytest.mark.parametrize("gamma", [0.05, 1e-3])
+def test_ten_thousand_contradictory_updates_stay_finite(gamma):
+    rng = np.random.default_rng(7)
+    F = rng.normal(0.0, 0.5, (60, 25))
+    pool = pool_of(F)
+    fast, dense = both(pool, gamma=gamma, tree_depth=0, min_distance=0.0)
+    for t in range(10_000):
+        j = int(rng.integers(25)) if t % 3 else 4
+        y = (t // 3) % 2 if t % 3 == 0 else int(rng.integers(2))  # index 4 flips every time
+        fast.update(j, y)
+        dense.update(j, y)
+    for b in (fast, dense):
+        assert np.isfinite(b.logits).all() and np.isfinite(b.log_weights).all()
+        w = b.weights
+        assert np.isfinite(w).all() and w.sum() == pytest.approx(1.0, abs=1e-12)
+        p = b.predictive()
+        assert np.isfinite(p).all() and (p >= 0).all() and (p <= 1).all()
+    np.testing.assert_array_equal(fast.logits, dense.logits)
+    np.testing.assert_array_equal(fast.select_queries(3), dense.select_queries(3))
+
+
+# ----------------------------------------------------------------------- error paths
+def test_invalid_inputs_raise_value_errors_naming_the_value():
+    configs = CandidatePool.sample_configs(5, 0)
+    F = np.zeros((3, 5))
+    with pytest.raises(ValueError, match=r"\(N, 5\)"):
+        CandidatePool(configs, np.zeros((3, 4)))
+    bad = F.copy()
+    bad[2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"\(2, 3\)"):
+        CandidatePool(configs, bad)
+    outside = configs.copy()
+    outside[1, 2] = 5.0
+    with pytest.raises(ValueError, match="shoulder_rotation"):
+        CandidatePool(outside, F)
+    b = Belief(CandidatePool(configs, F))
+    for y in (2, 0.5, -1, "yes", None, np.nan):
+        with pytest.raises(ValueError, match="y must be 0 or 1"):
+            b.update(0, y)
+    for j in (-1, 5, 100):
+        with pytest.raises(ValueError, match=f"index {j} out of range"):
+            b.update(j, 1)
+    q = configs[0].copy()
+    q[3] = -1.0  # elbow hyperextension beyond the space
+    with pytest.raises(ValueError, match="elbow_flexion"):
+        b.update(q, 1)
+    with pytest.raises(ValueError, match="shape"):
+        b.update(np.zeros(3), 1)
+    with pytest.raises(ValueError, match="field_fn"):
+        b.update(SPACE.lower + 0.5 * SPACE.span, 1)  # not a pool candidate, no field_fn
+    with pytest.raises(ValueError, match=r"prior_logits\[1\]"):
+        b.reset([0.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match="shape"):
+        b.reset([0.0, 0.0])
+    with pytest.raises(ValueError, match="k must be"):
+        b.select_queries(0)
+    with pytest.raises(ValueError, match="level"):
+        b.lower_bound(1.5)
+    assert b.n_observations == 0  # nothing was applied by the failed calls
+    for kw in ({"eta": 1.5}, {"eta": 0.0}, {"gamma": 0.0}, {"gamma": np.inf}, {"delta": -0.1},
+               {"min_distance": -1.0}, {"acquisition": "ucb"}, {"method": "gpu"},
+               {"prune_mass": 0.7}, {"tree_depth": -1}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            BeliefConfig(**kw)
+
+
+# ----------------------------------------------------------------- fast == dense
+@pytest.mark.parametrize("acquisition,delta,k,tree", [
+    ("entropy", 0.3, 1, 4), ("entropy", 0.1, 1, 0), ("entropy", None, 3, 0),
+    ("bald", 0.3, 1, 3), ("bald", None, 2, 0),
+])
+def test_fast_engine_picks_what_the_dense_engine_picks(acquisition, delta, k, tree):
+    from reach_drake.studies.bench_speed import random_fields
+    from reach_drake.field import evaluate
+
+    rng = np.random.default_rng(11)
+    configs = CandidatePool.sample_configs(300, 2)
+    F = evaluate(random_fields(400, 5), configs, chunk=1)
+    truth = evaluate(random_fields(3, 99), configs, chunk=1)
+    pool = CandidatePool(configs, F)
+    fast, dense = both(pool, acquisition=acquisition, delta=delta, tree_depth=tree)
+    worst = 0.0
+    for f_true in truth:
+        fast.reset()
+        dense.reset()
+        for _ in range(40):
+            jf, jd = fast.select_queries(k), dense.select_queries(k)
+            np.testing.assert_array_equal(jf, jd)
+            if not fast.last_selection.from_tree:
+                p, bound = fast.predictive_estimate()
+                err = np.abs(p - dense.predictive_estimate()[0]).max()
+                assert err <= bound + 1e-12
+                worst = max(worst, bound)
+            j = int(jd[0])
+            y = int(rng.random() < expit(f_true[j] / 0.05))
+            fast.update(j, y)
+            dense.update(j, y)
+    assert worst < 0.01
+
+
+@pytest.mark.parametrize("acquisition,delta", [("entropy", 0.3), ("entropy", 0.05), ("bald", 0.05)])
+def test_fast_equals_dense_under_noise_gate_fallback_and_exhausted_candidates(acquisition, delta):
+    # unstructured fields and coin-flip outcomes: the gate often empties (fallback) and
+    # the minimum distance excludes more and more of the small pool
+    rng = np.random.default_rng(0)
+    pool = pool_of(rng.normal(-0.2, 0.5, (300, 200)), seed=1)
+    fast, dense = both(pool, acquisition=acquisition, delta=delta, tree_depth=3)
+    for _ in range(120):
+        jd = dense.select_queries(2)
+        np.testing.assert_array_equal(fast.select_queries(2), jd)
+        y = int(rng.random() < 0.5)
+        fast.update(int(jd[0]), y)
+        dense.update(int(jd[0]), y)
+
+
+def test_bench_speed_quick_run_writes_the_results(tmp_path):
+    from reach_drake.cli import main
+
+    out = tmp_path / "speed"
+    assert main(["bench", "speed", "--out", str(out), "--n", "500", "--m", "256",
+                 "--cycles", "50", "--quiet"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert {"fast_hz", "dense_hz", "same_choice_fraction"} <= set(res)
+    assert res["fast_hz"] > 0 and res["dense_hz"] > 0
+    assert res["same_choice_fraction"] == 1.0
+    assert res["n"] == 500 and res["m"] == 256 and res["cycles"] == 50
