@@ -1,0 +1,239 @@
+"""The belief of a calibration session as a Drake system (a thin adapter of belief.py).
+
+:class:`BeliefSystem` holds the categorical posterior over the latent model's training
+embeddings (paper Sec. V-A) as its state and applies each reach outcome once, with
+:mod:`reach_drake.belief`'s own likelihood (Eq. 13) and tempered update (Eq. 14).
+:class:`PredictiveEnvelope` turns its pool predictive into the hand-position point
+cloud that :class:`~reach_drake.systems.visualization.ReachabilityVisualizer` draws.
+
+State and caches. The log-weights l (N,) are the system's abstract state (a numpy
+array: ``Value[object]`` deep-copies it on every unrestricted update, drake#18655, which
+for N = 10,000 is an 80 kB copy). A :class:`~reach_drake.belief.Belief` object is kept
+beside it only as a computation cache for the pool predictive: before it is used it is
+re-synchronised with the context's l (``Belief.reset(prior_logits=l)`` when they differ),
+so outputs depend on the context alone, as Drake requires.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from ..belief import Belief, BeliefConfig, CandidatePool
+from ..space import NUM_JOINTS
+from .planners import cache_config
+from .visualization import ReachEnvelope
+
+#: Size of the ``observation`` vector: q (4) [rad], y in {0, 1}, trial id.
+OBSERVATION_SIZE = NUM_JOINTS + 2
+
+
+def make_observation(q, y, trial_id) -> np.ndarray:
+    """The ``observation`` vector [q (4), y, trial_id] of :class:`BeliefSystem`."""
+    return np.concatenate([np.asarray(q, dtype=float).reshape(NUM_JOINTS), [float(y), float(trial_id)]])
+
+
+class BeliefSystem(LeafSystem):
+    """Categorical posterior over the training embeddings, updated by reach outcomes.
+
+    .. pydrake_system::
+
+        name: BeliefSystem
+        input_ports:
+        - observation
+        output_ports:
+        - posterior
+        - predictive
+        - applied_id
+
+    - ``observation`` (6,): [q (4) rad, y, trial id]. A new id (different from the last
+      applied one, and > 0) is applied exactly once: l <- l + eta log p(y | q, z_i)
+      (belief.py's Eq. 13-14). ``q`` equal to a pool candidate uses the pool's field
+      values; any other q needs the pool's ``field_fn``. Id 0 means "nothing yet". When
+      the port is not connected, nothing is ever applied.
+    - ``posterior`` (N,): the weights p(z_i | D) = softmax(l) (sum to 1).
+    - ``predictive`` (M,): p_bar (Eq. 11) on the pool's candidates. With the fast
+      engine (``BeliefConfig.method="fast"``) this is the engine's certified estimate
+      (``Belief.predictive_estimate``: within ~1e-4 of the exact value, without the
+      O(N M) exact pass); with ``"dense"`` it is exact.
+    - ``applied_id`` (1,): the id of the last applied observation (0 before any), so
+      that a caller can wait until its observation is in the posterior.
+
+    All outputs depend on state only (no direct feedthrough), so a planner reading
+    ``posterior`` and feeding back into ``observation`` makes no algebraic loop.
+
+    Events: a periodic unrestricted update every ``period`` seconds (at ``offset``)
+    polls ``observation``; it returns ``EventStatus.DidNothing()`` when there is nothing
+    new (no state copy is kept, no cache is invalidated). A forced unrestricted update
+    does the same on ``ExecuteForcedEvents``.
+
+    Attributes:
+        pool: the :class:`~reach_drake.belief.CandidatePool`.
+        config: the :class:`~reach_drake.belief.BeliefConfig`.
+        prior_logits: (N,) initial log-weights (read-only copy).
+        update_seconds: wall-clock seconds of each applied update (handler body only,
+            in order; Python-side bookkeeping for benchmarks, not simulation state).
+        observation_input, posterior_output, predictive_output, applied_id_output:
+            the ports.
+    """
+
+    def __init__(
+        self,
+        *,
+        pool: CandidatePool,
+        config: BeliefConfig | None = None,
+        prior_logits=None,
+        period: float = 0.04,
+        offset: float = 0.0,
+    ):
+        super().__init__()
+        if not isinstance(pool, CandidatePool):
+            raise TypeError(f"pool must be a CandidatePool; got {type(pool).__name__}")
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"period must be a positive number of seconds; got {period!r}")
+        if not (np.isfinite(offset) and offset >= 0):
+            raise ValueError(f"offset must be a finite number of seconds >= 0; got {offset!r}")
+        self.pool = pool
+        self.config = config if config is not None else BeliefConfig()
+        # Validates the prior (shape, no NaN, some finite entry) the way belief.py does.
+        self._cache = Belief(pool, cache_config(self.config), prior_logits)
+        self.prior_logits = self._cache.logits
+        self.prior_logits.setflags(write=False)
+        self.update_seconds: list[float] = []
+
+        self.observation_input = self.DeclareVectorInputPort("observation", OBSERVATION_SIZE)
+        self._log_weights = self.DeclareAbstractState(AbstractValue.Make(self.prior_logits.copy()))
+        self._applied = self.DeclareDiscreteState(1)
+        state = {self.abstract_state_ticket(self._log_weights)}
+        self.posterior_output = self.DeclareVectorOutputPort(
+            "posterior", pool.n_fields, self._calc_posterior, prerequisites_of_calc=state
+        )
+        self.predictive_output = self.DeclareVectorOutputPort(
+            "predictive", pool.size, self._calc_predictive, prerequisites_of_calc=state
+        )
+        self.applied_id_output = self.DeclareStateOutputPort("applied_id", self._applied)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, offset, self._poll)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._poll)
+
+    # ----------------------------------------------------------------- access
+    def log_weights(self, context) -> np.ndarray:
+        """The unnormalised log-weights l (N,) in ``context`` (this system's; a copy)."""
+        return np.array(context.get_abstract_state(self._log_weights).get_value(), copy=True)
+
+    def weights(self, context) -> np.ndarray:
+        """The posterior weights softmax(l) (N,) in ``context``."""
+        return _softmax(context.get_abstract_state(self._log_weights).get_value())
+
+    def set_log_weights(self, context, logits) -> None:
+        """Replace the belief in ``context`` (e.g. an informed prior); clears nothing else."""
+        logits = np.array(logits, dtype=float)
+        if logits.shape != (self.pool.n_fields,):
+            raise ValueError(f"logits must have shape ({self.pool.n_fields},); got {logits.shape}")
+        if np.isnan(logits).any() or np.isposinf(logits).any() or not np.isfinite(logits).any():
+            raise ValueError("logits must be finite or -inf, with at least one finite entry")
+        context.get_mutable_abstract_state(self._log_weights).set_value(logits)
+
+    def applied_id(self, context) -> int:
+        """Id of the last applied observation in ``context`` (0 before any)."""
+        return int(context.get_discrete_state(self._applied).get_value()[0])
+
+    def belief(self, context) -> Belief:
+        """A library :class:`~reach_drake.belief.Belief` holding ``context``'s log-weights.
+
+        A fresh object (its own history is empty): use it to query the posterior
+        (``predictive``, ``mean_field``, ``lower_bound`` ...) outside the Diagram.
+        """
+        return Belief(self.pool, self.config, prior_logits=self.log_weights(context))
+
+    # ----------------------------------------------------------------- events
+    def _poll(self, context, state):
+        if not self.observation_input.HasValue(context):
+            return EventStatus.DidNothing()
+        obs = self.observation_input.Eval(context)
+        trial_id = obs[NUM_JOINTS + 1]
+        applied = context.get_discrete_state(self._applied).get_value()[0]
+        if trial_id == applied or trial_id == 0:
+            return EventStatus.DidNothing()
+        start = time.perf_counter()
+        l = context.get_abstract_state(self._log_weights).get_value()
+        new = l + self.config.eta * self._log_likelihood(obs[:NUM_JOINTS], obs[NUM_JOINTS])
+        state.get_mutable_abstract_state(self._log_weights).set_value(new)
+        state.get_mutable_discrete_state(self._applied).set_value([trial_id])
+        self.update_seconds.append(time.perf_counter() - start)
+        return EventStatus.Succeeded()
+
+    def _log_likelihood(self, q, y) -> np.ndarray:
+        """log p(y | q, z_i) (N,) with belief.py's Eq. (13), pool values when q is a candidate."""
+        if y not in (0.0, 1.0):
+            raise ValueError(f"BeliefSystem: observation outcome y must be 0 or 1; got {y!r}")
+        q = self.pool.space.validate(q, what="BeliefSystem observation q")
+        hit = np.flatnonzero(np.all(self.pool.configs == q, axis=1))
+        f = self.pool.FT[int(hit[0])] if hit.size else self.pool.evaluate(q)[:, 0]
+        return self._cache.log_likelihood(f, int(y))
+
+    # ---------------------------------------------------------------- outputs
+    def _calc_posterior(self, context, output):
+        output.SetFromVector(_softmax(context.get_abstract_state(self._log_weights).get_value()))
+
+    def _calc_predictive(self, context, output):
+        belief = self._synced(context.get_abstract_state(self._log_weights).get_value())
+        if self.config.method == "fast":
+            p, _ = belief.predictive_estimate()
+        else:
+            p = belief.predictive()
+        output.SetFromVector(p)
+
+    def _synced(self, logits: np.ndarray) -> Belief:
+        """The cache Belief, reset to ``logits`` if it holds anything else."""
+        if not np.array_equal(self._cache.logits, logits):
+            self._cache.reset(prior_logits=logits)
+        return self._cache
+
+
+def _softmax(l: np.ndarray) -> np.ndarray:
+    w = np.exp(l - np.max(l))
+    return w / w.sum()
+
+
+class PredictiveEnvelope(LeafSystem):
+    """The pool predictive as a :class:`~reach_drake.systems.visualization.ReachEnvelope`.
+
+    .. pydrake_system::
+
+        name: PredictiveEnvelope
+        input_ports:
+        - predictive
+        output_ports:
+        - envelope
+
+    ``predictive`` (M,): p_bar on the pool (``BeliefSystem.predictive``). ``envelope``
+    (abstract ReachEnvelope): the hand positions p_W (M, 3) [m] of the pool's
+    configurations (fixed, given at construction) with those p_bar, for
+    ``ReachabilityVisualizer.envelope``.
+
+    Attributes:
+        p_W: (M, 3) hand positions of the candidates (read-only).
+        predictive_input, envelope_output: the ports.
+    """
+
+    def __init__(self, *, p_W):
+        super().__init__()
+        p_W = np.array(p_W, dtype=float)
+        if p_W.ndim != 2 or p_W.shape[1] != 3 or not np.all(np.isfinite(p_W)):
+            raise ValueError(f"p_W must be a finite (M, 3) array; got shape {p_W.shape}")
+        p_W.setflags(write=False)
+        self.p_W = p_W
+        self.predictive_input = self.DeclareVectorInputPort("predictive", len(p_W))
+        self.envelope_output = self.DeclareAbstractOutputPort(
+            "envelope",
+            lambda: AbstractValue.Make(ReachEnvelope.empty()),
+            self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self.predictive_input.get_index())},
+        )
+
+    def _calc(self, context, output):
+        p = np.clip(self.predictive_input.Eval(context), 0.0, 1.0)
+        output.set_value(ReachEnvelope(self.p_W, p))
