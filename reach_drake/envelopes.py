@@ -1,0 +1,363 @@
+"""Reference envelopes from real joint-angle data: loading, one-class SVM, grid metrics.
+
+The real users of the benchmarks are the learning-rom recordings of Keyvanian, Johnson
+and Figueroa, "Learning Realistic Joint Space Boundaries for Range of Motion Analysis of
+Healthy and Impaired Human Arms", IEEE Humanoids 2023 (public repository
+penn-figueroa-lab/learning-rom, folder ``solved_angles/2023-04-01``). Each ``.mat`` file
+holds one matrix named like the file, one row per motion-capture frame, seven columns in
+degrees in the toolbox order ``ShRot, ShAA, ShFE, ElFE, ElPS, WrFE, WrDev``
+(``ROM_toolbox_23s/solve_raw2ROM.m``: "7DoF order : ShRot, ShAA, ShFE, ElFE, ElPS, WrFE,
+WrDev").
+
+As in the paper (Sec. V, "one-class SVM envelopes fit to the data ... as calibrated
+reference envelopes"), a recording becomes a reference envelope through a one-class SVM
+(:func:`fit_envelope`); envelopes are compared on the n^4 grid of
+:data:`reach_drake.space.SPACE` with :func:`iou`, :func:`count_islands` and
+:func:`volume_fraction`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .space import DEFAULT_GRID_N, JOINT_NAMES, NUM_JOINTS, SPACE, JointSpace
+
+#: Column of each toolbox angle in a learning-rom matrix (``solve_raw2ROM.m``).
+LEARNING_ROM_COLUMNS: dict[str, int] = {
+    "ShRot": 0,
+    "ShAA": 1,
+    "ShFE": 2,
+    "ElFE": 3,
+    "ElPS": 4,
+    "WrFE": 5,
+    "WrDev": 6,
+}
+
+#: Toolbox angle that feeds each package joint (see :mod:`reach_drake.space`).
+JOINT_SOURCES: dict[str, str] = {
+    "shoulder_abduction": "ShAA",
+    "shoulder_flexion": "ShFE",
+    "shoulder_rotation": "ShRot",
+    "elbow_flexion": "ElFE",
+}
+
+#: Sign applied to each package joint of a LEFT-arm recording to bring it into the
+#: right-arm convention of :mod:`reach_drake.space`. All +1, because:
+#:
+#: * the toolbox already mirrors the left arm: ``functions/extractAngKin.m`` builds the
+#:   left hip, sternum, shoulder and elbow frames as the mirror images of the right-arm
+#:   ISB frames ("Bones Frames based on ISB recommendation: Right arm mirrored", with the
+#:   x axes pointing backwards and the sternum/shoulder z axes pointing left), so the
+#:   relative Euler angles it stores are anatomical (flexion, abduction, internal
+#:   rotation positive on both sides);
+#: * the data agree. 1st-99th percentiles [deg] of Subject 1's healthy LEFT arm vs
+#:   Subject 0's healthy RIGHT arm (Active files): ShAA 16..152 vs 27..148, ShFE
+#:   -72..184 vs -22..159, ShRot -62..108 vs -23..91, ElFE -5..149 vs -3..120. Every
+#:   joint spans the same side of zero on both arms (means 27 vs 29 deg rotation, 63 vs
+#:   51 deg abduction); a joint recorded with the opposite sign would show a mirrored
+#:   range (e.g. rotation -108..62), and a negated elbow would be mostly negative.
+LEFT_ARM_MIRROR: dict[str, float] = {name: 1.0 for name in JOINT_NAMES}
+
+_NAME_PATTERN = re.compile(
+    r"^ROM_(?P<subject>Subject\d+)_(?P<condition>healthy|impaired)(?P<side>[LR])_(?P<task>\w+)$"
+)
+
+
+@dataclass(frozen=True)
+class RomRecording:
+    """One learning-rom recording in the package's joint order and units.
+
+    Attributes:
+        name: file stem, e.g. ``"ROM_Subject1_healthyL_Active"``.
+        subject: e.g. ``"Subject1"``.
+        condition: ``"healthy"`` or ``"impaired"`` (brace emulating hemiplegia).
+        side: ``"R"`` or ``"L"``, the arm recorded (left arms are already in the
+            right-arm convention, see :data:`LEFT_ARM_MIRROR`).
+        task: e.g. ``"Active"``.
+        q: (M, 4) joint angles [rad] in :data:`~reach_drake.space.JOINT_NAMES` order.
+        n_dropped_nan: frames dropped because a used angle was NaN or infinite.
+    """
+
+    name: str
+    subject: str
+    condition: str
+    side: str
+    task: str
+    q: np.ndarray = field(repr=False)
+    n_dropped_nan: int = 0
+
+
+def load_learning_rom(path: str | Path) -> RomRecording:
+    """Read one learning-rom ``.mat`` file (see module docstring for the format).
+
+    Columns are mapped by name (:data:`LEARNING_ROM_COLUMNS` -> :data:`JOINT_SOURCES`),
+    converted to radians and, for left arms, multiplied by :data:`LEFT_ARM_MIRROR`.
+    Frames with a non-finite value in one of the four used columns are dropped and
+    counted in ``n_dropped_nan`` (the wrist and forearm columns are not used, so a NaN
+    there keeps the frame).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the name does not follow ``ROM_<Subject#>_<healthy|impaired><L|R>_
+            <task>.mat``, the file is not a readable MATLAB file, holds no 2-D numeric
+            matrix, the matrix does not have the 7 toolbox columns, or every frame is NaN.
+    """
+    import scipy.io
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"learning-rom file not found: {path}")
+    if path.suffix.lower() != ".mat":
+        raise ValueError(f"{path}: not a .mat file (suffix {path.suffix!r})")
+    m = _NAME_PATTERN.match(path.stem)
+    if m is None:
+        raise ValueError(
+            f"{path}: file name must look like ROM_Subject1_healthyL_Active.mat "
+            "(ROM_<Subject#>_<healthy|impaired><L|R>_<task>) so the arm side is known"
+        )
+    try:
+        content = scipy.io.loadmat(path)
+    except Exception as e:  # scipy raises several types for non-MATLAB content
+        raise ValueError(f"{path}: not a readable MATLAB .mat file ({e})") from e
+    raw = _pick_matrix(content, path)
+    if raw.shape[1] != len(LEARNING_ROM_COLUMNS):
+        raise ValueError(
+            f"{path}: matrix has {raw.shape[1]} columns; expected "
+            f"{len(LEARNING_ROM_COLUMNS)} ({', '.join(LEARNING_ROM_COLUMNS)})"
+        )
+    cols = [LEARNING_ROM_COLUMNS[JOINT_SOURCES[j]] for j in JOINT_NAMES]
+    deg = raw[:, cols]
+    finite = np.all(np.isfinite(deg), axis=1)
+    if not finite.any():
+        raise ValueError(f"{path}: all {raw.shape[0]} frames are NaN in the used columns")
+    q = np.deg2rad(deg[finite])
+    if m["side"] == "L":
+        q = q * np.array([LEFT_ARM_MIRROR[j] for j in JOINT_NAMES])
+    return RomRecording(
+        name=path.stem,
+        subject=m["subject"],
+        condition=m["condition"],
+        side=m["side"],
+        task=m["task"],
+        q=q,
+        n_dropped_nan=int((~finite).sum()),
+    )
+
+
+def _pick_matrix(content: dict, path: Path) -> np.ndarray:
+    """The matrix named like the file, else the only 2-D numeric variable."""
+    variables = {k: v for k, v in content.items() if not k.startswith("__")}
+    if path.stem in variables:
+        chosen = variables[path.stem]
+    else:
+        numeric = [
+            v for v in variables.values()
+            if isinstance(v, np.ndarray) and v.ndim == 2 and np.issubdtype(v.dtype, np.number)
+        ]
+        if len(numeric) != 1:
+            raise ValueError(
+                f"{path}: no matrix named {path.stem!r} and {len(numeric)} other 2-D numeric "
+                f"variables (found {sorted(variables)})"
+            )
+        chosen = numeric[0]
+    if not (isinstance(chosen, np.ndarray) and chosen.ndim == 2
+            and np.issubdtype(chosen.dtype, np.number)):
+        raise ValueError(f"{path}: variable {path.stem!r} is not a 2-D numeric matrix")
+    if chosen.shape[0] == 0:
+        raise ValueError(f"{path}: matrix {path.stem!r} has no rows")
+    return np.asarray(chosen, dtype=float)
+
+
+def load_learning_rom_dir(folder: str | Path) -> list[RomRecording]:
+    """All ``*.mat`` recordings in ``folder``, sorted by file name.
+
+    Raises ``FileNotFoundError`` if the folder does not exist and ``ValueError`` if it
+    holds no ``.mat`` file (or one of them is bad, see :func:`load_learning_rom`).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"learning-rom folder not found: {folder}")
+    files = sorted(folder.glob("*.mat"))
+    if not files:
+        raise ValueError(f"{folder}: no .mat files")
+    return [load_learning_rom(f) for f in files]
+
+
+# ---------------------------------------------------------------- one-class SVM
+DEFAULT_NU = 0.02
+"""Default nu: upper bound on the fraction of frames treated as outliers (marker noise,
+Euler-angle flips), and lower bound on the fraction of support vectors."""
+
+DEFAULT_MAX_SAMPLES = 5000
+
+
+@dataclass
+class Envelope:
+    """A reference envelope: a one-class SVM on joint angles normalised to the space box.
+
+    Attributes:
+        name: what it was fitted to (e.g. the recording name).
+        svm: the fitted ``sklearn.svm.OneClassSVM``.
+        space: the joint space whose box normalises the angles.
+        nu, gamma: the SVM hyper-parameters actually used (gamma in normalised units).
+        n_train: number of frames the SVM was fitted on.
+    """
+
+    name: str
+    svm: object = field(repr=False)
+    space: JointSpace = field(repr=False)
+    nu: float
+    gamma: float
+    n_train: int
+    _occupancy: dict = field(default_factory=dict, repr=False)
+
+    def decision(self, q) -> np.ndarray:
+        """Signed SVM decision values (M,) at configurations q (M, 4) [rad]; >= 0 inside."""
+        q = np.asarray(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != NUM_JOINTS:
+            raise ValueError(f"q must have shape (M, {NUM_JOINTS}); got {q.shape}")
+        return self.svm.decision_function(self.space.normalize(q))
+
+    def occupancy(self, n: int = DEFAULT_GRID_N) -> np.ndarray:
+        """Boolean occupancy (n^4,) on ``space.grid(n)`` (C order): decision >= 0."""
+        if n not in self._occupancy:
+            self._occupancy[n] = self.decision(self.space.grid(n)) >= 0
+        return self._occupancy[n].copy()
+
+
+def median_gamma(x: np.ndarray, *, max_points: int = 2000, seed: int = 0) -> float:
+    """RBF gamma from the median heuristic: ``1 / median(||x_a - x_b||^2)``.
+
+    The kernel ``exp(-gamma d^2)`` then falls to 1/e at the median pairwise distance of
+    the data, a scale-free choice with no per-subject tuning. Uses at most
+    ``max_points`` points (deterministic subsample).
+    """
+    from scipy.spatial.distance import pdist
+
+    x = np.asarray(x, dtype=float)
+    if x.shape[0] > max_points:
+        x = x[np.random.default_rng(seed).choice(x.shape[0], max_points, replace=False)]
+    d2 = pdist(x, "sqeuclidean")
+    med = float(np.median(d2))
+    if not med > 0:
+        raise ValueError("cannot choose gamma: all points coincide")
+    return 1.0 / med
+
+
+def fit_envelope(
+    q,
+    *,
+    nu: float = DEFAULT_NU,
+    gamma: float | str = "median",
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+    seed: int = 0,
+    name: str = "envelope",
+    space: JointSpace = SPACE,
+) -> Envelope:
+    """Fit a one-class SVM (RBF kernel) reference envelope to joint angles q (M, 4) [rad].
+
+    Angles are normalised to the box of ``space`` (:meth:`JointSpace.normalize`) so the
+    four joints count alike. Recordings longer than ``max_samples`` frames are subsampled
+    uniformly at random with ``seed`` (consecutive mocap frames are nearly identical, and
+    libsvm's cost grows quadratically with the number of points).
+
+    Hyper-parameters are fixed rules, never tuned per subject:
+
+    * ``nu`` (default 0.02): the fraction of frames allowed outside the envelope, i.e.
+      the expected share of tracking glitches at the fringe of an active ROM recording.
+    * ``gamma``: ``"median"`` (default, :func:`median_gamma` on the normalised data),
+      or a number in normalised units (1 / (box fraction)^2).
+
+    Raises ``ValueError`` for a bad shape, non-finite angles, too few frames or bad
+    hyper-parameters.
+    """
+    from sklearn.svm import OneClassSVM
+
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != NUM_JOINTS:
+        raise ValueError(f"q must have shape (M, {NUM_JOINTS}); got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"q has non-finite values (row {int(np.argwhere(~np.isfinite(q))[0, 0])})")
+    if q.shape[0] < 10:
+        raise ValueError(f"need at least 10 frames to fit an envelope; got {q.shape[0]}")
+    if not 0 < nu <= 1:
+        raise ValueError(f"nu must be in (0, 1]; got {nu}")
+    if int(max_samples) != max_samples or max_samples < 10:
+        raise ValueError(f"max_samples must be an integer >= 10; got {max_samples!r}")
+    x = space.normalize(q)
+    if x.shape[0] > max_samples:
+        idx = np.sort(np.random.default_rng(seed).choice(x.shape[0], int(max_samples), replace=False))
+        x = x[idx]
+    if isinstance(gamma, str):
+        if gamma != "median":
+            raise ValueError(f"gamma must be a positive number or 'median'; got {gamma!r}")
+        gamma_value = median_gamma(x, seed=seed)
+    else:
+        gamma_value = float(gamma)
+        if not (np.isfinite(gamma_value) and gamma_value > 0):
+            raise ValueError(f"gamma must be a positive number or 'median'; got {gamma!r}")
+    svm = OneClassSVM(kernel="rbf", nu=nu, gamma=gamma_value).fit(x)
+    return Envelope(name=name, svm=svm, space=space, nu=float(nu), gamma=gamma_value,
+                    n_train=int(x.shape[0]))
+
+
+# --------------------------------------------------------------------- metrics
+def iou(a, b) -> float:
+    """Intersection over union of two boolean occupancy arrays of the same shape.
+
+    Two empty sets are identical, so their IoU is 1.0. Raises ``ValueError`` on a shape
+    mismatch.
+    """
+    a = np.asarray(a, dtype=bool)
+    b = np.asarray(b, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"occupancy shapes differ: {a.shape} vs {b.shape}")
+    union = np.count_nonzero(a | b)
+    if union == 0:
+        return 1.0
+    return np.count_nonzero(a & b) / union
+
+
+def volume_fraction(occ) -> float:
+    """Fraction of grid cells that are occupied."""
+    occ = np.asarray(occ, dtype=bool)
+    if occ.size == 0:
+        raise ValueError("occupancy is empty (size 0)")
+    return float(occ.mean())
+
+
+def _as_grid(occ, n: int) -> np.ndarray:
+    occ = np.asarray(occ, dtype=bool)
+    shape = (n,) * NUM_JOINTS
+    if occ.shape == (n**NUM_JOINTS,):
+        return occ.reshape(shape)
+    if occ.shape == shape:
+        return occ
+    raise ValueError(f"occupancy must have shape ({n**NUM_JOINTS},) or {shape}; got {occ.shape}")
+
+
+def count_islands(occ, n: int = DEFAULT_GRID_N) -> int:
+    """Connected components of occupied cells on the 4-D grid (face connectivity).
+
+    Two cells are neighbours when they differ by one step in one joint (2 * 4
+    neighbours). ``occ`` is flat (n^4,) in C order or shaped (n, n, n, n). An empty grid
+    has 0 islands.
+    """
+    from scipy import ndimage
+
+    grid = _as_grid(occ, n)
+    structure = ndimage.generate_binary_structure(NUM_JOINTS, 1)
+    _, count = ndimage.label(grid, structure=structure)
+    return int(count)
+
+
+def count_islands_batch(occ, n: int = DEFAULT_GRID_N) -> np.ndarray:
+    """:func:`count_islands` for each row of a batch (B, n^4) or (B, n, n, n, n) -> (B,)."""
+    occ = np.asarray(occ, dtype=bool)
+    if occ.ndim not in (2, NUM_JOINTS + 1):
+        raise ValueError(f"batch occupancy must be (B, n^4) or (B, n, n, n, n); got {occ.shape}")
+    return np.array([count_islands(o, n) for o in occ], dtype=int)

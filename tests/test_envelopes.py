@@ -1,0 +1,206 @@
+"""Tests of reach_drake.envelopes: learning-rom loader, SVM envelopes, grid metrics."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from reach_drake.envelopes import (
+    LEARNING_ROM_COLUMNS,
+    count_islands,
+    count_islands_batch,
+    fit_envelope,
+    iou,
+    load_learning_rom,
+    load_learning_rom_dir,
+    volume_fraction,
+)
+from reach_drake.space import JOINT_NAMES, SPACE
+
+EXPECTED = {
+    "ROM_Subject0_healthyR_Active": ("Subject0", "healthy", "R"),
+    "ROM_Subject0_impairedR_Active": ("Subject0", "impaired", "R"),
+    "ROM_Subject1_healthyL_Active": ("Subject1", "healthy", "L"),
+    "ROM_Subject1_impairedR_Active": ("Subject1", "impaired", "R"),
+}
+
+
+@pytest.fixture(scope="module")
+def data_dir() -> Path:
+    d = Path(__file__).parents[1].parent / "shared/data/learning_rom"
+    if not d.is_dir():
+        pytest.skip(f"learning-rom data not found at {d}")
+    return d
+
+
+def _write(tmp_path: Path, name: str, matrix, var: str | None = None) -> Path:
+    path = tmp_path / f"{name}.mat"
+    scipy.io.savemat(path, {var or name: np.asarray(matrix, dtype=float)})
+    return path
+
+
+# ------------------------------------------------------------------ loader
+def test_loader_reads_shared_files_by_column_name(data_dir):
+    recs = load_learning_rom_dir(data_dir)
+    assert [r.name for r in recs] == sorted(EXPECTED)
+    for r in recs:
+        raw = scipy.io.loadmat(data_dir / f"{r.name}.mat")[r.name]
+        assert (r.subject, r.condition, r.side) == EXPECTED[r.name]
+        assert r.task == "Active"
+        assert r.q.shape == (raw.shape[0] - r.n_dropped_nan, 4)
+        assert r.n_dropped_nan == 0  # these four recordings hold no NaN
+        # radians, in package order [ShAA, ShFE, ShRot, ElFE]
+        np.testing.assert_allclose(r.q[:, JOINT_NAMES.index("shoulder_abduction")],
+                                   np.deg2rad(raw[:, 1]))
+        np.testing.assert_allclose(r.q[:, JOINT_NAMES.index("shoulder_flexion")],
+                                   np.deg2rad(raw[:, 2]))
+        np.testing.assert_allclose(r.q[:, JOINT_NAMES.index("shoulder_rotation")],
+                                   np.deg2rad(raw[:, 0]))
+        np.testing.assert_allclose(r.q[:, JOINT_NAMES.index("elbow_flexion")],
+                                   np.deg2rad(raw[:, 3]))
+        assert np.abs(r.q).max() < 2 * np.pi
+
+
+def test_columns_are_mapped_by_name_not_position(tmp_path):
+    # column c holds 10 * (c + 1) degrees: ShRot=10, ShAA=20, ShFE=30, ElFE=40, ...
+    row = [10.0 * (LEARNING_ROM_COLUMNS[c] + 1) for c in LEARNING_ROM_COLUMNS]
+    rec = load_learning_rom(_write(tmp_path, "ROM_Subject7_healthyR_Active", [row] * 3))
+    np.testing.assert_allclose(rec.q, np.deg2rad([[20.0, 30.0, 10.0, 40.0]] * 3))
+
+
+def test_left_arm_keeps_anatomical_signs(tmp_path):
+    row = [-15.0, 40.0, 95.0, 60.0, 0.0, 0.0, 0.0]
+    right = load_learning_rom(_write(tmp_path, "ROM_Subject7_healthyR_Active", [row]))
+    left = load_learning_rom(_write(tmp_path, "ROM_Subject7_healthyL_Active", [row]))
+    assert left.side == "L" and right.side == "R"
+    np.testing.assert_allclose(left.q, right.q)
+
+
+def test_nan_rows_are_dropped_and_counted(tmp_path):
+    m = np.tile(np.arange(1.0, 8.0), (6, 1)) * 10
+    m[1, 0] = np.nan  # ShRot: used
+    m[3, 3] = np.nan  # ElFE: used
+    m[4, :] = np.nan
+    m[5, 6] = np.nan  # WrDev only: not used, the frame stays
+    rec = load_learning_rom(_write(tmp_path, "ROM_Subject8_impairedR_Active", m))
+    assert rec.n_dropped_nan == 3
+    assert rec.q.shape == (3, 4)
+    assert np.all(np.isfinite(rec.q))
+
+
+def test_matrix_with_another_name_is_found_if_unique(tmp_path):
+    row = np.arange(1.0, 8.0)
+    rec = load_learning_rom(_write(tmp_path, "ROM_Subject2_healthyL_Free", [row], var="rom"))
+    assert rec.q.shape == (1, 4) and rec.task == "Free"
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="ROM_Subject0_healthyR_Nope"):
+        load_learning_rom(tmp_path / "ROM_Subject0_healthyR_Nope.mat")
+
+
+def test_not_a_mat_file(tmp_path):
+    path = tmp_path / "ROM_Subject0_healthyR_Active.mat"
+    path.write_text("this is not MATLAB\n")
+    with pytest.raises(ValueError, match="not a readable MATLAB"):
+        load_learning_rom(path)
+
+
+def test_no_matrix(tmp_path):
+    path = tmp_path / "ROM_Subject0_healthyR_Active.mat"
+    scipy.io.savemat(path, {"note": "text only"})
+    with pytest.raises(ValueError, match="ROM_Subject0_healthyR_Active"):
+        load_learning_rom(path)
+
+
+def test_short_columns(tmp_path):
+    path = _write(tmp_path, "ROM_Subject0_healthyR_Active", np.ones((4, 5)))
+    with pytest.raises(ValueError, match="5 columns; expected 7"):
+        load_learning_rom(path)
+
+
+def test_all_nan(tmp_path):
+    path = _write(tmp_path, "ROM_Subject0_healthyR_Active", np.full((4, 7), np.nan))
+    with pytest.raises(ValueError, match="all 4 frames are NaN"):
+        load_learning_rom(path)
+
+
+def test_unparseable_name(tmp_path):
+    path = _write(tmp_path, "subject0", np.ones((4, 7)))
+    with pytest.raises(ValueError, match="file name must look like"):
+        load_learning_rom(path)
+
+
+def test_empty_folder(tmp_path):
+    with pytest.raises(ValueError, match="no .mat files"):
+        load_learning_rom_dir(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        load_learning_rom_dir(tmp_path / "absent")
+
+
+# ------------------------------------------------------------------- metrics
+def test_iou_hand_made():
+    a = np.array([1, 1, 0, 0], dtype=bool)
+    b = np.array([1, 0, 1, 0], dtype=bool)
+    assert iou(a, b) == pytest.approx(1 / 3)
+    assert iou(a, a) == 1.0
+    assert iou(np.zeros(4, bool), np.zeros(4, bool)) == 1.0
+    assert iou(a, np.zeros(4, bool)) == 0.0
+    with pytest.raises(ValueError, match="shapes differ"):
+        iou(a, np.zeros(5, bool))
+
+
+def test_volume_fraction():
+    occ = np.zeros(16**4, bool)
+    occ[:16**3] = True
+    assert volume_fraction(occ) == pytest.approx(1 / 16)
+
+
+def test_islands_face_connectivity():
+    n = 4
+    g = np.zeros((n,) * 4, bool)
+    assert count_islands(g, n) == 0
+    g[0, 0, 0, 0] = g[1, 0, 0, 0] = True  # face neighbours: one island
+    assert count_islands(g, n) == 1
+    g[3, 3, 3, 3] = True
+    assert count_islands(g, n) == 2
+    g[2, 1, 0, 0] = True  # touches (1,0,0,0) only diagonally: a third island
+    assert count_islands(g.reshape(-1), n) == 3
+    g[2, 0, 0, 0] = True  # bridges it by a face
+    assert count_islands(g, n) == 2
+    batch = np.stack([g.reshape(-1), np.zeros(n**4, bool), np.ones(n**4, bool)])
+    np.testing.assert_array_equal(count_islands_batch(batch, n), [2, 0, 1])
+    with pytest.raises(ValueError, match="shape"):
+        count_islands(np.zeros(10, bool), n)
+
+
+# ---------------------------------------------------------------- envelopes
+def test_svm_envelope_contains_its_data(data_dir):
+    rec = load_learning_rom(data_dir / "ROM_Subject1_impairedR_Active.mat")
+    env = fit_envelope(rec.q, max_samples=1500, seed=0, name=rec.name)
+    assert env.n_train == 1500
+    inside = env.decision(rec.q) >= 0
+    assert inside.mean() > 0.9  # nu = 0.02 of the training frames may fall outside
+    occ = env.occupancy(16)
+    assert occ.shape == (16**4,) and occ.dtype == bool
+    assert 0 < occ.mean() < 0.5
+    assert count_islands(occ) >= 1
+    # the lower corner of Q (full adduction, extension, external rotation,
+    # hyperextension) is nowhere near this impaired arm's data
+    assert env.decision(SPACE.lower[None])[0] < 0
+    again = fit_envelope(rec.q, max_samples=1500, seed=0)
+    np.testing.assert_array_equal(again.occupancy(16), occ)
+
+
+def test_fit_envelope_rejects_bad_input():
+    with pytest.raises(ValueError, match="shape"):
+        fit_envelope(np.zeros((20, 3)))
+    q = SPACE.sample_uniform(np.random.default_rng(0), 50)
+    with pytest.raises(ValueError, match="nu"):
+        fit_envelope(q, nu=0.0)
+    with pytest.raises(ValueError, match="gamma"):
+        fit_envelope(q, gamma=-1.0)
+    q[3, 2] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        fit_envelope(q)
