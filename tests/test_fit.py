@@ -1,0 +1,107 @@
+"""Tests of reach_drake.fit: fitting the compositional field to an occupancy."""
+
+import numpy as np
+import pytest
+
+from reach_drake.envelopes import iou
+from reach_drake.field import (
+    FieldParams,
+    default_structure,
+    evaluate,
+    evaluate_grid,
+    occupancy_grid,
+)
+from reach_drake.fit import FitSettings, _GridField, both_signs_split, fit_occupancy
+from reach_drake.space import SPACE
+
+FAST = FitSettings(box_steps=60, steps=150, widths_cells=(2.0,), flip_fractions=(0.5, 1.0))
+TINY = FitSettings(box_steps=20, steps=30, widths_cells=(2.0,), flip_fractions=(1.0,))
+
+
+def _synthetic_field() -> FieldParams:
+    """A box carved by a negative primitive on (flexion, elbow) and widened by a
+    positive one on (abduction, rotation)."""
+    lo = SPACE.lower + 0.25 * SPACE.span
+    up = SPACE.upper - 0.2 * SPACE.span
+    mid = (lo + up) / 2
+    return FieldParams(
+        lower=lo, upper=up, weights=np.array([1.0, 2.0, 0.7, 1.0]),
+        centers=np.array([[up[1], up[3]], [up[0], mid[2]]]),
+        scales=np.array([[0.8, 0.6], [0.5, 0.9]]),
+        rotations=np.array([0.4, 0.0]),
+        amplitudes=np.array([1.2, 0.4]),
+        signs=np.array([-1.0, 1.0]), pairs=np.array([[1, 3], [0, 2]]),
+    )
+
+
+def test_recovers_a_known_synthetic_field():
+    target = occupancy_grid(_synthetic_field())
+    assert 0.05 < target.mean() < 0.5
+    res = fit_occupancy(target, 2, 1, settings=FAST)
+    assert res.iou > 0.9
+    assert res.iou > res.iou_box  # the primitives earn their keep
+    assert res.iou == pytest.approx(iou(occupancy_grid(res.params), target))
+    assert res.params.num_primitives == 12
+
+
+def test_box_only_fit_of_a_box():
+    box = FieldParams.box(SPACE.lower + 0.2 * SPACE.span, SPACE.upper - 0.35 * SPACE.span)
+    target = occupancy_grid(box)
+    res = fit_occupancy(target, 0, 0, settings=FAST)
+    assert res.params.num_primitives == 0
+    assert res.iou > 0.97
+
+
+def test_subtractive_only_and_determinism():
+    target = occupancy_grid(_synthetic_field())
+    a = fit_occupancy(target, 1, 1, seed=3, settings=TINY)
+    b = fit_occupancy(target, 1, 1, seed=3, settings=TINY)
+    assert np.all(a.params.signs == -1)
+    np.testing.assert_array_equal(a.params.centers, b.params.centers)
+    np.testing.assert_array_equal(a.params.lower, b.params.lower)
+    assert a.iou == b.iou
+
+
+def test_grid_field_matches_numpy_field():
+    rng = np.random.default_rng(1)
+    pairs, signs = default_structure(3, 2)
+    k = len(signs)
+    p = FieldParams(
+        lower=SPACE.lower + 0.2 * SPACE.span, upper=SPACE.upper - 0.3 * SPACE.span,
+        weights=np.array([0.3, 3.5, 1.0, 2.0]),
+        centers=SPACE.lower[pairs] + rng.random((k, 2)) * SPACE.span[pairs],
+        scales=0.2 + rng.random((k, 2)), rotations=rng.normal(size=k),
+        amplitudes=rng.random(k), signs=signs, pairs=pairs,
+    )
+    model = _GridField(p, 16, SPACE, np.full((k, 2), 0.05))
+    f = model.values(model.constrained()).detach().numpy().reshape(-1)
+    np.testing.assert_allclose(f, evaluate(p, SPACE.grid(16)), atol=1e-9)
+    np.testing.assert_allclose(f, evaluate_grid(p), atol=1e-9)
+
+
+def test_both_signs_split():
+    assert [both_signs_split(k) for k in range(6)] == [0, 1, 1, 2, 2, 3]
+    with pytest.raises(ValueError):
+        both_signs_split(-1)
+
+
+def test_bad_targets():
+    with pytest.raises(ValueError, match="empty"):
+        fit_occupancy(np.zeros(16**4, bool), 1, 1)
+    with pytest.raises(ValueError, match="shape"):
+        fit_occupancy(np.ones(100, bool), 1, 1)
+    with pytest.raises(ValueError, match="boolean"):
+        fit_occupancy(np.ones(16**4), 1, 1)
+    with pytest.raises(ValueError, match="negative_per_pair"):
+        fit_occupancy(np.ones(16**4, bool), 1, 2)
+
+
+def test_warm_start_keeps_the_smaller_model():
+    target = occupancy_grid(_synthetic_field())
+    small = fit_occupancy(target, 1, 1, settings=TINY)
+    grown = fit_occupancy(target, 2, 1, init=small.params, settings=TINY)
+    assert grown.params.num_primitives == 12
+    assert grown.iou >= small.iou
+    assert np.array_equal(grown.params.signs, np.tile([-1.0, 1.0], 6))
+    with pytest.raises(ValueError, match="more primitives on pair"):
+        fit_occupancy(target, 2, 0, init=small.params, settings=TINY)
