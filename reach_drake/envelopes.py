@@ -290,8 +290,8 @@ def fit_envelope(
         raise ValueError(f"max_samples must be an integer >= 10; got {max_samples!r}")
     x = space.normalize(q)
     if x.shape[0] > max_samples:
-        idx = np.sort(np.random.default_rng(seed).choice(x.shape[0], int(max_samples), replace=False))
-        x = x[idx]
+        rng = np.random.default_rng(seed)
+        x = x[np.sort(rng.choice(x.shape[0], int(max_samples), replace=False))]
     if isinstance(gamma, str):
         if gamma != "median":
             raise ValueError(f"gamma must be a positive number or 'median'; got {gamma!r}")
