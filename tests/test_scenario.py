@@ -1,0 +1,164 @@
+"""Scenario YAML loading (errors name the key) and build_diagram.
+
+The models parse offline by construction (build_diagram's Parser drops the remote
+drake_models package); DRAKE_ALLOW_NETWORK is unset here because Drake 1.51's Parser
+constructor refuses to run under ``none`` (see tests/test_panda.py).
+"""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.analysis import SimulatorConfig
+
+from reach_drake.latent import Decoder, LatentModel, ParamCodec
+from reach_drake.scenario import (
+    DEFAULT_SCENARIO_FILE,
+    PandaSettings,
+    Scenario,
+    build_diagram,
+    load_scenario,
+    make_participant,
+    make_simulator,
+    presentable_mask,
+)
+from reach_drake.studies.calibrate import parse_participant
+from reach_drake.systems.panda import PandaControllerConfig
+
+REAL_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "learning_rom"
+
+
+@pytest.fixture(autouse=True)
+def network_unrestricted(monkeypatch):
+    monkeypatch.delenv("DRAKE_ALLOW_NETWORK", raising=False)
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    """An untrained decoder over 30 random codes: enough to build and run a Diagram."""
+    torch.manual_seed(0)
+    codec = ParamCodec()
+    return LatentModel(decoder=Decoder(codec.dim, hidden=32, blocks=1), codes=torch.randn(30, 16), codec=codec)
+
+
+def test_shipped_yaml_loads_typed_with_drake_configs():
+    scenario = load_scenario(filename=DEFAULT_SCENARIO_FILE)
+    assert isinstance(scenario.plant_config, MultibodyPlantConfig)
+    assert isinstance(scenario.simulator_config, SimulatorConfig)
+    assert isinstance(scenario.panda, PandaControllerConfig)
+    assert scenario.plant_config.time_step == pytest.approx(0.004)
+    assert scenario.plant_config.discrete_contact_approximation == "tamsi"
+    assert scenario.session.num_queries == 20 and scenario.model is None
+    # The file states the defaults (so editing a default without the file shows up here).
+    defaults = Scenario()
+    for name in ("participant", "sensor", "belief", "pool", "session", "visualization"):
+        assert getattr(scenario, name) == getattr(defaults, name), name
+
+
+def test_overrides_merge_over_defaults():
+    scenario = load_scenario(data="""
+session: {num_queries: 5, target_offset: [0.0, 0.0, 0.01]}
+plant_config: {time_step: 4.0e-3}
+panda: {speed_fraction: 0.5}
+belief: {delta: null}
+model: /tmp/some.pt
+""")
+    assert scenario.session.num_queries == 5 and scenario.session.tolerance_deg == 3.0
+    assert scenario.session.target_offset == [0.0, 0.0, 0.01]
+    assert scenario.panda.speed_fraction == 0.5 and scenario.panda.kp == PandaControllerConfig().kp
+    assert scenario.belief.delta is None and scenario.model == "/tmp/some.pt"
+    assert scenario.plant_config.discrete_contact_approximation == "tamsi"  # default kept
+
+
+@pytest.mark.parametrize("text, message", [
+    ("participant: {sorce: ood}", r"unknown key 'participant\.sorce'.*source"),
+    ("sesion: {num_queries: 3}", r"unknown key 'sesion'.*session"),
+    ("plant_config: {time_stepp: 0.004}", r"unknown key 'plant_config\.time_stepp'.*time_step"),
+    ("panda: {kpp: 3}", r"unknown key 'panda\.kpp'"),
+    ("session: {num_queries: many}", r"session\.num_queries: expected an integer, got 'many'"),
+    ("session: {num_queries: 2.5}", r"session\.num_queries: expected an integer"),
+    ("plant_config: {time_step: fast}", r"plant_config\.time_step: expected a number, got 'fast'"),
+    ("visualization: {record: 1}", r"visualization\.record: expected true or false"),
+    ("session: {target_offset: [0, zero, 0]}", r"session\.target_offset\[1\]: expected a number"),
+    ("model: 3", r"model: expected a string, got 3"),
+    ("participant: 7", r"participant must be a mapping"),
+    ("participant: {source: nobody}", r"participant\.source must be one of"),
+    ("session: {num_queries: 0}", r"session: .*num_queries must be >= 1"),
+    ("belief: {eta: 2.0}", r"belief: eta must be in"),
+    ("plant_config: {discrete_contact_approximation: fastest}",
+     r"plant_config\.discrete_contact_approximation must be one of"),
+])
+def test_errors_name_the_key(text, message):
+    with pytest.raises(ValueError, match=message):
+        load_scenario(data=text)
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="scenario file not found"):
+        load_scenario(filename=tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sensor:\n  rate: thirty\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml: sensor\.rate: expected a number"):
+        load_scenario(filename=bad)
+
+
+def test_panda_settings_are_panda_controller_configs():
+    settings = PandaSettings(kp=50.0)
+    assert isinstance(settings, PandaControllerConfig) and settings.kd == PandaControllerConfig().kd
+    with pytest.raises(ValueError, match="speed_fraction"):
+        PandaSettings(speed_fraction=2.0).validate()
+
+
+def test_participant_specs_and_sources():
+    config = Scenario().participant
+    assert parse_participant("ood:3", config).source == "ood"
+    assert parse_participant("ood:3", config).index == 3
+    assert parse_participant("real:ROM_Subject1_impairedR_Active", config).envelope == "ROM_Subject1_impairedR_Active"
+    for bad in ("ood:x", "population:-1", "robot:1", "real:"):
+        with pytest.raises(ValueError, match="--participant"):
+            parse_participant(bad, config)
+    profile, about = make_participant(dataclasses.replace(config, index=2, strength_scale=0.5))
+    assert about["index"] == 2 and about["condition"]
+    np.testing.assert_allclose(profile.strength.upper, 0.5 * profile.strength.positive)
+
+
+@pytest.mark.skipif(not REAL_DATA.is_dir(), reason="learning-rom data not present")
+def test_real_participant_from_learning_rom():
+    config = dataclasses.replace(Scenario().participant, source="real", data_dir=str(REAL_DATA),
+                                 envelope="ROM_Subject0_impairedR_Active")
+    profile, about = make_participant(config)
+    assert about["envelope"] == "ROM_Subject0_impairedR_Active"
+    assert profile.envelope(np.deg2rad([[20.0, 60.0, 0.0, 90.0]])).shape == (1,)
+
+
+def test_presentable_mask_keeps_targets_near_the_panda_above_the_table():
+    p = np.array([[0.5, -0.2, 1.0], [0.5, -0.2, 0.6], [-0.3, -0.2, 1.0]])
+    mask = presentable_mask(p, p_WShoulder=[1.10, -0.20, 1.053], max_reach=0.93, min_height=0.02)
+    np.testing.assert_array_equal(mask, [True, False, False])
+
+
+def test_build_diagram_builds_and_simulates(tiny_model):
+    scenario = load_scenario(data="session: {num_queries: 2}\npool: {grid_n: 5}")
+    built = build_diagram(scenario, model=tiny_model)
+    diagram = built.diagram
+    names = {diagram.GetSystems()[i].get_name() for i in range(len(diagram.GetSystems()))}
+    for name in ("belief", "query_planner", "coordinator", "pose_sensor", "panda_controller"):
+        assert name in names
+    assert built.meshcat is None and built.reachability_visualizer is None
+    assert built.pool.n_fields == 30 and 0 < built.pool.size < 5**4
+    assert np.all(np.linalg.norm(built.pool_p_W - [1.10, -0.20, 1.053], axis=1) <= 0.93 + 1e-9)
+    # Every input of the study's own systems is wired.
+    connected = {(system.get_name(), int(index)) for (system, index) in diagram.connection_map()}
+    for system in (built.belief, built.planner, built.coordinator, built.sensor):
+        for i in range(system.num_input_ports()):
+            assert (system.get_name(), i) in connected, system.get_input_port(i).get_name()
+    simulator = make_simulator(built, scenario=scenario)
+    simulator.Initialize()
+    simulator.AdvanceTo(1.0)
+    cc = built.coordinator.GetMyContextFromRoot(simulator.get_context())
+    assert built.coordinator.phase(cc) in ("present", "attempt")
+    q_human = built.plant.GetPositions(built.plant.GetMyContextFromRoot(simulator.get_context()), built.human)
+    np.testing.assert_allclose(q_human, built.profile.band.rest, atol=np.deg2rad(5))
