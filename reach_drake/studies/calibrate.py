@@ -1,0 +1,376 @@
+"""``reach-drake calibrate``: one simulated calibration session in the Drake Diagram.
+
+The study Diagram of :func:`reach_drake.scenario.build_diagram` runs a session of T
+queries (QueryPlanner -> Panda presents -> participant attempts -> PoseSensor ->
+StudyCoordinator judges -> BeliefSystem updates). ``OUT/results.json`` is rewritten after
+every trial::
+
+    {"trials": [{"query": [4 rad], "outcome": 0|1, "entropy": H, ...}, ...],
+     "iou": [before the first trial, then after each trial],
+     "final_iou": ..., "real_time_factor": ..., ...}
+
+Each trial also carries ``observed``, ``status`` and ``reason`` (a target the Panda could
+not present is a failed trial with outcome 0 that the belief never sees), the target
+position, the judged error and its times; ``entropy`` is H(p_bar) at the query when it
+was chosen (Eq. 12, nats) and ``posterior_entropy`` the entropy of the categorical
+posterior after the trial.
+
+IoU. The participant's ground truth is
+``systems.human.reachable_ground_truth(profile, SPACE.grid(16))`` (envelope and static
+strength, on the 16^4 evaluation grid). The estimate is the posterior probability of
+occupancy, ``sum_i w_i 1[f_i >= 0] >= 0.5`` over the embeddings carrying 99.9% of the
+posterior mass (the definition of ``reach-drake bench active``), with each embedding's
+occupancy computed on demand (:func:`reach_drake.field.occupancy_grid` of its decoded
+parameters) and cached. With a uniform prior the first estimate needs every embedding
+(about 4 ms each); later ones only the few that carry the mass.
+
+Timing. ``real_time_factor`` is simulated time over the wall time spent inside
+``Simulator.AdvanceTo`` (the IoU evaluation between trials is not part of it; its time
+is reported separately). ``belief_overhead`` compares one BeliefSystem update inside a
+Diagram (a periodic unrestricted-update event: Drake's dispatch, the state copy and the
+handler) with the library's own ``Belief.update`` on the same observations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+QUERY_SECONDS_LIMIT = 60.0  # simulated seconds allowed per trial before giving up
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", type=Path, default=None,
+                   help="scenario YAML (default: diagrams/calibration.yaml of the repository, "
+                        "else the built-in defaults)")
+    p.add_argument("--participant", default=None, metavar="SPEC",
+                   help="who to calibrate: population:INDEX, ood:INDEX (generated test users of "
+                        "the scenario's participant.seed) or real:NAME (a learning-rom recording "
+                        "in participant.data_dir, e.g. real:ROM_Subject0_impairedR_Active)")
+    p.add_argument("--queries", type=int, default=None, metavar="T",
+                   help="outcomes to observe (overrides session.num_queries)")
+    p.add_argument("--record", type=Path, default=None, metavar="OUT.html",
+                   help="record the session in Meshcat and save it as one self-contained HTML file")
+    p.add_argument("--model", type=Path, default=None, metavar="CKPT",
+                   help="latent model checkpoint (overrides the scenario's; default: shipped model)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (results.json)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def parse_participant(spec: str, config):
+    """``config`` (a ParticipantConfig) with the selection of ``spec`` applied."""
+    import dataclasses
+
+    source, _, rest = spec.partition(":")
+    source = source.strip()
+    if source in ("population", "ood"):
+        try:
+            index = int(rest) if rest else 0
+        except ValueError:
+            raise ValueError(f"--participant {spec!r}: the index after '{source}:' must be an integer") from None
+        if index < 0:
+            raise ValueError(f"--participant {spec!r}: the index must be >= 0")
+        return dataclasses.replace(config, source=source, index=index)
+    if source == "real":
+        if not rest:
+            raise ValueError(f"--participant {spec!r}: give the recording, e.g. real:ROM_Subject0_impairedR_Active")
+        return dataclasses.replace(config, source="real", envelope=rest)
+    raise ValueError(f"--participant {spec!r}: expected population:INDEX, ood:INDEX or real:NAME")
+
+
+# --------------------------------------------------------------------- estimates
+class PosteriorOccupancy:
+    """The envelope estimate of a posterior on the n^4 grid (module docstring).
+
+    Occupancies of embeddings are computed when first needed and kept packed
+    (n^4 / 8 bytes each).
+    """
+
+    def __init__(self, model, *, n: int = 16, mass: float = 0.999, chunk: int = 256):
+        self.params = model.decode()
+        self.n, self.mass, self.chunk = n, mass, chunk
+        self.cells = n**4
+        self._bits: dict[int, np.ndarray] = {}
+        self.evaluated = 0
+        self.seconds = 0.0
+
+    def top(self, w: np.ndarray) -> np.ndarray:
+        """Indices of the highest-weight embeddings carrying ``mass`` of ``w``."""
+        order = np.argsort(-w, kind="stable")
+        k = int(np.searchsorted(np.cumsum(w[order]), self.mass * w.sum()) + 1)
+        return order[: min(k, len(w))]
+
+    def occupancy(self, w) -> np.ndarray:
+        from ..field import occupancy_grid
+
+        start = time.perf_counter()
+        w = np.asarray(w, dtype=float)
+        top = self.top(w)
+        missing = np.array([i for i in top if int(i) not in self._bits], dtype=np.int64)
+        for s in range(0, len(missing), self.chunk):
+            idx = missing[s : s + self.chunk]
+            occ = occupancy_grid(self.params[idx], self.n)
+            for i, row in zip(idx, np.packbits(occ, axis=1)):
+                self._bits[int(i)] = row
+        self.evaluated += len(missing)
+        wt = (w[top] / w[top].sum()).astype(np.float32)
+        acc = np.zeros(self.cells, dtype=np.float32)
+        for s in range(0, len(top), self.chunk):
+            rows = np.stack([self._bits[int(i)] for i in top[s : s + self.chunk]])
+            acc += wt[s : s + self.chunk] @ np.unpackbits(rows, axis=1, count=self.cells).astype(np.float32)
+        self.seconds += time.perf_counter() - start
+        return acc >= 0.5
+
+
+def _categorical_entropy(w: np.ndarray) -> float:
+    w = w[w > 0]
+    return float(-(w * np.log(w)).sum())
+
+
+# ---------------------------------------------------------------------- overhead
+def measure_belief_overhead(pool, config, observations, *, period: float = 0.04) -> dict:
+    """Per-observation cost [s] of a BeliefSystem update inside a Diagram vs the
+    library's ``Belief.update``, on ``observations`` [(q (4,), y)] (module docstring)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from ..belief import Belief
+    from ..systems.belief_system import BeliefSystem, make_observation
+    from ..systems.planners import cache_config
+
+    if not observations:
+        return {}
+    builder = DiagramBuilder()
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    belief = builder.AddSystem(BeliefSystem(pool=pool, config=config, period=period))
+    builder.Connect(source.get_output_port(), belief.observation_input)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    value = source.get_mutable_source_value(source.GetMyMutableContextFromRoot(context))
+    simulator.Initialize()
+    simulator.AdvanceTo(0.5 * period)  # between ticks (events at whole periods)
+    idle, applied = [], []
+    for k, (q, y) in enumerate(observations):
+        start = time.perf_counter()
+        simulator.AdvanceTo((2 * k + 1.5) * period)  # one tick, nothing new
+        idle.append(time.perf_counter() - start)
+        value.SetFromVector(make_observation(q, y, k + 1))
+        start = time.perf_counter()
+        simulator.AdvanceTo((2 * k + 2.5) * period)  # one tick that applies the observation
+        applied.append(time.perf_counter() - start)
+    library = Belief(pool, cache_config(config))
+    lib = []
+    for q, y in observations:
+        start = time.perf_counter()
+        library.update(np.asarray(q, dtype=float), int(y))
+        lib.append(time.perf_counter() - start)
+    same = bool(np.allclose(library.logits, belief.log_weights(belief.GetMyContextFromRoot(context)),
+                            rtol=0, atol=1e-12))
+    return {
+        "observations": len(observations),
+        "diagram_tick_with_update_ms": 1e3 * float(np.median(applied)),
+        "diagram_idle_tick_ms": 1e3 * float(np.median(idle)),
+        "diagram_update_ms": 1e3 * float(np.median(applied) - np.median(idle)),
+        "diagram_handler_ms": 1e3 * float(np.median(belief.update_seconds)),
+        "library_update_ms": 1e3 * float(np.median(lib)),
+        "same_posterior": same,
+    }
+
+
+# ------------------------------------------------------------------------ session
+def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
+                progress: bool = True, log=print) -> dict:
+    """Run one calibration session of ``scenario``; write and return the results.
+
+    ``model`` overrides the scenario's checkpoint (a LatentModel); ``record`` saves the
+    Meshcat recording there. ``log`` receives the printed summary lines.
+    """
+    import dataclasses
+
+    import torch
+    from pydrake.common.yaml import yaml_dump_typed
+    from tqdm.auto import tqdm
+
+    from ..envelopes import iou, volume_fraction
+    from ..scenario import Scenario, build_diagram, make_simulator
+    from ..space import SPACE
+    from ..systems.human import reachable_ground_truth
+    from ..systems.visualization import save_recording
+
+    wall_start = time.perf_counter()
+    torch.set_num_threads(1)  # a shared machine; decoding is not the bottleneck
+    if record is not None:
+        scenario = dataclasses.replace(
+            scenario, visualization=dataclasses.replace(scenario.visualization, record=True))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / "results.json"
+
+    start = time.perf_counter()
+    built = build_diagram(scenario, model=model)
+    simulator = make_simulator(built, scenario=scenario)
+    build_seconds = time.perf_counter() - start
+    session = scenario.session
+    coordinator, belief = built.coordinator, built.belief
+    context = simulator.get_mutable_context()
+    coordinator_context = coordinator.GetMyContextFromRoot(context)
+    belief_context = belief.GetMyContextFromRoot(context)
+
+    start = time.perf_counter()
+    truth = reachable_ground_truth(built.profile, SPACE.grid(16))
+    estimator = PosteriorOccupancy(built.model)
+    truth_seconds = time.perf_counter() - start
+    log(f"participant {built.participant}; true reachable volume {volume_fraction(truth):.3f} of Q")
+    log(f"model: {built.model.num_embeddings} embeddings; pool: {built.pool.size} presentable "
+        f"candidates ({scenario.pool.grid_n}^4 grid); built in {build_seconds:.1f} s")
+
+    weights0 = belief.weights(belief_context)
+    ious = [float(iou(estimator.occupancy(weights0), truth))]
+    results = {
+        "trials": [],
+        "iou": ious,
+        "final_iou": ious[0],
+        "real_time_factor": None,
+        "participant": built.participant,
+        "true_volume": volume_fraction(truth),
+        "model": {"checkpoint": scenario.model, "embeddings": built.model.num_embeddings},
+        "pool": {"size": built.pool.size, "grid_n": scenario.pool.grid_n},
+        "num_queries": session.num_queries,
+        "observed": 0,
+        "unpresented": 0,
+        "done": False,
+        "recording": None,
+        "scenario_yaml": yaml_dump_typed(scenario),
+    }
+
+    def write():
+        results["wall_time_s"] = time.perf_counter() - wall_start
+        tmp = results_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(results, indent=2) + "\n")
+        tmp.replace(results_path)
+
+    write()
+    # Simulate in chunks shorter than any trial that ends with an observation (the
+    # Panda's shortest motion plus the shortest reach), so the posterior read after a
+    # chunk is the one right after that trial: exact, and cheaper than a per-step
+    # monitor.
+    chunk = 5 * session.period
+    if built.meshcat_visualizer is not None and scenario.visualization.record:
+        built.meshcat_visualizer.StartRecording(set_transforms_while_recording=False)
+    sim_wall = sim_cpu = 0.0
+    start, cpu = time.perf_counter(), time.process_time()
+    simulator.Initialize()
+    sim_wall += time.perf_counter() - start
+    sim_cpu += time.process_time() - cpu
+    seen, last_change = 0, 0.0
+    bar = tqdm(total=session.num_queries, desc="calibrate", unit="query", disable=not progress,
+               file=sys.stderr)
+    while not coordinator.done(coordinator_context):
+        start, cpu = time.perf_counter(), time.process_time()
+        simulator.AdvanceTo(context.get_time() + chunk)
+        sim_wall += time.perf_counter() - start
+        sim_cpu += time.process_time() - cpu
+        n = coordinator.num_trials(coordinator_context)
+        if n == seen:
+            if context.get_time() - last_change > QUERY_SECONDS_LIMIT:
+                raise RuntimeError(
+                    f"no trial finished within {QUERY_SECONDS_LIMIT} s of simulated time (phase "
+                    f"{coordinator.phase(coordinator_context)!r} at t = {context.get_time():.2f} s)")
+            continue
+        last_change = context.get_time()
+        trials = coordinator.trials(coordinator_context)
+        new = trials[seen:n]
+        if sum(t["observed"] for t in new) > 1:
+            raise RuntimeError("two observed trials ended within one chunk; lower session.period")
+        w = belief.weights(belief_context)
+        for trial in new:
+            trial["posterior_entropy"] = _categorical_entropy(w)
+            # The participant's static ground truth at the query (the judged outcome
+            # can differ near the boundary: sensor noise, tolerance, dynamics).
+            trial["ground_truth"] = int(reachable_ground_truth(built.profile, np.array([trial["query"]]))[0])
+            results["trials"].append(trial)
+            ious.append(float(iou(estimator.occupancy(w), truth)) if trial["observed"] else ious[-1])
+            if trial["observed"]:
+                bar.update(1)
+        seen = n
+        results["final_iou"] = ious[-1]
+        results["observed"] = coordinator.num_observations(coordinator_context)
+        results["unpresented"] = sum(not t["observed"] for t in results["trials"])
+        results["sim_time_s"] = context.get_time()
+        results["sim_wall_time_s"] = sim_wall
+        results["real_time_factor"] = context.get_time() / sim_wall
+        # CPU time of this process inside AdvanceTo: what an unshared core would give.
+        results["cpu_real_time_factor"] = context.get_time() / max(sim_cpu, 1e-9)
+        results["done"] = coordinator.done(coordinator_context)
+        write()
+    bar.close()
+
+    if record is not None:
+        path = save_recording(built.meshcat_visualizer, built.meshcat, record)
+        results["recording"] = str(path)
+        log(f"recording: {path} ({path.stat().st_size / 1e6:.1f} MB)")
+
+    observations = [(t["query"], t["outcome"]) for t in results["trials"] if t["observed"]]
+    overhead = measure_belief_overhead(built.pool, belief.config, observations, period=session.period)
+    overhead["in_session_handler_ms"] = 1e3 * float(np.median(belief.update_seconds)) if belief.update_seconds else None
+    overhead["planner_select_ms"] = (1e3 * float(np.median(built.planner.select_seconds))
+                                     if built.planner.select_seconds else None)
+    results["belief_overhead"] = overhead
+    results["iou_wall_time_s"] = estimator.seconds + truth_seconds
+    results["build_time_s"] = build_seconds
+    write()
+
+    rtf = results["real_time_factor"]
+    log(f"{results['observed']} outcomes in {len(results['trials'])} trials "
+        f"({results['unpresented']} not presented); IoU {ious[0]:.3f} -> {ious[-1]:.3f}")
+    log(f"real-time factor {rtf:.1f}x ({results['sim_time_s']:.1f} s simulated in "
+        f"{sim_wall:.1f} s wall, {sim_cpu:.1f} s CPU: {results['cpu_real_time_factor']:.1f}x per CPU "
+        f"second); IoU evaluation {results['iou_wall_time_s']:.1f} s, build "
+        f"{build_seconds:.1f} s, total {results['wall_time_s']:.1f} s)")
+    if overhead.get("observations"):
+        log(f"BeliefSystem update in a Diagram: {overhead['diagram_update_ms']:.3f} ms per observation "
+            f"(event tick {overhead['diagram_tick_with_update_ms']:.3f} ms vs idle "
+            f"{overhead['diagram_idle_tick_ms']:.3f} ms; handler {overhead['diagram_handler_ms']:.3f} ms); "
+            f"library Belief.update: {overhead['library_update_ms']:.3f} ms; "
+            f"same posterior: {overhead['same_posterior']}")
+        log(f"QueryPlanner selection: {overhead['planner_select_ms']:.1f} ms per query")
+    log(f"results: {results_path}")
+    return results
+
+
+def run(args) -> int:
+    from ..latent import load_model
+    from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
+
+    import dataclasses
+
+    if args.scenario is not None:
+        scenario = load_scenario(filename=args.scenario)
+    elif DEFAULT_SCENARIO_FILE.is_file():
+        scenario = load_scenario(filename=DEFAULT_SCENARIO_FILE)
+    else:
+        scenario = Scenario()
+    try:
+        if args.participant is not None:
+            scenario.participant = parse_participant(args.participant, scenario.participant)
+        if args.queries is not None:
+            if args.queries < 1:
+                raise ValueError(f"--queries must be >= 1; got {args.queries}")
+            scenario.session = dataclasses.replace(scenario.session, num_queries=args.queries)
+        if args.model is not None:
+            scenario.model = str(args.model)
+        scenario.validate()
+    except ValueError as e:
+        raise SystemExit(f"reach-drake calibrate: {e}") from None
+    model = load_model(scenario.model)
+    run_session(scenario, out=args.out, model=model, record=args.record,
+                progress=not args.no_progress)
+    return 0
