@@ -96,6 +96,19 @@ def test_sessions_move_the_belief_toward_the_participant(bank_model, tmp_path):
     assert np.mean(final) > np.mean(initial) + 0.05
 
 
+def test_targets_the_panda_cannot_present_are_failed_trials_and_the_session_ends(bank_model, tmp_path):
+    # A keep-out cylinder around the person wider than the Panda's reach: every IK fails.
+    scenario = load_scenario(data="session: {num_queries: 3, max_unpresented: 2}\n"
+                                  "panda: {person_radius: 1.5}")
+    results = run_session(scenario, out=tmp_path, model=bank_model, progress=False, log=quiet)
+    trials = check_results_shape(results, tmp_path / "results.json")["trials"]
+    assert [t["status"] for t in trials] == ["not_presented"] * 3
+    assert all(not t["observed"] and t["outcome"] == 0 and "IK" in t["reason"] for t in trials)
+    assert results["observed"] == 0 and results["iou"] == [results["iou"][0]] * 4
+    queries = np.array([t["query"] for t in trials])
+    assert len({tuple(q) for q in queries}) == 3  # a failed query is not proposed again
+
+
 def _scene_commands(html: str) -> bytes:
     """The scene and animation that StaticHtml embeds as base64 msgpack blobs."""
     blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)

@@ -88,15 +88,30 @@ def parse_participant(spec: str, config):
 class PosteriorOccupancy:
     """The envelope estimate of a posterior on the n^4 grid (module docstring).
 
-    Occupancies of embeddings are computed when first needed and kept packed
-    (n^4 / 8 bytes each).
+    Occupancies of embeddings are computed when first needed and kept packed (n^4 / 8
+    bytes each). With ``cache_file`` they are also read from and written to that
+    ``.npz`` (see :func:`occupancy_cache_file`), so later sessions with the same model
+    skip the evaluation (10,000 embeddings: 82 MB, about 40 s to compute here).
     """
 
-    def __init__(self, model, *, n: int = 16, mass: float = 0.999, chunk: int = 256):
+    def __init__(self, model, *, n: int = 16, mass: float = 0.999, chunk: int = 256,
+                 cache_file: Path | None = None):
         self.params = model.decode()
         self.n, self.mass, self.chunk = n, mass, chunk
         self.cells = n**4
-        self._bits: dict[int, np.ndarray] = {}
+        count = model.num_embeddings
+        self._bits = np.zeros((count, self.cells // 8), dtype=np.uint8)
+        self._have = np.zeros(count, dtype=bool)
+        self.cache_file = None if cache_file is None else Path(cache_file)
+        self._loaded = 0
+        if self.cache_file is not None and self.cache_file.is_file():
+            try:
+                with np.load(self.cache_file) as data:
+                    if data["bits"].shape == self._bits.shape and int(data["n"]) == n:
+                        self._bits[:], self._have[:] = data["bits"], data["have"]
+                        self._loaded = int(self._have.sum())
+            except (OSError, KeyError, ValueError):
+                pass  # a bad cache is recomputed and rewritten
         self.evaluated = 0
         self.seconds = 0.0
 
@@ -112,20 +127,46 @@ class PosteriorOccupancy:
         start = time.perf_counter()
         w = np.asarray(w, dtype=float)
         top = self.top(w)
-        missing = np.array([i for i in top if int(i) not in self._bits], dtype=np.int64)
+        missing = top[~self._have[top]]
         for s in range(0, len(missing), self.chunk):
-            idx = missing[s : s + self.chunk]
-            occ = occupancy_grid(self.params[idx], self.n)
-            for i, row in zip(idx, np.packbits(occ, axis=1)):
-                self._bits[int(i)] = row
+            idx = np.sort(missing[s : s + self.chunk])
+            self._bits[idx] = np.packbits(occupancy_grid(self.params[idx], self.n), axis=1)
+            self._have[idx] = True
         self.evaluated += len(missing)
         wt = (w[top] / w[top].sum()).astype(np.float32)
         acc = np.zeros(self.cells, dtype=np.float32)
         for s in range(0, len(top), self.chunk):
-            rows = np.stack([self._bits[int(i)] for i in top[s : s + self.chunk]])
+            rows = self._bits[top[s : s + self.chunk]]
             acc += wt[s : s + self.chunk] @ np.unpackbits(rows, axis=1, count=self.cells).astype(np.float32)
         self.seconds += time.perf_counter() - start
         return acc >= 0.5
+
+    def save(self) -> bool:
+        """Write the cache file if this session computed anything new; returns whether."""
+        if self.cache_file is None or self.evaluated == 0:
+            return False
+        self.cache_file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.cache_file.with_name(self.cache_file.name + ".tmp.npz")
+        np.savez(tmp, bits=self._bits, have=self._have, n=self.n)
+        tmp.replace(self.cache_file)
+        return True
+
+
+def occupancy_cache_file(checkpoint, *, n: int = 16) -> Path | None:
+    """Where the occupancies of ``checkpoint``'s embeddings are cached: the folder
+    ``$REACH_DRAKE_CACHE`` (default ``~/.cache/reach_drake``), a file named by the
+    checkpoint's content hash. None for no checkpoint file or ``REACH_DRAKE_CACHE=off``."""
+    import hashlib
+    import os
+
+    root = os.environ.get("REACH_DRAKE_CACHE", str(Path.home() / ".cache" / "reach_drake"))
+    if checkpoint is None or root.lower() in ("off", "none", "0", ""):
+        return None
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        return None
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()[:20]
+    return Path(root) / f"occupancy_{digest}_{n}.npz"
 
 
 def _categorical_entropy(w: np.ndarray) -> float:
@@ -187,11 +228,14 @@ def measure_belief_overhead(pool, config, observations, *, period: float = 0.04)
 
 # ------------------------------------------------------------------------ session
 def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
-                progress: bool = True, log=print) -> dict:
+                progress: bool = True, log=print, occupancy_cache: Path | None = None) -> dict:
     """Run one calibration session of ``scenario``; write and return the results.
 
     ``model`` overrides the scenario's checkpoint (a LatentModel); ``record`` saves the
-    Meshcat recording there. ``log`` receives the printed summary lines.
+    Meshcat recording there; ``occupancy_cache`` is the estimator's cache file
+    (:class:`PosteriorOccupancy`; default: none when ``model`` is given, else
+    :func:`occupancy_cache_file` of the checkpoint). ``log`` receives the printed
+    summary lines.
     """
     import dataclasses
 
@@ -214,6 +258,10 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.json"
 
+    if model is None and occupancy_cache is None:
+        from ..latent.model import DEFAULT_CHECKPOINT
+
+        occupancy_cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
     start = time.perf_counter()
     built = build_diagram(scenario, model=model)
     simulator = make_simulator(built, scenario=scenario)
@@ -226,11 +274,12 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
 
     start = time.perf_counter()
     truth = reachable_ground_truth(built.profile, SPACE.grid(16))
-    estimator = PosteriorOccupancy(built.model)
+    estimator = PosteriorOccupancy(built.model, cache_file=occupancy_cache)
     truth_seconds = time.perf_counter() - start
     log(f"participant {built.participant}; true reachable volume {volume_fraction(truth):.3f} of Q")
-    log(f"model: {built.model.num_embeddings} embeddings; pool: {built.pool.size} presentable "
-        f"candidates ({scenario.pool.grid_n}^4 grid); built in {build_seconds:.1f} s")
+    kind = "presentable candidates" if scenario.pool.presentable_only else "candidates"
+    log(f"model: {built.model.num_embeddings} embeddings; pool: {built.pool.size} {kind} "
+        f"({scenario.pool.grid_n}^4 grid); built in {build_seconds:.1f} s")
 
     weights0 = belief.weights(belief_context)
     ious = [float(iou(estimator.occupancy(weights0), truth))]
@@ -324,7 +373,10 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
     overhead["planner_select_ms"] = (1e3 * float(np.median(built.planner.select_seconds))
                                      if built.planner.select_seconds else None)
     results["belief_overhead"] = overhead
+    if estimator.save():
+        log(f"cached the occupancy of {int(estimator._have.sum())} embeddings in {estimator.cache_file}")
     results["iou_wall_time_s"] = estimator.seconds + truth_seconds
+    results["occupancy_cache"] = None if estimator.cache_file is None else str(estimator.cache_file)
     results["build_time_s"] = build_seconds
     write()
 
@@ -370,7 +422,10 @@ def run(args) -> int:
         scenario.validate()
     except ValueError as e:
         raise SystemExit(f"reach-drake calibrate: {e}") from None
+    from ..latent.model import DEFAULT_CHECKPOINT
+
     model = load_model(scenario.model)
+    cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
     run_session(scenario, out=args.out, model=model, record=args.record,
-                progress=not args.no_progress)
+                progress=not args.no_progress, occupancy_cache=cache)
     return 0
