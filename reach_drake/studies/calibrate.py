@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -237,20 +236,30 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
     :func:`occupancy_cache_file` of the checkpoint). ``log`` receives the printed
     summary lines.
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # decoding is not the bottleneck; leave cores to others
+    try:
+        return _run_session(scenario, out=out, model=model, record=record, progress=progress,
+                            log=log, occupancy_cache=occupancy_cache)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache) -> dict:
     import dataclasses
 
-    import torch
     from pydrake.common.yaml import yaml_dump_typed
     from tqdm.auto import tqdm
 
     from ..envelopes import iou, volume_fraction
-    from ..scenario import Scenario, build_diagram, make_simulator
+    from ..scenario import build_diagram, make_simulator
     from ..space import SPACE
     from ..systems.human import reachable_ground_truth
     from ..systems.visualization import save_recording
 
     wall_start = time.perf_counter()
-    torch.set_num_threads(1)  # a shared machine; decoding is not the bottleneck
     if record is not None:
         scenario = dataclasses.replace(
             scenario, visualization=dataclasses.replace(scenario.visualization, record=True))
@@ -399,18 +408,19 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
 
 
 def run(args) -> int:
-    from ..latent import load_model
-    from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
-
     import dataclasses
 
-    if args.scenario is not None:
-        scenario = load_scenario(filename=args.scenario)
-    elif DEFAULT_SCENARIO_FILE.is_file():
-        scenario = load_scenario(filename=DEFAULT_SCENARIO_FILE)
-    else:
-        scenario = Scenario()
+    from ..latent import load_model
+    from ..latent.model import DEFAULT_CHECKPOINT
+    from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
+
     try:
+        if args.scenario is not None:
+            scenario = load_scenario(filename=args.scenario)
+        elif DEFAULT_SCENARIO_FILE.is_file():
+            scenario = load_scenario(filename=DEFAULT_SCENARIO_FILE)
+        else:
+            scenario = Scenario()
         if args.participant is not None:
             scenario.participant = parse_participant(args.participant, scenario.participant)
         if args.queries is not None:
@@ -420,11 +430,9 @@ def run(args) -> int:
         if args.model is not None:
             scenario.model = str(args.model)
         scenario.validate()
-    except ValueError as e:
+        model = load_model(scenario.model)
+    except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"reach-drake calibrate: {e}") from None
-    from ..latent.model import DEFAULT_CHECKPOINT
-
-    model = load_model(scenario.model)
     cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
     run_session(scenario, out=args.out, model=model, record=args.record,
                 progress=not args.no_progress, occupancy_cache=cache)

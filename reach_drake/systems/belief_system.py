@@ -67,8 +67,9 @@ class BeliefSystem(LeafSystem):
 
     Events: a periodic unrestricted update every ``period`` seconds (at ``offset``)
     polls ``observation``; it returns ``EventStatus.DidNothing()`` when there is nothing
-    new (no state copy is kept, no cache is invalidated). A forced unrestricted update
-    does the same on ``ExecuteForcedEvents``.
+    new (Drake still hands the handler a copy of the state, 80 kB for N = 10,000, but
+    writes nothing back and invalidates no cache: an idle tick measured ~0.015 ms). A
+    forced unrestricted update does the same on ``ExecuteForcedEvents``.
 
     Attributes:
         pool: the :class:`~reach_drake.belief.CandidatePool`.
