@@ -64,6 +64,7 @@ FieldFn = Callable[[np.ndarray], np.ndarray]
 """``field_fn(q: (k, 4)) -> (N, k)``: the N embeddings' field values at configurations q."""
 
 _U32 = 2.0**-24  # unit roundoff of float32
+_FLUSH = 1e-30  # float32 table entries and weights below this are stored as 0 (bounded)
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
 
@@ -143,11 +144,13 @@ class BeliefConfig:
             constraint is dropped for that pick.
         acquisition: ``"entropy"`` (Eq. 12, the paper's) or ``"bald"``.
         method: ``"fast"`` (pruned, certified engine) or ``"dense"`` (reference).
-        prune_mass: fast engine only: the running sums leave out the embeddings with the
-            largest log-weight gaps as long as their total posterior mass is at most this
-            fraction (the dropped mass is computed exactly and widens the bounds). Smaller
-            keeps more rows per cycle, larger verifies more candidates exactly; the pick
-            is the dense engine's either way. 2e-3: a few candidates verified per pick.
+        prune_mass: fast engine only: the running sums may leave out the embeddings with
+            the largest log-weight gaps up to this fraction of the posterior mass (the
+            dropped mass is computed exactly and widens every candidate's interval).
+            Within it the cut balances the rows summed (O(M) each) against the candidates
+            the wider intervals make it verify (O(N) each, counted as it runs). The pick is
+            the dense engine's for any value. 0.3 was the fastest of 0.02-0.6 in the
+            N = 10,000 benchmark (about 4 candidates verified per pick).
         block_rows: fast engine only: rows per float32 partial sum (the rounding bound,
             (block_rows + 2) * 2^-24 of the mass, is proportional to it; partial sums are
             accumulated in float64).
@@ -155,7 +158,8 @@ class BeliefConfig:
             ``tree_depth`` cycles depend only on the prior and the outcomes, so they are
             precomputed for all 2^tree_depth - 1 outcome histories (a policy tree, built
             once per prior) and a session that follows the tree pays one O(N) update per
-            cycle there. 0 disables.
+            cycle there. 8 (255 picks, ~3 s of setup at N = 10,000) covers the cycles where
+            the posterior is broadest; 0 disables.
         blas_threads: BLAS threads while an engine works (restored afterwards); None
             leaves the process setting. 1 by default: the fast engine's products are
             small and latency-bound, and a second thread on a shared 2-core machine mostly
@@ -169,9 +173,9 @@ class BeliefConfig:
     min_distance: float = 0.1
     acquisition: str = "entropy"
     method: str = "fast"
-    prune_mass: float = 2e-3
+    prune_mass: float = 0.3
     block_rows: int = 256
-    tree_depth: int = 6
+    tree_depth: int = 8
     blas_threads: int | None = 1
 
     def __post_init__(self):
@@ -187,8 +191,8 @@ class BeliefConfig:
             raise ValueError(f"acquisition must be one of {_ACQUISITIONS}; got {self.acquisition!r}")
         if self.method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}; got {self.method!r}")
-        if not (0 < self.prune_mass < 0.5):
-            raise ValueError(f"prune_mass must be in (0, 0.5); got {self.prune_mass!r}")
+        if not (0 < self.prune_mass < 1):
+            raise ValueError(f"prune_mass must be in (0, 1); got {self.prune_mass!r}")
         if int(self.block_rows) != self.block_rows or self.block_rows < 1:
             raise ValueError(f"block_rows must be a positive integer; got {self.block_rows!r}")
         if int(self.tree_depth) != self.tree_depth or not 0 <= self.tree_depth <= 16:
@@ -388,7 +392,7 @@ class _DenseEngine:
                 self.HT64[s:s + 256] = binary_entropy(self.ST64[s:s + 256])
         self._stats = None
 
-    def sync(self, l: np.ndarray) -> None:
+    def sync(self, l: np.ndarray, monotone: bool = False) -> None:
         w = np.exp(l - l.max())
         z = w.sum()
         p = (self.ST64 @ w) / z
@@ -411,7 +415,8 @@ class SelectionInfo:
     Attributes:
         index: the chosen pool index.
         from_tree: looked up in the precomputed policy tree (no other work done).
-        verified: candidates whose score was computed exactly for this pick (fast).
+        verified: candidates whose score was computed over all N embeddings, with a
+            rigorous rounding bound, for this pick (fast engine).
         exact_ties: candidates re-evaluated from the float64 definition (float32 ties).
         active_rows: embeddings in the fast engine's running sums.
         bound: largest half-width of the bulk p_bar intervals.
@@ -434,20 +439,29 @@ class _FastEngine:
     candidate-major for verification, and for BALD the same two for the per-embedding
     entropy H[sigmoid(F / gamma)].
 
-    Each sync prunes by log-weight gap: gaps are binned (``_BINS_PER_NAT`` bins per nat),
-    the mass per bin gives the smallest gap cut whose dropped mass is <= ``prune_mass``
-    times the total. The kept rows (the needed ones plus one nat of slack) live in a
-    compact table: rows that become needed are appended, and the table is rebuilt
-    smaller once the rows summed needlessly since the last rebuild would have paid for
-    copying (ski rental); while most rows are needed, S is used in place. Then
-    ``u = sum_kept w_i S_i`` in float32 blocks of ``block_rows`` rows summed in float64,
-    so every candidate's p_bar lies in ``[(u - r) / Z, (u + m_out + r) / Z]`` with m_out
-    the dropped mass (computed exactly) and r the float32 rounding bound.
+    Each sync prunes by log-weight gap. Gaps are binned (``_BINS_PER_NAT`` bins per nat);
+    the mass and row count per bin price every possible cut: rows summed (M each)
+    against the candidates the dropped mass makes verify (4 N each, ``rho`` per unit of
+    dropped mass, estimated as it runs), with at most ``prune_mass`` dropped. The kept
+    rows (plus one nat of slack) live in a compact table: rows that become needed are
+    appended, and the table is rebuilt smaller once the rows summed needlessly since
+    the last rebuild would have paid for the copy (ski rental); while most rows are
+    needed, S is used in place. Then ``u = sum_kept w_i S_i`` in float32 blocks of
+    ``block_rows`` rows summed in float64, so every candidate's p_bar lies in
+    ``[(u - r) / Z, (u + m_out + r) / Z]`` with m_out the dropped mass (computed
+    exactly) and r the float32 rounding bound. Rows more than ``_DEAD_NATS`` below the
+    best are not even looked at between rescans (log-weights only fall under
+    observations, so their mass stays below a bound that is added to r).
+
+    Verification (:meth:`argmax`) uses float32 products over all N rows with rigorous
+    bounds, float64 sums for candidates still tied, and the float64 definition for ties
+    at float32 precision.
     """
 
     _BINS_PER_NAT = 2
     _NBINS = 128  # rows more than 63.5 nats below the best are always dropped
     _COPY_COST = 5.0  # copying a row into the compact table costs about 5 row-sums
+    _DEAD_NATS = 70.0  # rows this far below the best are skipped until a rescan
 
     def __init__(self, pool: CandidatePool, cfg: BeliefConfig):
         self.cfg = cfg
@@ -464,16 +478,21 @@ class _FastEngine:
         for s in range(0, m, step):
             self.colmax[s:s + step] = np.abs(self.FT[s:s + step]).max(axis=1)
             sig = expit(_scaled(self.FT[s:s + step], cfg.gamma))
+            h = binary_entropy(sig) if self.bald else None
+            sig[sig < _FLUSH] = 0.0  # float32 subnormals would slow every product ~50x
             self.ST[s:s + step] = sig
             self.S[:, s:s + step] = sig.T
             if self.bald:
-                h = binary_entropy(sig)
+                h[h < _FLUSH] = 0.0
                 self.HT[s:s + step] = h
                 self.H[:, s:s + step] = h.T
         self.rows: np.ndarray | None = None  # kept rows in table order; None = all rows
         self._cap = int(0.6 * n)  # compact table capacity (rows); more kept rows use S itself
         self._buf: list[np.ndarray] | None = None
         self._rebuild(np.arange(n))
+        self.rho = 150.0  # verifications per unit of dropped mass (running estimate)
+        self.alive: np.ndarray | None = None  # rows within _DEAD_NATS of the best
+        self.rescan = True
         self.last: SelectionInfo | None = None
 
     # ---- running sums
@@ -504,7 +523,7 @@ class _FastEngine:
     def _append(self, extra: np.ndarray) -> None:
         """Add rows to the compact table (the full tables once it would overflow)."""
         n0, n1 = self.rows.size, self.rows.size + extra.size
-        if n1 > self._cap:
+        if n1 > self._cap or extra.size > self.n // 4:  # cheaper to sum S in place for now
             self._rebuild(np.arange(self.n))
             return
         np.take(self.S, extra, axis=0, out=self.SC[n0:n1], mode="clip")
@@ -513,45 +532,85 @@ class _FastEngine:
         self.rows = np.concatenate([self.rows, extra])
         self.kept[extra] = True
 
-    def sync(self, l: np.ndarray) -> None:
-        """Prune, update the compact table if needed, and recompute the sums for l."""
-        nb, per = self._NBINS, self._BINS_PER_NAT
+    def _scan(self, l: np.ndarray) -> None:
+        """Find the alive rows (within ``_DEAD_NATS`` of the best log-weight): O(N)."""
         c = float(l.max())
-        gap = np.subtract(c, l)
-        w = np.exp(-gap)
-        z = float(w.sum())
+        self.alive = np.flatnonzero(l >= c - self._DEAD_NATS)
+        self.c_scan = c
+        self.n_dead = self.n - self.alive.size
+        self.w = np.zeros(self.n)  # dead rows keep weight 0 here (their mass is bounded)
+        self.w32 = np.zeros(self.n, np.float32)
+        self.kbin = np.full(self.n, self._NBINS - 1, dtype=np.intp)
+
+    def sync(self, l: np.ndarray, monotone: bool = False) -> None:
+        """Prune, update the compact table if needed, and recompute the sums for l.
+
+        ``monotone``: l only decreased since the last sync (observations, no reset), so
+        rows found dead stay negligible until the best log-weight falls by
+        ``_DEAD_NATS - _NBINS / _BINS_PER_NAT``; only the alive rows are looked at.
+        """
+        nb, per = self._NBINS, self._BINS_PER_NAT
+        if not monotone or self.alive is None or self.rescan:
+            self._scan(l)
+            self.rescan = False
+        alive = self.alive
+        la = l[alive]
+        c = float(la.max())
+        if c < self.c_scan - (self._DEAD_NATS - nb / per - 1):
+            self._scan(l)  # dead rows could come back within the bins: look again
+            alive, la = self.alive, l[self.alive]
+        gap = np.subtract(c, la)
+        wa = np.exp(-gap)
+        za = float(wa.sum())
+        # every dead row is >= _DEAD_NATS below c_scan, so beyond the last bin below c
+        m_dead = self.n_dead * math.exp(self.c_scan - self._DEAD_NATS - c)
+        if np.count_nonzero(gap > self._DEAD_NATS) > 0.5 * alive.size:
+            self.rescan = True  # most alive rows have died since: rescan next time
         np.multiply(gap, per, out=gap)
-        k = np.minimum(gap, nb - 1, out=gap).astype(np.intp)
-        mass = np.bincount(k, weights=w, minlength=nb)
-        dropped = np.append(np.cumsum(mass[::-1])[::-1][1:], 0.0)  # mass in bins > b
-        cut = min(int(np.argmax(dropped <= self.cfg.prune_mass * z)), nb - 2)
+        ka = np.minimum(gap, nb - 1, out=gap).astype(np.intp)
+        self.kbin[alive] = ka
+        mass = np.bincount(ka, weights=wa, minlength=nb)
+        frac = (np.append(np.cumsum(mass[::-1])[::-1][1:], 0.0) + m_dead) / za  # dropped at b
+        counts = np.cumsum(np.bincount(ka, minlength=nb))  # rows kept by a cut at b
+        # cost of a cut: summing its rows vs verifying the candidates its interval admits
+        cost = counts * float(self.m) + self.rho * frac * (4.0 * self.n)
+        cost[(frac > self.cfg.prune_mass) | (np.arange(nb) > nb - 2)] = np.inf
+        cut = int(np.argmin(cost))
         wide = min(cut + per, nb - 2)  # one nat of slack
-        counts = np.cumsum(np.bincount(k, minlength=nb))
         n_need, n_wide = int(counts[cut]), int(counts[wide])
-        if self.rows is not None and int(np.count_nonzero(k[self.rows] <= cut)) < n_need:
-            self._append(np.flatnonzero((k <= wide) & ~self.kept))  # needed rows were outside
+        if self.rows is not None and int(np.count_nonzero(self.kbin[self.rows] <= cut)) < n_need:
+            extra = alive[(ka <= wide) & ~self.kept[alive]]
+            self._append(extra)  # needed rows were outside the table
         n_kept = self.n if self.rows is None else self.rows.size
         # ski rental: compact once the rows summed needlessly would have paid for the copy
         self.waste += n_kept - n_wide
         if self.waste > self._COPY_COST * n_wide and n_wide < 0.6 * n_kept and n_wide <= self._cap:
-            self._rebuild(np.flatnonzero(k <= wide))
+            self._rebuild(alive[ka <= wide])
+        w, w32 = self.w, self.w32
+        w[alive] = wa
+        wa32 = wa.astype(np.float32)
+        wa32[wa32 < _FLUSH] = 0.0  # float32 subnormals would slow every product
+        w32[alive] = wa32
         wk = w if self.rows is None else w[self.rows]
-        w32 = wk.astype(np.float32)
+        wk32 = w32 if self.rows is None else w32[self.rows]
         b = int(self.cfg.block_rows)
         sc = self.SC[:wk.size]
         hc = self.HC[:wk.size] if self.bald else None
         u = np.zeros(self.m)
         ue = np.zeros(self.m) if self.bald else None
         for s in range(0, wk.size, b):
-            u += w32[s:s + b] @ sc[s:s + b]
+            u += wk32[s:s + b] @ sc[s:s + b]
             if self.bald:
-                ue += w32[s:s + b] @ hc[s:s + b]
+                ue += wk32[s:s + b] @ hc[s:s + b]
         kk = min(b, wk.size) + 2  # terms, conversion of w to float32, float32 table entries
         wsum = float(wk.sum())
-        self.rnd = kk * _U32 / (1 - kk * _U32) * wsum
+        # relative float32 rounding; flushed entries and weights, dead rows (absolute)
+        self.rnd = (kk * _U32 / (1 - kk * _U32) * wsum + _FLUSH * (wsum + wk.size)
+                    + 2 * m_dead)
         # dropped mass; float64 sums of N terms are exact to N * 2^-53 relative
-        self.m_out = 0.0 if self.rows is None else max(z - wsum, 0.0) + 2 * self.n * 2.0**-53 * z
-        self.u, self.ue, self.w, self.z = u, ue, w, z
+        self.m_out = 0.0 if self.rows is None else max(za - wsum, 0.0) + 2 * self.n * 2.0**-53 * za
+        self.m_dead = m_dead
+        self.u, self.ue, self.z = u, ue, za
 
     # ---- bounds
     def _bulk_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -604,7 +663,7 @@ class _FastEngine:
         """
         z = self.z
         rel = (self.n + 2) * _U32 / (1 - (self.n + 2) * _U32)
-        tiny = self.n * 2.0**-126 / z  # float32 underflow of the smallest weights
+        tiny = 2 * _FLUSH * (1 + self.n / z) + self.m_dead / z  # flushed entries, dead rows
         p = (self.ST[cols] @ w32).astype(np.float64) / z
         f = (self.FT[cols] @ w32).astype(np.float64) / z
         if self.bald:
@@ -613,20 +672,22 @@ class _FastEngine:
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
-        return lo, hi, f, rel * self.colmax[cols] + tiny
+        return lo, hi, f, (rel + tiny) * self.colmax[cols]
 
     def _verify64(self, cols: np.ndarray):
         """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding)."""
         w, z = self.w, self.z
         rel = _U32 + self.n * 2.0**-52
+        tiny = 2 * _FLUSH + self.m_dead / z  # flushed table entries, dead rows
         p = (self.ST[cols].astype(np.float64) @ w) / z
         f = (self.FT[cols].astype(np.float64) @ w) / z  # f_bar itself: F is exact in float32
         if self.bald:
             e = (self.HT[cols].astype(np.float64) @ w) / z
-            lo, hi = self._loss_interval(p * (1 - rel), p * (1 + rel), e * (1 - rel), e * (1 + rel))
+            lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny,
+                                         e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
-            lo, hi = self._loss_interval(p * (1 - rel), p * (1 + rel))
-        return lo, hi, f, self.n * 2.0**-52 * self.colmax[cols]
+            lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
+        return lo, hi, f, (self.n * 2.0**-52 + tiny) * self.colmax[cols]
 
     def _fbar_all(self) -> np.ndarray:
         """f_bar on the whole pool from the definition (float64)."""
@@ -649,7 +710,7 @@ class _FastEngine:
         margin = 0.0 if self.bald else 1e-8
         key_all = np.where(eligible, self._loss_lower(), np.inf)
         key = key_all.copy()
-        w32 = self.w.astype(np.float32)
+        w32 = self.w32
         gate, fallback, settled = cfg.delta, False, False
         best_hi, n_ver, batch = np.inf, 0, 2
         found: list[tuple[np.ndarray, np.ndarray]] = []  # verified gate-passing (cols, loss lo)
@@ -668,7 +729,9 @@ class _FastEngine:
             n = min(live.size, batch)
             cols = live[np.argpartition(key[live], n - 1)[:n]] if live.size > n else live
             batch = min(2 * batch, 64)
-            lo, hi, f, df = self._verify32(cols, w32)
+            # small batches (the likely winners) in float64 at once: no tie refinement later
+            small = cols.size <= 4 or self.n >= 2**20
+            lo, hi, f, df = self._verify64(cols) if small else self._verify32(cols, w32)
             n_ver += cols.size
             key[cols] = np.inf
             if gate is not None:
@@ -692,6 +755,9 @@ class _FastEngine:
             n_ties = int(ties.size)
             ties = ties[[int(np.argmax(score))]]
         best = int(ties[0])
+        width = 2 * self.half_width
+        if width > 1e-6:  # the pruning cost model's estimate of rho, a running average
+            self.rho = min(max(0.8 * self.rho + 0.2 * max(n_ver - 2, 0) / width, 10.0), 1e4)
         self.last = SelectionInfo(index=best, verified=n_ver, exact_ties=n_ties,
                                   active_rows=self.n if self.rows is None else int(self.rows.size),
                                   bound=self.half_width, gate_fallback=fallback)
@@ -755,9 +821,7 @@ class Belief:
         self._l = l
         self._history: list[Observation] = []
         self._eligible = np.ones(self.pool.size, dtype=bool)
-        self._synced = False
-        if isinstance(self._engine, _FastEngine):
-            self._engine.release()
+        self._synced = self._monotone = False  # monotone: l only decreased since the last sync
         self._tree, self._path = None, None
         if self.config.method == "fast" and self.config.tree_depth > 0:
             key = hashlib.sha1(l.tobytes()).digest()
@@ -773,7 +837,7 @@ class Belief:
         l0, e0 = self._l, self._eligible
 
         def visit(path: tuple[int, ...], l: np.ndarray, eligible: np.ndarray) -> None:
-            self._l, self._eligible, self._synced = l, eligible, False
+            self._l, self._eligible, self._synced, self._monotone = l, eligible, False, False
             j = int(self._select(1)[0])
             tree[path] = j
             if len(path) + 1 < depth:
@@ -786,7 +850,7 @@ class Belief:
         try:
             visit((), l0, e0)
         finally:
-            self._l, self._eligible, self._synced = l0, e0, False
+            self._l, self._eligible, self._synced, self._monotone = l0, e0, False, False
             self._engine.release()  # leave the tables as a session's start expects them
         return tree
 
@@ -845,13 +909,28 @@ class Belief:
             self._path = self._path + (y,) if on_tree else None
         self._l = self._updated(self._l, f, y)
         self._history.append(Observation(q=q, index=index, y=y))
+        self._exclude(index, q)
+        self._synced = False
+
+    def exclude(self, q_or_index) -> None:
+        """Exclude the candidates within ``min_distance`` of a query without an outcome.
+
+        For a query that was proposed but never attempted (e.g. a target the robot could
+        not present): later picks keep their distance from it as from an observed query;
+        the posterior is unchanged. Same arguments and errors as :meth:`update`.
+        """
+        index, q, _ = self._resolve(q_or_index, need_field=False)
+        self._path = None  # the policy tree assumed only observed queries
+        self._exclude(index, q)
+
+    def _exclude(self, index: int | None, q: np.ndarray) -> None:
         if index is not None:
             self._eligible[self._nbrs[index]] = False
         else:
             self._eligible &= ~self.pool.near(self.pool.space.normalize(q), self.config.min_distance)
-        self._synced = False
 
-    def _resolve(self, q_or_index) -> tuple[int | None, np.ndarray, np.ndarray]:
+    def _resolve(self, q_or_index, need_field: bool = True
+                 ) -> tuple[int | None, np.ndarray, np.ndarray | None]:
         pool = self.pool
         if isinstance(q_or_index, (int, np.integer)) and not isinstance(q_or_index, bool):
             j = int(q_or_index)
@@ -866,7 +945,7 @@ class Belief:
         hit = np.flatnonzero(np.all(pool.configs == q, axis=1))
         if hit.size:
             return int(hit[0]), q.copy(), pool.FT[int(hit[0])]
-        return None, q.copy(), pool.evaluate(q)[:, 0]
+        return None, q.copy(), pool.evaluate(q)[:, 0] if need_field else None
 
     # ----------------------------------------------------------- selection
     def select_queries(self, k: int = 1) -> np.ndarray:
@@ -989,8 +1068,8 @@ class Belief:
     def _sync(self) -> None:
         if not self._synced:
             with _blas_threads(self.config.blas_threads):
-                self._engine.sync(self._l)
-            self._synced = True
+                self._engine.sync(self._l, self._monotone)
+            self._synced = self._monotone = True
 
 
 def _check_outcome(y) -> int:

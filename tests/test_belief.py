@@ -129,6 +129,13 @@ def test_min_distance_spreads_a_batch_and_excludes_queried_neighbourhoods():
         assert picks[0] in (0, 1, 2) and not set(picks[1:]) & {0, 1, 2}
         b.update(int(picks[0]), 1)
         assert not set(b.select_queries(3)) & {0, 1, 2}
+    # a query without an outcome (exclude) keeps later picks away without changing the posterior
+    for b in both(pool, min_distance=0.1, delta=None, tree_depth=2):
+        first = int(b.select_queries(1)[0])
+        w = b.weights
+        b.exclude(first)
+        np.testing.assert_array_equal(b.weights, w)
+        assert b.n_observations == 0 and int(b.select_queries(1)[0]) not in (0, 1, 2)
     # every candidate within the distance of a query: the constraint is dropped
     for b in both(pool, min_distance=10.0, delta=None, tree_depth=0):
         b.update(0, 1)
@@ -222,7 +229,7 @@ def test_invalid_inputs_raise_value_errors_naming_the_value():
     assert b.n_observations == 0  # nothing was applied by the failed calls
     for kw in ({"eta": 1.5}, {"eta": 0.0}, {"gamma": 0.0}, {"gamma": np.inf}, {"delta": -0.1},
                {"min_distance": -1.0}, {"acquisition": "ucb"}, {"method": "gpu"},
-               {"prune_mass": 0.7}, {"tree_depth": -1}):
+               {"prune_mass": 1.0}, {"tree_depth": -1}, {"blas_threads": 0}):
         with pytest.raises(ValueError, match=next(iter(kw))):
             BeliefConfig(**kw)
 
@@ -258,7 +265,7 @@ def test_fast_engine_picks_what_the_dense_engine_picks(acquisition, delta, k, tr
             y = int(rng.random() < expit(f_true[j] / 0.05))
             fast.update(j, y)
             dense.update(j, y)
-    assert worst < 0.01
+    assert worst <= 0.5 * fast.config.prune_mass + 1e-4  # the interval's half-width
 
 
 @pytest.mark.parametrize("acquisition,delta", [("entropy", 0.3), ("entropy", 0.05), ("bald", 0.05)])
