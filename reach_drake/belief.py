@@ -414,6 +414,9 @@ class SelectionInfo:
 
     Attributes:
         index: the chosen pool index.
+        p_bar: the fast engine's verified p_bar at the pick: float64 sums over all N rows
+            (relative error <= 2^-24 from the float32 table), or from the definition when
+            it decided a tie; None for tree and dense picks.
         from_tree: looked up in the precomputed policy tree (no other work done).
         verified: candidates whose score was computed over all N embeddings, with a
             rigorous rounding bound, for this pick (fast engine).
@@ -424,6 +427,7 @@ class SelectionInfo:
     """
 
     index: int
+    p_bar: float | None = None
     from_tree: bool = False
     verified: int = 0
     exact_ties: int = 0
@@ -672,7 +676,7 @@ class _FastEngine:
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
-        return lo, hi, f, (rel + tiny) * self.colmax[cols]
+        return lo, hi, f, (rel + tiny) * self.colmax[cols], p
 
     def _verify64(self, cols: np.ndarray):
         """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding)."""
@@ -687,7 +691,7 @@ class _FastEngine:
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
-        return lo, hi, f, (self.n * 2.0**-52 + tiny) * self.colmax[cols]
+        return lo, hi, f, (self.n * 2.0**-52 + tiny) * self.colmax[cols], p
 
     def _fbar_all(self) -> np.ndarray:
         """f_bar on the whole pool from the definition (float64)."""
@@ -708,14 +712,19 @@ class _FastEngine:
         cfg = self.cfg
         # near p = 1/2 one ulp of H spans ~5e-9 in |p - 1/2|: such candidates count as tied
         margin = 0.0 if self.bald else 1e-8
-        key_all = np.where(eligible, self._loss_lower(), np.inf)
-        key = key_all.copy()
+        key = np.where(eligible, self._loss_lower(), np.inf)
         w32 = self.w32
         gate, fallback, settled = cfg.delta, False, False
         best_hi, n_ver, batch = np.inf, 0, 2
-        found: list[tuple[np.ndarray, np.ndarray]] = []  # verified gate-passing (cols, loss lo)
+        found: list[tuple[np.ndarray, ...]] = []  # verified gate-passing (cols, loss lo, p_bar)
         while True:
-            live = np.flatnonzero(key <= best_hi + margin) if found else np.flatnonzero(key < np.inf)
+            if n_ver == 0:  # first batch: the two best bounds, straight from the full array
+                live = np.argpartition(key, 1)[:2] if key.size > 2 else np.arange(key.size)
+                live = live[key[live] < np.inf]
+            elif found:
+                live = np.flatnonzero(key <= best_hi + margin)
+            else:
+                live = np.flatnonzero(key < np.inf)
             if live.size and gate is not None and not found and n_ver >= 64 and not settled:
                 # a long walk through gated-out candidates: settle the gate for all at once
                 key[np.abs(self._fbar_all()) > gate] = np.inf
@@ -723,7 +732,8 @@ class _FastEngine:
             if live.size == 0:
                 if not found and gate is not None:
                     # no eligible candidate passes the gate: drop it (as the dense engine)
-                    gate, fallback, key = None, True, key_all.copy()
+                    gate, fallback, n_ver = None, True, 0
+                    key = np.where(eligible, self._loss_lower(), np.inf)
                     continue
                 break
             n = min(live.size, batch)
@@ -731,7 +741,7 @@ class _FastEngine:
             batch = min(2 * batch, 64)
             # small batches (the likely winners) in float64 at once: no tie refinement later
             small = cols.size <= 4 or self.n >= 2**20
-            lo, hi, f, df = self._verify64(cols) if small else self._verify32(cols, w32)
+            lo, hi, f, df, p = self._verify64(cols) if small else self._verify32(cols, w32)
             n_ver += cols.size
             key[cols] = np.inf
             if gate is not None:
@@ -739,28 +749,33 @@ class _FastEngine:
                 unsure = ~ok & (np.abs(f) - df <= gate)
                 if unsure.any():  # the float32 interval straddles delta: decide in float64
                     ok[unsure] = np.abs(self._verify64(cols[unsure])[2]) <= gate
-                cols, lo, hi = cols[ok], lo[ok], hi[ok]
+                cols, lo, hi, p = cols[ok], lo[ok], hi[ok], p[ok]
             if cols.size:
-                found.append((cols, lo))
+                found.append((cols, lo, p, np.full(cols.size, small)))
                 best_hi = min(best_hi, float(hi.min()))
-        cols = np.concatenate([c for c, _ in found])
-        ties = np.sort(cols[np.concatenate([lo for _, lo in found]) <= best_hi + margin])
+        cols, lo, p, precise = (np.concatenate(a) for a in zip(*found))
+        tied = lo <= best_hi + margin
+        ties, p = cols[tied], p[tied]
         n_ties = 0
-        if ties.size > 1:  # refine with float64 sums
-            lo, hi, _, _ = self._verify64(ties)
-            ties = ties[lo <= float(hi.min()) + margin]
+        if ties.size > 1 or not precise[tied].all():  # refine with float64 sums
+            lo, hi, _, _, p = self._verify64(ties)
+            tied = lo <= float(hi.min()) + margin
+            ties, p = ties[tied], p[tied]
         if ties.size > 1:  # equal to float32 precision: decide from the float64 definition
+            order = np.argsort(ties)  # np.argmax takes the first: the dense engine's tie rule
+            ties = ties[order]
             ex = _exact_columns(self.FT, ties, self.w, self.z, cfg.gamma, bald=self.bald)
             score = binary_entropy(ex["p"]) - (ex["e"] if self.bald else 0.0)
-            n_ties = int(ties.size)
-            ties = ties[[int(np.argmax(score))]]
+            n_ties, i = int(ties.size), int(np.argmax(score))
+            ties, p = ties[[i]], ex["p"][[i]]
         best = int(ties[0])
         width = 2 * self.half_width
         if width > 1e-6:  # the pruning cost model's estimate of rho, a running average
             self.rho = min(max(0.8 * self.rho + 0.2 * max(n_ver - 2, 0) / width, 10.0), 1e4)
-        self.last = SelectionInfo(index=best, verified=n_ver, exact_ties=n_ties,
+        self.last = SelectionInfo(index=best, p_bar=float(p[0]), verified=n_ver,
+                                  exact_ties=n_ties, bound=self.half_width,
                                   active_rows=self.n if self.rows is None else int(self.rows.size),
-                                  bound=self.half_width, gate_fallback=fallback)
+                                  gate_fallback=fallback)
         return best
 
 
@@ -971,6 +986,11 @@ class Belief:
 
     def _select_unlimited(self, k: int) -> np.ndarray:
         self._sync()
+        if k == 1:
+            mask = self._eligible if self._eligible.any() else np.ones(self.pool.size, dtype=bool)
+            j = self._engine.argmax(mask)
+            self._last = getattr(self._engine, "last", None) or SelectionInfo(index=j)
+            return np.asarray([j], dtype=np.int64)
         eligible = self._eligible.copy()
         picked = np.zeros(self.pool.size, dtype=bool)
         out = []
@@ -1033,14 +1053,14 @@ class Belief:
         z = w.sum()
         if q is None:
             rows = _active_rows(w, z)
-            vals = self.pool.FT[:, rows].astype(np.float64)  # (M, n)
+            vals = self.pool.FT  # (M, N), rows picked per chunk
         else:
             rows = np.arange(w.size)
             vals = self.pool.evaluate(q).T  # (k, N)
         wr = w[rows] / z
         out = np.empty(vals.shape[0])
         for s in range(0, vals.shape[0], 256):
-            v = vals[s:s + 256]
+            v = vals[s:s + 256][:, rows].astype(np.float64)
             order = np.argsort(v, axis=1, kind="stable")
             cum = np.cumsum(wr[order], axis=1)
             k = np.minimum((cum < level).sum(axis=1), v.shape[1] - 1)

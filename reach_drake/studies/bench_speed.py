@@ -10,10 +10,14 @@ embeddings of a trained latent model (:func:`model_bank`). Simulated participant
 held-out fields (:func:`ground_truth_fields`) whose outcomes are drawn from the
 observation model, y ~ Bernoulli(sigmoid(f_true(q) / gamma)), with a seeded generator.
 
-The fast and the dense engine run in lockstep on the same history (the dense engine's
-pick is executed, both are updated with the same outcome), so every cycle compares the
-two picks. Each engine's own work is timed; ``OUT/results.json`` holds ``fast_hz``,
-``dense_hz`` and ``same_choice_fraction`` plus the run's details.
+Both engines see the same histories: the fast engine runs the sessions (its pick is
+queried, the outcome drawn), then the dense engine replays the recorded (query, outcome)
+sequence and its own pick is compared with the fast engine's at every cycle, as is its
+p_bar with the fast engine's bulk estimate. Separate passes keep each engine's timing
+free of the other's cache and BLAS-thread traffic, and its tables out of the other's
+memory. Only the engines' work (update + next-query selection) is timed;
+``OUT/results.json`` holds ``fast_hz``, ``dense_hz`` and ``same_choice_fraction`` plus
+the run's details.
 """
 
 from __future__ import annotations
@@ -143,18 +147,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    import os
-    import platform
-    import sys
     import time
-    from dataclasses import asdict, replace
+    from dataclasses import replace
 
-    import numpy as np
-    from scipy.special import expit
+    import torch
     from threadpoolctl import threadpool_limits
-    from tqdm import tqdm
 
-    from ..belief import Belief, BeliefConfig, CandidatePool
+    from ..belief import BeliefConfig
 
     for name in ("n", "m", "cycles", "session", "threads"):
         if getattr(args, name) < 1:
@@ -168,90 +167,154 @@ def run(args) -> int:
         raise SystemExit(f"bad belief setting: {e}") from None
     # the dense reference runs at the process's thread count (its products are large)
     dense_cfg = replace(fast_cfg, method="dense", blas_threads=None)
-    progress = not args.quiet
     wall0 = time.perf_counter()
-    with threadpool_limits(limits=args.threads):
+    torch_threads = torch.get_num_threads()
+    torch.set_num_threads(args.threads)  # decoding a --model bank; restored below
+    try:
+        with threadpool_limits(limits=args.threads):
+            res = _measure(args, fast_cfg, dense_cfg, progress=not args.quiet)
+    finally:
+        torch.set_num_threads(torch_threads)
+    res["wall_s"] = time.perf_counter() - wall0
+    print(f"N={res['n']} embeddings, M={res['m']} candidates, {args.cycles} cycles in "
+          f"{res['sessions']} sessions of <= {args.session}")
+    print(f"fast  engine: {res['fast_hz']:10.1f} cycles/s  (setup {res['fast_setup_s']:.1f} s, "
+          f"median cycle {res['fast_cycle_ms']['p50']:.3f} ms, "
+          f"p99 {res['fast_cycle_ms']['p99']:.2f} ms)")
+    print(f"dense engine: {res['dense_hz']:10.1f} cycles/s  (setup {res['dense_setup_s']:.1f} s)")
+    print(f"per CPU-second: fast {res['fast_hz_cpu']:.1f}, dense {res['dense_hz_cpu']:.1f} "
+          f"cycles (1-min load average {res['load_average_1min']})")
+    print(f"same_choice_fraction = {res['same_choice_fraction']:.4f}; max |p_bar_fast - "
+          f"p_bar_dense| = {res['max_pbar_error']:.2e} over the pool (certified bound "
+          f"{res['max_pbar_bound']:.2e}), {res['max_pbar_error_at_pick']:.1e} at the picks; "
+          f"target fast >= 2000 cycles/s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+def _measure(args, fast_cfg, dense_cfg, *, progress: bool) -> dict:
+    """Build the bank and participants, run both passes, and return the results record."""
+    import os
+    import platform
+    import sys
+    import time
+    from dataclasses import asdict
+
+    import numpy as np
+    from scipy.special import expit
+    from tqdm import tqdm
+
+    from ..belief import Belief, CandidatePool
+
+    t0 = time.perf_counter()
+    if args.model is not None:
         try:
-            import torch
+            bank = model_bank(args.model, args.m, args.seed)
+        except (FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"--model: {e}") from None
+    else:
+        bank = synthetic_bank(args.n, args.m, args.seed, progress=progress)
+    sessions = -(-args.cycles // args.session)
+    truth = ground_truth_fields(min(sessions, 32), bank.configs, args.seed + 1,
+                                population=args.model is not None, progress=progress)
+    bank_s = time.perf_counter() - t0
+    pool = CandidatePool(bank.configs, bank.F)
+    n, m = pool.n_fields, pool.size
+    del bank
+    clock, cpu = time.perf_counter, time.process_time
+    rng = np.random.default_rng(args.seed + 2)
+    lengths = [min(args.session, args.cycles - s * args.session) for s in range(sessions)]
 
-            torch.set_num_threads(args.threads)
-        except ImportError:  # pragma: no cover - torch is a dependency
-            pass
-        t0 = time.perf_counter()
-        if args.model is not None:
-            try:
-                bank = model_bank(args.model, args.m, args.seed)
-            except (FileNotFoundError, ValueError) as e:
-                raise SystemExit(f"--model: {e}") from None
-        else:
-            bank = synthetic_bank(args.n, args.m, args.seed, progress=progress)
-        sessions = -(-args.cycles // args.session)
-        truth = ground_truth_fields(min(sessions, 32), bank.configs, args.seed + 1,
-                                    population=args.model is not None, progress=progress)
-        bank_s = time.perf_counter() - t0
-
-        pool = CandidatePool(bank.configs, bank.F)
-        n, m = pool.n_fields, pool.size
-        del bank
-        t0 = time.perf_counter()
-        fast = Belief(pool, fast_cfg)  # tables and the policy tree for the uniform prior
-        fast_setup_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        dense = Belief(pool, dense_cfg)
-        dense_setup_s = time.perf_counter() - t0
-
-        rng = np.random.default_rng(args.seed + 2)
-        t_fast = np.zeros(args.cycles)
-        t_dense = np.zeros(args.cycles)
-        same = np.zeros(args.cycles, dtype=bool)
-        tree = np.zeros(args.cycles, dtype=bool)
-        err = bound = 0.0
-        c = 0
-        bar = tqdm(total=args.cycles, desc="cycles", disable=not progress)
-        for s in range(sessions):
+    # pass 1: the fast engine runs the sessions and records their histories
+    t0 = time.perf_counter()
+    fast = Belief(pool, fast_cfg)  # tables and the policy tree for the uniform prior
+    fast_setup_s = time.perf_counter() - t0
+    t_fast = np.zeros(args.cycles)  # wall-clock seconds per cycle
+    cpu_fast = 0.0  # process CPU seconds
+    picks = np.zeros(args.cycles, dtype=np.int64)
+    outcomes = np.zeros(args.cycles, dtype=np.int64)
+    tree = np.zeros(args.cycles, dtype=bool)
+    estimates: dict[int, np.ndarray] = {}  # the fast engine's bulk p_bar (off-tree cycles)
+    p_pick: dict[int, float] = {}  # and its verified p_bar at the pick
+    bound = 0.0
+    c = 0
+    with tqdm(total=args.cycles, desc="fast engine", disable=not progress) as bar:
+        for s, length in enumerate(lengths):
             f_true = truth[s % len(truth)]
             fast.reset()
-            dense.reset()
-            for _ in range(min(args.session, args.cycles - c)):
-                t = time.perf_counter()
-                jf = int(fast.select_queries(1)[0])
-                t_fast[c] += time.perf_counter() - t
-                t = time.perf_counter()
-                jd = int(dense.select_queries(1)[0])
-                t_dense[c] += time.perf_counter() - t
-                same[c] = jf == jd
+            for _ in range(length):
+                t, u = clock(), cpu()
+                j = int(fast.select_queries(1)[0])
+                t_fast[c] += clock() - t
+                cpu_fast += cpu() - u
                 tree[c] = fast.last_selection.from_tree
                 if not tree[c]:
-                    p_fast, b = fast.predictive_estimate()
-                    err = max(err, float(np.max(np.abs(p_fast - dense.predictive_estimate()[0]))))
+                    p_pick[c] = fast.last_selection.p_bar
+                    estimates[c], b = fast.predictive_estimate()
                     bound = max(bound, b)
-                y = int(rng.random() < expit(float(f_true[jd]) / fast_cfg.gamma))
-                t = time.perf_counter()
-                fast.update(jd, y)
-                t_fast[c] += time.perf_counter() - t
-                t = time.perf_counter()
-                dense.update(jd, y)
-                t_dense[c] += time.perf_counter() - t
+                y = int(rng.random() < expit(float(f_true[j]) / fast_cfg.gamma))
+                t, u = clock(), cpu()
+                fast.update(j, y)
+                t_fast[c] += clock() - t
+                cpu_fast += cpu() - u
+                picks[c], outcomes[c] = j, y
                 c += 1
                 bar.update()
-        bar.close()
+    del fast  # free its tables before the dense engine builds its own
 
-    off_tree = ~tree
-    res = {
+    # pass 2: the dense engine replays the same histories; compare picks and p_bar
+    t0 = time.perf_counter()
+    dense = Belief(pool, dense_cfg)
+    dense_setup_s = time.perf_counter() - t0
+    t_dense = np.zeros(args.cycles)
+    cpu_dense = 0.0
+    same = np.zeros(args.cycles, dtype=bool)
+    err = pick_err = 0.0
+    c = 0
+    with tqdm(total=args.cycles, desc="dense engine", disable=not progress) as bar:
+        for length in lengths:
+            dense.reset()
+            for _ in range(length):
+                t, u = clock(), cpu()
+                j = int(dense.select_queries(1)[0])
+                t_dense[c] += clock() - t
+                cpu_dense += cpu() - u
+                same[c] = j == picks[c]
+                if c in estimates:
+                    p = dense.predictive_estimate()[0]
+                    err = max(err, float(np.max(np.abs(estimates.pop(c) - p))))
+                    pick_err = max(pick_err, abs(p_pick[c] - float(p[picks[c]])))
+                t, u = clock(), cpu()
+                dense.update(int(picks[c]), int(outcomes[c]))
+                t_dense[c] += clock() - t
+                cpu_dense += cpu() - u
+                c += 1
+                bar.update()
+
+    off = ~tree
+    return {
         "fast_hz": float(args.cycles / t_fast.sum()),
         "dense_hz": float(args.cycles / t_dense.sum()),
         "same_choice_fraction": float(same.mean()),
+        # cycles per CPU-second of the process: the rate with a core to itself (on a shared
+        # machine wall-clock rates fall with the load; the dense engine's BLAS threads all count)
+        "fast_hz_cpu": float(args.cycles / cpu_fast),
+        "dense_hz_cpu": float(args.cycles / cpu_dense),
         "n": int(n), "m": int(m), "cycles": int(args.cycles), "sessions": int(sessions),
         "session_length": int(args.session),
+        # max over off-tree cycles and candidates of |fast bulk estimate - dense p_bar| (the
+        # bulk only brackets candidates for verification) and the largest half-width the fast
+        # engine certified for it; at the picks the fast engine's verified p_bar vs dense
         "max_pbar_error": err,
         "max_pbar_bound": bound,
+        "max_pbar_error_at_pick": pick_err,
         "fast_cycle_ms": {q: float(1e3 * np.percentile(t_fast, v))
                           for q, v in (("p50", 50), ("p90", 90), ("p99", 99), ("max", 100))},
         "fast_hz_tree_cycles": float(tree.sum() / t_fast[tree].sum()) if tree.any() else None,
-        "fast_hz_other_cycles": float(off_tree.sum() / t_fast[off_tree].sum()) if off_tree.any() else None,
+        "fast_hz_other_cycles": float(off.sum() / t_fast[off].sum()) if off.any() else None,
         "tree_cycle_fraction": float(tree.mean()),
         "bank_s": bank_s, "fast_setup_s": fast_setup_s, "dense_setup_s": dense_setup_s,
-        "wall_s": time.perf_counter() - wall0,
         "bank": "model" if args.model is not None else "synthetic",
         "model": None if args.model is None else str(args.model),
         "seed": int(args.seed),
@@ -261,13 +324,3 @@ def run(args) -> int:
         "python": platform.python_version(), "numpy": np.__version__,
         "platform": platform.platform(), "argv": sys.argv[1:],
     }
-    print(f"N={n} embeddings, M={m} candidates, {args.cycles} cycles in {sessions} sessions "
-          f"of <= {args.session}")
-    print(f"fast  engine: {res['fast_hz']:10.1f} cycles/s  (setup {fast_setup_s:.1f} s, "
-          f"median cycle {res['fast_cycle_ms']['p50']:.3f} ms, p99 {res['fast_cycle_ms']['p99']:.2f} ms)")
-    print(f"dense engine: {res['dense_hz']:10.1f} cycles/s  (setup {dense_setup_s:.1f} s)")
-    print(f"same_choice_fraction = {res['same_choice_fraction']:.4f}; max |p_bar_fast - p_bar_dense| "
-          f"= {err:.2e} (bound {bound:.2e}); target fast >= 2000 cycles/s")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
-    return 0
