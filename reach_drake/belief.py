@@ -25,26 +25,31 @@ Two engines choose the next query and agree on it:
 
 * ``method="dense"`` (the reference) evaluates p_bar, f_bar (and for BALD the expected
   entropy) for every candidate from float64 tables: O(N M) per cycle.
-* ``method="fast"`` (default) is exact too, and at N = 10,000, M = 4,096 two orders of
-  magnitude faster (``reach-drake bench speed``):
+* ``method="fast"`` (default) makes the same picks, at N = 10,000, M = 4,096 about
+  70x faster (``reach-drake bench speed``):
 
   1. Pruning with a certificate. Embeddings far below the best in log-weight are left
-     out of the sums as long as their total mass is at most ``prune_mass`` (the dropped
-     mass is computed exactly); the kept ones live in a compact float32 table, so one
-     cycle costs O(kept x M) instead of O(N x M). Float32 rounding is bounded
-     rigorously, so every candidate's p_bar is known to lie in an interval.
-  2. Verification. Candidates are taken best score upper bound first and their p_bar,
-     f_bar are computed exactly (all N embeddings, float64 sums) until no unverified
-     candidate can beat the best verified one; the gate uses the exact f_bar. The few
-     verified candidates whose scores tie to float32 precision are re-evaluated from
-     the float64 definition, so the pick is the dense engine's argmax.
+     out of the sums, up to ``prune_mass`` of the posterior mass (the dropped mass is
+     computed exactly); the kept ones live in a compact float32 table, so a cycle costs
+     O(kept x M) instead of O(N x M). With float32 rounding bounded rigorously, every
+     candidate's p_bar is known to lie in an interval.
+  2. Verification. Candidates are taken best score bound first and their p_bar, f_bar
+     computed over all N embeddings with rigorous error bounds, until no unverified
+     candidate can beat the best verified one; the gate is decided on f_bar the same
+     way. Candidates still tied are re-evaluated from the float64 definition, so the
+     pick is the dense engine's.
   3. A policy tree. From a fixed prior the first picks depend only on the outcomes, so
-     the first ``tree_depth`` levels are precomputed once per prior, when the posterior
-     is still broad and sums are most expensive.
+     the first ``tree_depth`` levels are precomputed once per prior, where the
+     posterior is broadest and the sums most expensive.
 
 Numbers: the bank ``F`` is stored in float32 (field values in rad; float32 carries 1e-7
 relative precision) and both engines treat those float32 values as exact; log-weights,
-weights and all sums are float64.
+weights and all sums are float64. Acquisition scores within 1e-12 nats of the best tie,
+and the lowest pool index wins.
+
+Memory (N = 10,000, M = 4,096): the pool keeps F once (164 MB, float32); the fast
+engine adds two float32 tables of sigmoid(F / gamma) and a compact-table buffer
+(about 430 MB; BALD doubles it); the dense engine two float64 tables (656 MB).
 """
 
 from __future__ import annotations
@@ -65,6 +70,7 @@ FieldFn = Callable[[np.ndarray], np.ndarray]
 
 _U32 = 2.0**-24  # unit roundoff of float32
 _FLUSH = 1e-30  # float32 table entries and weights below this are stored as 0 (bounded)
+_TIE = 1e-12  # acquisition scores this close to the best [nats] tie; the lowest index wins
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
 
@@ -188,7 +194,8 @@ class BeliefConfig:
         if not (np.isfinite(self.min_distance) and self.min_distance >= 0):
             raise ValueError(f"min_distance must be finite and >= 0; got {self.min_distance!r}")
         if self.acquisition not in _ACQUISITIONS:
-            raise ValueError(f"acquisition must be one of {_ACQUISITIONS}; got {self.acquisition!r}")
+            raise ValueError(f"acquisition must be one of {_ACQUISITIONS}; "
+                             f"got {self.acquisition!r}")
         if self.method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}; got {self.method!r}")
         if not (0 < self.prune_mass < 1):
@@ -199,7 +206,8 @@ class BeliefConfig:
             raise ValueError(f"tree_depth must be an integer in [0, 16]; got {self.tree_depth!r}")
         if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads
                                               or self.blas_threads < 1):
-            raise ValueError(f"blas_threads must be a positive integer or None; got {self.blas_threads!r}")
+            raise ValueError(f"blas_threads must be a positive integer or None; "
+                             f"got {self.blas_threads!r}")
 
 
 # ---------------------------------------------------------------------- candidate pool
@@ -343,7 +351,7 @@ def _active_rows(w: np.ndarray, z: float, rel: float = 1e-15) -> np.ndarray:
 def _exact_columns(FT: np.ndarray, cols: np.ndarray, w: np.ndarray, z: float, gamma: float,
                    *, rows: np.ndarray | None = None, bald: bool = False, var: bool = False,
                    chunk: int = 256) -> dict[str, np.ndarray]:
-    """p_bar, f_bar (and E_i H[p_i], Var f) at pool columns ``cols``, float64 from the definition."""
+    """p_bar, f_bar (and E_i H[p_i], Var f) at pool columns ``cols`` from the definition."""
     out = {"p": np.empty(len(cols)), "f": np.empty(len(cols))}
     if bald:
         out["e"] = np.empty(len(cols))
@@ -362,6 +370,15 @@ def _exact_columns(FT: np.ndarray, cols: np.ndarray, w: np.ndarray, z: float, ga
         if var:
             out["var"][s:s + chunk] = np.maximum(((f - fb[:, None]) ** 2) @ wr / z, 0.0)
     return out
+
+
+def _first_best(scores: np.ndarray) -> int:
+    """The lowest index whose score is within ``_TIE`` of the maximum.
+
+    Scores that close are equal up to rounding (e.g. BALD ~ 1e-15 everywhere once the
+    posterior sits on one embedding); a fixed rule keeps both engines' picks identical.
+    """
+    return int(np.argmax(scores >= scores.max() - _TIE))
 
 
 def _acquisition(p, f, e, eligible, cfg: BeliefConfig) -> np.ndarray:
@@ -402,7 +419,7 @@ class _DenseEngine:
 
     def argmax(self, eligible: np.ndarray) -> int:
         p, f, e = self._stats
-        return int(np.argmax(_acquisition(p, f, e, eligible, self.cfg)))
+        return _first_best(_acquisition(p, f, e, eligible, self.cfg))
 
     def predictive_estimate(self) -> tuple[np.ndarray, float]:
         return self._stats[0].copy(), 0.0
@@ -595,6 +612,9 @@ class _FastEngine:
         wa32 = wa.astype(np.float32)
         wa32[wa32 < _FLUSH] = 0.0  # float32 subnormals would slow every product
         w32[alive] = wa32
+        # verification reads only the alive rows once they are few (dead rows weigh 0)
+        self.vrows = alive if alive.size < self.n // 4 else None
+        self.vw, self.vw32 = (wa, wa32) if self.vrows is not None else (w, w32)
         wk = w if self.rows is None else w[self.rows]
         wk32 = w32 if self.rows is None else w32[self.rows]
         b = int(self.cfg.block_rows)
@@ -658,7 +678,7 @@ class _FastEngine:
         hlo, hhi = _entropy_interval(plo, phi)
         return elo - hhi, ehi - hlo
 
-    def _verify32(self, cols: np.ndarray, w32: np.ndarray):
+    def _verify32(self, cols: np.ndarray):
         """Loss intervals and f_bar intervals at ``cols``: float32 products over all N rows.
 
         Rounding: a float32 sum of N non-negative terms is within (N + 2) 2^-24 relative
@@ -668,10 +688,11 @@ class _FastEngine:
         z = self.z
         rel = (self.n + 2) * _U32 / (1 - (self.n + 2) * _U32)
         tiny = 2 * _FLUSH * (1 + self.n / z) + self.m_dead / z  # flushed entries, dead rows
-        p = (self.ST[cols] @ w32).astype(np.float64) / z
-        f = (self.FT[cols] @ w32).astype(np.float64) / z
+        w32 = self.vw32
+        p = (self._rows_of(self.ST, cols) @ w32).astype(np.float64) / z
+        f = (self._rows_of(self.FT, cols) @ w32).astype(np.float64) / z
         if self.bald:
-            e = (self.HT[cols] @ w32).astype(np.float64) / z
+            e = (self._rows_of(self.HT, cols) @ w32).astype(np.float64) / z
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny,
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
@@ -680,18 +701,22 @@ class _FastEngine:
 
     def _verify64(self, cols: np.ndarray):
         """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding)."""
-        w, z = self.w, self.z
+        w, z = self.vw, self.z
         rel = _U32 + self.n * 2.0**-52
         tiny = 2 * _FLUSH + self.m_dead / z  # flushed table entries, dead rows
-        p = (self.ST[cols].astype(np.float64) @ w) / z
-        f = (self.FT[cols].astype(np.float64) @ w) / z  # f_bar itself: F is exact in float32
+        p = (self._rows_of(self.ST, cols).astype(np.float64) @ w) / z
+        f = (self._rows_of(self.FT, cols).astype(np.float64) @ w) / z  # F is exact in float32
         if self.bald:
-            e = (self.HT[cols].astype(np.float64) @ w) / z
+            e = (self._rows_of(self.HT, cols).astype(np.float64) @ w) / z
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny,
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
         return lo, hi, f, (self.n * 2.0**-52 + tiny) * self.colmax[cols], p
+
+    def _rows_of(self, table: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """table[cols] restricted to the verification rows (all rows, or the alive ones)."""
+        return table[cols] if self.vrows is None else table[np.ix_(cols, self.vrows)]
 
     def _fbar_all(self) -> np.ndarray:
         """f_bar on the whole pool from the definition (float64)."""
@@ -710,10 +735,10 @@ class _FastEngine:
         float64 sums and, if still tied, decided from the float64 definition.
         """
         cfg = self.cfg
-        # near p = 1/2 one ulp of H spans ~5e-9 in |p - 1/2|: such candidates count as tied
-        margin = 0.0 if self.bald else 1e-8
+        # candidates whose score may be within _TIE of the best count as tied: in |p - 1/2|
+        # that is sqrt(_TIE / 2) at most (H(1/2 + d) - H(1/2 + d + e) >= 2 e^2)
+        margin = _TIE if self.bald else math.sqrt(_TIE)
         key = np.where(eligible, self._loss_lower(), np.inf)
-        w32 = self.w32
         gate, fallback, settled = cfg.delta, False, False
         best_hi, n_ver, batch = np.inf, 0, 2
         found: list[tuple[np.ndarray, ...]] = []  # verified gate-passing (cols, loss lo, p_bar)
@@ -741,7 +766,7 @@ class _FastEngine:
             batch = min(2 * batch, 64)
             # small batches (the likely winners) in float64 at once: no tie refinement later
             small = cols.size <= 4 or self.n >= 2**20
-            lo, hi, f, df, p = self._verify64(cols) if small else self._verify32(cols, w32)
+            lo, hi, f, df, p = self._verify64(cols) if small else self._verify32(cols)
             n_ver += cols.size
             key[cols] = np.inf
             if gate is not None:
@@ -762,11 +787,11 @@ class _FastEngine:
             tied = lo <= float(hi.min()) + margin
             ties, p = ties[tied], p[tied]
         if ties.size > 1:  # equal to float32 precision: decide from the float64 definition
-            order = np.argsort(ties)  # np.argmax takes the first: the dense engine's tie rule
-            ties = ties[order]
-            ex = _exact_columns(self.FT, ties, self.w, self.z, cfg.gamma, bald=self.bald)
+            ties = np.sort(ties)
+            ex = _exact_columns(self.FT, ties, self.w, self.z, cfg.gamma, bald=self.bald,
+                                rows=self.vrows)
             score = binary_entropy(ex["p"]) - (ex["e"] if self.bald else 0.0)
-            n_ties, i = int(ties.size), int(np.argmax(score))
+            n_ties, i = int(ties.size), _first_best(score)
             ties, p = ties[[i]], ex["p"][[i]]
         best = int(ties[0])
         width = 2 * self.half_width
@@ -942,7 +967,8 @@ class Belief:
         if index is not None:
             self._eligible[self._nbrs[index]] = False
         else:
-            self._eligible &= ~self.pool.near(self.pool.space.normalize(q), self.config.min_distance)
+            qn = self.pool.space.normalize(q)
+            self._eligible &= ~self.pool.near(qn, self.config.min_distance)
 
     def _resolve(self, q_or_index, need_field: bool = True
                  ) -> tuple[int | None, np.ndarray, np.ndarray | None]:
@@ -970,7 +996,9 @@ class Belief:
         every earlier query and every earlier pick of the batch; the posterior is not
         updated between picks. Fallbacks: if no eligible candidate passes the gate the
         gate is dropped for that pick; if no candidate is eligible the distance
-        constraint is dropped (a batch never repeats a candidate).
+        constraint is dropped (a batch never repeats a candidate). Scores within 1e-12
+        nats of the best count as tied and the lowest pool index wins, so rounding noise
+        never decides (both engines follow this rule).
         """
         if int(k) != k or not 1 <= k <= self.pool.size:
             raise ValueError(f"k must be an integer in [1, {self.pool.size}]; got {k!r}")

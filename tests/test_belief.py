@@ -65,6 +65,8 @@ def test_log_sigmoid_is_stable_and_exact():
     ref = -np.logaddexp(0.0, -z)
     np.testing.assert_allclose(log_sigmoid(z), ref, rtol=1e-15, atol=0)
     assert np.all(np.isfinite(log_sigmoid(z)))
+    np.testing.assert_allclose(binary_entropy([0.0, 0.5, 1.0, 0.1]),
+                               [0.0, math.log(2.0), 0.0, -0.1 * math.log(0.1) - 0.9 * math.log(0.9)])
 
 
 def test_update_at_a_configuration_uses_pool_values_or_field_fn():

@@ -124,20 +124,29 @@ def ground_truth_fields(k: int, configs, seed: int, *, population: bool, progres
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for results.json")
-    p.add_argument("--n", type=int, default=10_000, help="embeddings in the synthetic bank (default: %(default)s)")
-    p.add_argument("--m", type=int, default=4096, help="candidate configurations (default: %(default)s)")
-    p.add_argument("--cycles", type=int, default=1000, help="calibration cycles in total (default: %(default)s)")
+    p.add_argument("--n", type=int, default=10_000,
+                   help="embeddings in the synthetic bank (default: %(default)s)")
+    p.add_argument("--m", type=int, default=4096,
+                   help="candidate configurations (default: %(default)s)")
+    p.add_argument("--cycles", type=int, default=1000,
+                   help="calibration cycles in total (default: %(default)s)")
     p.add_argument("--session", type=int, default=100,
-                   help="queries per simulated session, the paper's Fig. 5 budget (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of pool, bank, participants and outcomes")
+                   help="queries per simulated session, the paper's Fig. 5 budget "
+                        "(default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of pool, bank, participants and outcomes")
     p.add_argument("--model", type=Path, default=None,
-                   help="latent-model checkpoint: use its decoded training embeddings as the bank "
-                        "instead of synthetic fields (--n is then ignored)")
+                   help="latent-model checkpoint: use its decoded training embeddings as the "
+                        "bank instead of synthetic fields (--n is then ignored)")
     p.add_argument("--threads", type=int, default=2,
-                   help="BLAS/torch threads for the process and the dense engine (default: %(default)s)")
-    p.add_argument("--gamma", type=float, default=None, help="boundary softness [rad] (default: BeliefConfig)")
-    p.add_argument("--eta", type=float, default=None, help="likelihood tempering (default: BeliefConfig)")
-    p.add_argument("--delta", type=float, default=None, help="entropy gate [rad] (default: BeliefConfig)")
+                   help="BLAS/torch threads for the process and the dense engine "
+                        "(default: %(default)s)")
+    p.add_argument("--gamma", type=float, default=None,
+                   help="boundary softness [rad] (default: BeliefConfig)")
+    p.add_argument("--eta", type=float, default=None,
+                   help="likelihood tempering (default: BeliefConfig)")
+    p.add_argument("--delta", type=float, default=None,
+                   help="entropy gate [rad] (default: BeliefConfig)")
     p.add_argument("--min-distance", type=float, default=None,
                    help="minimum query distance, normalised units (default: BeliefConfig)")
     p.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy")
