@@ -50,7 +50,7 @@ class TrainConfig:
     population_size: int = 10_000
     population_seed: int = 0
     seed: int = 0
-    epochs: int = 120
+    epochs: int = 60
     batch_size: int = 256
     lr_decoder: float = 1e-3
     lr_codes: float = 1e-2
@@ -67,7 +67,7 @@ class TrainConfig:
     w_triplet: float = 0.1
     w_biomech: float = 0.1
     w_field: float = 1.0
-    field_points: int = 256
+    field_points: int = 128
     field_tau: float = 0.1
     triplet_margin: float = 0.5
     anchor_sigma_deg: float = 10.0
