@@ -69,7 +69,10 @@ FieldFn = Callable[[np.ndarray], np.ndarray]
 """``field_fn(q: (k, 4)) -> (N, k)``: the N embeddings' field values at configurations q."""
 
 _U32 = 2.0**-24  # unit roundoff of float32
-_FLUSH = 1e-30  # float32 table entries and weights below this are stored as 0 (bounded)
+# float32 table entries and weights below this are stored as 0 (the error is bounded):
+# products of two such numbers then stay >= 1e-38, clear of float32 subnormals, which
+# slow every multiply-add that meets one by ~50x
+_FLUSH = 1e-19
 _TIE = 1e-12  # acquisition scores this close to the best [nats] tie; the lowest index wins
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
@@ -500,7 +503,7 @@ class _FastEngine:
             self.colmax[s:s + step] = np.abs(self.FT[s:s + step]).max(axis=1)
             sig = expit(_scaled(self.FT[s:s + step], cfg.gamma))
             h = binary_entropy(sig) if self.bald else None
-            sig[sig < _FLUSH] = 0.0  # float32 subnormals would slow every product ~50x
+            sig[sig < _FLUSH] = 0.0
             self.ST[s:s + step] = sig
             self.S[:, s:s + step] = sig.T
             if self.bald:
@@ -610,7 +613,7 @@ class _FastEngine:
         w, w32 = self.w, self.w32
         w[alive] = wa
         wa32 = wa.astype(np.float32)
-        wa32[wa32 < _FLUSH] = 0.0  # float32 subnormals would slow every product
+        wa32[wa32 < _FLUSH] = 0.0
         w32[alive] = wa32
         # verification reads only the alive rows once they are few (dead rows weigh 0)
         self.vrows = alive if alive.size < self.n // 4 else None
