@@ -1,0 +1,339 @@
+"""``reach-drake bench active``: IoU against the number of queries (the paper's Fig. 5).
+
+For each setting -- held-out in-distribution generated users, out-of-distribution users,
+and real users (one-class-SVM envelopes of the learning-rom arms in ``--data-dir``) --
+and each method, a simulated calibration of up to 100 queries is run per test user and
+the IoU of the estimated envelope with the user's true envelope on the 16^4 grid is
+recorded at fixed query counts.
+
+Methods (keys of ``results.json``):
+
+* ``ours`` -- categorical belief over the latent model's training embeddings, gated
+  binary-entropy acquisition with min-distance (Sec. V);
+* ``bald`` -- the same belief with BALD acquisition;
+* ``space_filling`` -- the same belief, queries from a scrambled Sobol sequence (each
+  snapped to the nearest unused pool candidate);
+* ``raw_parameter`` -- the same active loop with the belief over *raw* field parameters:
+  N parameter vectors whose every coordinate is drawn independently from the training
+  embeddings' marginal (a column-wise shuffle of the decoded parameters), so each
+  parameter has realistic values but the joint structure of the manifold is gone;
+* ``nearest_generated`` -- retrieval of the single most consistent training embedding
+  (maximum likelihood of the outcomes so far; queries of ``ours``);
+* ``nearest_real`` -- retrieval of the most consistent real envelope (learning-rom arms
+  in ``--data-dir``; a real test user's own envelope is left out; queries of ``ours``);
+* ``oracle`` -- the best IoU any single training embedding reaches (constant).
+
+Estimates. A belief's envelope estimate on the grid is the posterior probability of
+occupancy, ``sum_i w_i 1[f_i >= 0] >= 0.5`` over the embeddings carrying 99.9% of the
+posterior mass (occupancies are precomputed as bit arrays, so an evaluation costs
+O(k n^4 / 8) bytes, not a field evaluation).
+
+Outcomes. A simulated attempt at q succeeds with probability sigmoid(f_true(q) / gamma)
+(Eq. 2, the belief's gamma), seeded per (setting, user, method). A generated user's
+f_true is its field; a real user's is the first-order signed distance of its SVM,
+decision(q) / |grad decision(q)| (radians), so both speak the same units.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+QUERY_COUNTS = [0, 5, 10, 15, 20, 30, 40, 50, 60, 70, 80, 90, 100]
+QUICK_COUNTS = [0, 5, 10]
+METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle"]
+SETTINGS = ["in_distribution", "out_of_distribution", "real"]
+TEST_SEED_OFFSET = 1_000_003  # test populations never share a seed with training
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--data-dir", type=Path, default=Path("../shared/data/learning_rom"),
+                   help="folder of learning-rom .mat files for the real users (default: %(default)s)")
+    p.add_argument("--model", type=Path, default=None, help="latent checkpoint (default: shipped model)")
+    p.add_argument("--users", type=int, default=20, help="test users per setting (default: %(default)s)")
+    p.add_argument("--max-queries", type=int, default=100, help="default: %(default)s")
+    p.add_argument("--pool", type=int, default=4096, help="candidate pool size (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--settings", default=",".join(SETTINGS), help="comma list (default: all)")
+    p.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all)")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke run: 2 users, 10 queries, 512 candidates, 1,000 embeddings")
+
+
+# --------------------------------------------------------------------- helpers
+def pack(occ: np.ndarray) -> np.ndarray:
+    return np.packbits(occ.astype(bool), axis=-1)
+
+
+def iou_packed(bits: np.ndarray, truth_bits: np.ndarray) -> np.ndarray:
+    """IoU of each packed row (K, B) with one packed truth (B,)."""
+    inter = np.bitwise_count(bits & truth_bits).sum(-1)
+    union = np.bitwise_count(bits | truth_bits).sum(-1)
+    return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
+
+
+def posterior_occupancy(w: np.ndarray, bits: np.ndarray, n_cells: int, mass: float = 0.999) -> np.ndarray:
+    """sum_i w_i occ_i >= 0.5 over the top embeddings carrying ``mass`` of the posterior."""
+    order = np.argsort(-w)
+    k = int(np.searchsorted(np.cumsum(w[order]), mass) + 1)
+    top = order[:k]
+    wt = w[top] / w[top].sum()
+    occ = np.unpackbits(bits[top], axis=-1, count=n_cells).astype(np.float32)
+    return (wt.astype(np.float32) @ occ) >= 0.5
+
+
+class RealTruth:
+    """A real user's envelope: SVM occupancy and its first-order signed distance."""
+
+    def __init__(self, envelope, h: float = 1e-3):
+        self.env = envelope
+        self.h = h
+
+    def f(self, q: np.ndarray) -> np.ndarray:
+        q = np.atleast_2d(q)
+        d = self.env.decision(q)
+        grads = np.empty_like(q)
+        for j in range(q.shape[1]):
+            e = np.zeros(q.shape[1])
+            e[j] = self.h
+            grads[:, j] = (self.env.decision(q + e) - self.env.decision(q - e)) / (2 * self.h)
+        return d / np.maximum(np.linalg.norm(grads, axis=1), 1e-9)
+
+
+def _users(setting, n_users, seed, real_envs):
+    """[(name, f(q) callable, occupancy (n^4,))] for a setting."""
+    from ..field import evaluate, occupancy_grid
+    from ..population import generate, generate_ood
+
+    if setting == "real":
+        out = []
+        for k in range(n_users):
+            env = real_envs[k % len(real_envs)]
+            t = RealTruth(env)
+            out.append((f"{env.name}#{k // len(real_envs)}", t.f, env.occupancy(16), env.name))
+        return out
+    gen = generate if setting == "in_distribution" else generate_ood
+    pop = gen(n_users, seed=TEST_SEED_OFFSET + seed + (0 if setting == "in_distribution" else 7))
+    occ = occupancy_grid(pop.params)
+    return [(f"{pop.conditions[i]}#{i}", (lambda q, p=pop.params[i]: evaluate(p, np.atleast_2d(q))),
+             occ[i], None) for i in range(n_users)]
+
+
+def _raw_parameter_bank(model, rng):
+    """Decoded parameter vectors with every coordinate shuffled independently."""
+    import torch
+
+    with torch.no_grad():
+        y = model.decoder(model.codes).double().numpy()
+    shuffled = np.stack([rng.permutation(y[:, j]) for j in range(y.shape[1])], axis=1)
+    return model.codec.decode(shuffled)
+
+
+def _bank_values(params, q, chunk=256):
+    import torch
+
+    from ..field import evaluate_torch
+
+    out = np.empty((len(params), q.shape[0]), dtype=np.float32)
+    qt = torch.as_tensor(q, dtype=torch.float32)
+    for s in range(0, len(params), chunk):
+        p = {k: v.float() for k, v in params[s:s + chunk].to_torch().items()}
+        out[s:s + chunk] = evaluate_torch(p, qt, signs=params.signs, pairs=params.pairs,
+                                          alpha=params.alpha).numpy()
+    return out
+
+
+# ------------------------------------------------------------------------ run
+def run(args) -> int:
+    import torch
+    from scipy.special import expit
+    from tqdm.auto import tqdm
+
+    from ..belief import Belief, BeliefConfig, CandidatePool
+    from ..envelopes import fit_envelope, load_learning_rom_dir
+    from ..field import occupancy_grid
+    from ..latent import load_model
+    from ..space import SPACE
+
+    t_start = time.time()
+    torch.set_num_threads(2)
+    settings = [s for s in args.settings.split(",") if s]
+    methods = [m for m in args.methods.split(",") if m]
+    for s in settings:
+        if s not in SETTINGS:
+            raise SystemExit(f"unknown setting {s!r}; choose from {SETTINGS}")
+    for m in methods:
+        if m not in METHODS:
+            raise SystemExit(f"unknown method {m!r}; choose from {METHODS}")
+    n_users, max_q, m_pool = args.users, args.max_queries, args.pool
+    counts = [c for c in QUERY_COUNTS if c <= max_q]
+    if args.quick:
+        n_users, max_q, m_pool = min(n_users, 2), min(max_q, 10), min(m_pool, 512)
+        counts = [c for c in QUICK_COUNTS if c <= max_q]
+    if n_users < 1 or max_q < 0 or m_pool < 16:
+        raise SystemExit(f"need --users >= 1, --max-queries >= 0, --pool >= 16; got {n_users}, {max_q}, {m_pool}")
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    model = load_model(args.model)
+    if args.quick and model.num_embeddings > 1000:
+        model.codes = model.codes[:1000]
+    rng = np.random.default_rng(args.seed)
+    cfg = BeliefConfig()
+    n_cells = 16**4
+    print(f"model: {model.num_embeddings} embeddings; pool {m_pool}; {n_users} users per setting; "
+          f"{max_q} queries", flush=True)
+    pool_q = CandidatePool.sample_configs(m_pool, seed=args.seed)
+    t0 = time.time()
+    F = model.field_values(pool_q)
+    params = model.decode()
+    bits = pack(occupancy_grid(params))
+    print(f"decoded and evaluated the bank in {time.time() - t0:.1f} s", flush=True)
+    pool = CandidatePool(pool_q, F)
+    raw_pool = raw_bits = None
+    if {"raw_parameter"} & set(methods):
+        raw_params = _raw_parameter_bank(model, rng)
+        raw_pool = CandidatePool(pool_q, _bank_values(raw_params, pool_q))
+        raw_bits = pack(occupancy_grid(raw_params))
+
+    real_envs = []
+    if "real" in settings or "nearest_real" in methods:
+        if not args.data_dir.is_dir():
+            raise SystemExit(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)")
+        recs = load_learning_rom_dir(args.data_dir)
+        real_envs = [fit_envelope(r.q, name=r.name) for r in recs]
+        if not real_envs:
+            raise SystemExit(f"no learning-rom recordings in {args.data_dir}")
+    real_truth = [RealTruth(e) for e in real_envs]
+    real_F = np.stack([t.f(pool_q) for t in real_truth]) if real_envs else None
+    real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
+    sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
+
+    results = {"queries": counts, "settings": {"users": n_users, "max_queries": max_q, "pool": m_pool,
+                                               "embeddings": model.num_embeddings, "belief": vars(cfg),
+                                               "quick": bool(args.quick), "seed": args.seed}}
+    per_user_rows = []
+
+    def write():
+        results["wall_time_s"] = time.time() - t_start
+        (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+
+    def simulate(belief, truth_f, truth_bits, user_rng, bank_bits, chooser, retrieval=None):
+        curve, extra = [], {k: [] for k in (retrieval or {})}
+        def record():
+            curve.append(float(iou_packed(pack(posterior_occupancy(belief.weights, bank_bits, n_cells))[None],
+                                          truth_bits)[0]))
+            for name, fn in (retrieval or {}).items():
+                extra[name].append(fn(belief))
+        if 0 in counts:
+            record()
+        used = np.zeros(pool.size, dtype=bool)
+        for t in range(1, max_q + 1):
+            j = chooser(belief, t, used)
+            used[j] = True
+            q = pool_q[j]
+            y = int(user_rng.random() < expit(float(truth_f(q[None])[0]) / cfg.gamma))
+            belief.update(int(j), y)
+            if t in counts:
+                record()
+        return curve, extra
+
+    def active(belief, t, used):
+        return belief.next_query()[0]
+
+    def space_filling(belief, t, used):
+        d = np.linalg.norm(pool.normalized - sobol[t - 1], axis=1)
+        d[used] = np.inf
+        return int(np.argmin(d))
+
+    for setting in settings:
+        users = _users(setting, n_users, args.seed, real_envs)
+        curves = {m: [] for m in methods}
+        bar = tqdm(users, desc=setting, unit="user")
+        for ui, (uname, f_true, occ, real_name) in enumerate(bar):
+            truth_bits = pack(occ)
+            seed_u = [args.seed, SETTINGS.index(setting), ui]
+            if "oracle" in methods:
+                curves["oracle"].append([float(iou_packed(bits, truth_bits).max())] * len(counts))
+            retrieval = {}
+            if "nearest_generated" in methods:
+                retrieval["nearest_generated"] = lambda b: float(
+                    iou_packed(bits[int(np.argmax(b.logits))][None], truth_bits)[0])
+            if "nearest_real" in methods and real_envs:
+                keep = np.array([e.name != real_name for e in real_envs])
+
+                def nearest_real(b, keep=keep, truth_bits=truth_bits):
+                    ll = np.zeros(len(real_envs))
+                    for ob in b.history:
+                        ll += b.log_likelihood(real_F[:, ob.index], ob.y)
+                    ll[~keep] = -np.inf
+                    return float(iou_packed(real_bits[int(np.argmax(ll))][None], truth_bits)[0])
+                retrieval["nearest_real"] = nearest_real
+            for method in [m for m in methods if m in ("ours", "bald", "space_filling", "raw_parameter")]:
+                user_rng = np.random.default_rng(seed_u + [METHODS.index(method)])
+                try:
+                    if method == "bald":
+                        b = Belief(pool, BeliefConfig(acquisition="bald"))
+                    elif method == "raw_parameter":
+                        b = Belief(raw_pool, cfg)
+                    else:
+                        b = Belief(pool, cfg)
+                    chooser = space_filling if method == "space_filling" else active
+                    bank = raw_bits if method == "raw_parameter" else bits
+                    curve, extra = simulate(b, f_true, truth_bits, user_rng, bank, chooser,
+                                            retrieval if method == "ours" else None)
+                    curves[method].append(curve)
+                    for k, v in extra.items():
+                        curves[k].append(v)
+                except Exception as e:  # a failed run is recorded and the benchmark goes on
+                    results.setdefault("failures", []).append(
+                        {"setting": setting, "user": uname, "method": method, "error": f"{type(e).__name__}: {e}"})
+            for m in methods:
+                if len(curves[m]) > 0 and len(curves[m]) == ui + 1:
+                    per_user_rows.append([setting, uname, m] + curves[m][-1])
+            results[setting] = {m: np.mean(np.asarray(c), axis=0).round(5).tolist()
+                                for m, c in curves.items() if c}
+            write()
+            bar.set_postfix({m: f"{np.mean([c[-1] for c in curves[m]]):.3f}" for m in ("ours", "oracle")
+                             if curves.get(m)})
+
+    with open(args.out / "active.csv", "w", newline="") as fh:
+        wtr = csv.writer(fh)
+        wtr.writerow(["setting", "user", "method"] + [f"iou@{c}" for c in counts])
+        wtr.writerows(per_user_rows)
+    write()
+    _plot(results, settings, args.out / "active.png")
+    print(f"\nIoU by number of queries ({n_users} users per setting), wall time {time.time() - t_start:.0f} s")
+    for setting in settings:
+        print(f"  {setting}:")
+        for m, c in results.get(setting, {}).items():
+            print(f"    {m:18s} " + " ".join(f"{v:.3f}" for v in c))
+    print(f"wrote {args.out / 'results.json'}, active.csv, active.png")
+    return 0
+
+
+def _plot(results, settings, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(settings), figsize=(5 * len(settings), 4), squeeze=False)
+    x = results["queries"]
+    for ax, setting in zip(axes[0], settings):
+        for m, c in results.get(setting, {}).items():
+            ax.plot(x, c, label=m, ls="--" if m == "oracle" else "-")
+        ax.set_title(setting.replace("_", " "))
+        ax.set_xlabel("queries")
+        ax.set_ylabel("IoU")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
