@@ -79,14 +79,18 @@ _ACQUISITIONS = ("entropy", "bald")
 
 
 # --------------------------------------------------------------------- elementwise math
-def log_sigmoid(z) -> np.ndarray:
-    """log sigmoid(z), stable for any finite z: min(z, 0) - log1p(exp(-|z|))."""
+def log_sigmoid(z, *, overwrite: bool = False) -> np.ndarray:
+    """log sigmoid(z), stable for any finite z: min(z, 0) - log1p(exp(-|z|)).
+
+    ``overwrite=True`` lets it reuse a float64 ``z`` as the output buffer.
+    """
     z = np.asarray(z, dtype=float)
     t = np.abs(z)
     np.negative(t, out=t)
     np.exp(t, out=t)
     np.log1p(t, out=t)
-    return np.subtract(np.minimum(z, 0.0), t, out=t)
+    m = np.minimum(z, 0.0, out=z if overwrite else None)
+    return np.subtract(m, t, out=m)
 
 
 def binary_entropy(p) -> np.ndarray:
@@ -484,7 +488,8 @@ class _FastEngine:
 
     _BINS_PER_NAT = 2
     _NBINS = 128  # rows more than 63.5 nats below the best are always dropped
-    _COPY_COST = 5.0  # copying a row into the compact table costs about 5 row-sums
+    _COPY_COST = 2.0  # copying a row into the compact table costs about 2 row-sums (CPU)
+    _SLACK_BINS = 2  # kept beyond the cut: one nat, so small weight shifts need no append
     _DEAD_NATS = 70.0  # rows this far below the best are skipped until a rescan
 
     def __init__(self, pool: CandidatePool, cfg: BeliefConfig):
@@ -600,7 +605,7 @@ class _FastEngine:
         cost = counts * float(self.m) + self.rho * frac * (4.0 * self.n)
         cost[(frac > self.cfg.prune_mass) | (np.arange(nb) > nb - 2)] = np.inf
         cut = int(np.argmin(cost))
-        wide = min(cut + per, nb - 2)  # one nat of slack
+        wide = min(cut + self._SLACK_BINS, nb - 2)
         n_need, n_wide = int(counts[cut]), int(counts[wide])
         if self.rows is not None and int(np.count_nonzero(self.kbin[self.rows] <= cut)) < n_need:
             extra = alive[(ka <= wide) & ~self.kept[alive]]
@@ -930,12 +935,15 @@ class Belief:
     # --------------------------------------------------------------- update
     def log_likelihood(self, f, y) -> np.ndarray:
         """log p(y | q, z_i) of Eq. (13) for field values f (N,) at q: log sigmoid(+-f / gamma)."""
-        z = _scaled(f, self.config.gamma)
-        return log_sigmoid(z if y == 1 else -z)
+        y = _check_outcome(y)
+        z = _scaled(f, self.config.gamma if y == 1 else -self.config.gamma)
+        return log_sigmoid(z, overwrite=True)
 
     def _updated(self, l: np.ndarray, f: np.ndarray, y: int) -> np.ndarray:
-        """Eq. (14): l + eta log p(y | q, z_i)."""
-        return l + self.config.eta * self.log_likelihood(f, y)
+        """Eq. (14): l + eta log p(y | q, z_i) (a new array)."""
+        ll = self.log_likelihood(f, y)
+        np.multiply(ll, self.config.eta, out=ll)
+        return np.add(l, ll, out=ll)
 
     def update(self, q_or_index, y) -> None:
         """Tempered Bayes update of Eq. (14) with outcome y in {0, 1} observed at a query.
