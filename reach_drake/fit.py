@@ -20,13 +20,20 @@ once as general defaults and not tuned per envelope):
    cells the primitive is meant to fix (false positives for a negative, s = -1; false
    negatives for a positive, s = +1). Slots of
    :func:`~reach_drake.field.default_structure` are filled lazily-greedily, best gain
-   first, each by the best candidate of its pair and sign.
-3. **Joint refinement.** All parameters are optimised with Adam on the soft IoU of
+   first, each by the best candidate of its pair and sign; a slot with nothing to fix
+   starts dormant (``DORMANT_AMPLITUDE``).
+3. **Joint refinement.** Stages 2 and 3 alternate in rounds: six slots (one per joint
+   pair's worth) are placed, then everything placed so far is refined for
+   ``round_steps`` steps, and after the last round for ``steps`` steps. Growing the
+   model this way fits better than placing all slots on the bare box at once (on the
+   four learning-rom envelopes at 5 per pair, mean IoU of subtractive-only models rose
+   from 0.953 to 0.969; both-sign models stayed at 0.97). The loss is the soft IoU of
    ``sigmoid(f / tau)`` plus a small class-balanced logistic term (which keeps
-   gradients at cells far on the wrong side) and a small L2 penalty on amplitudes.
-   ``tau`` anneals from ``tau_start`` to ``tau_end`` radians (early steps see far-away
-   errors, late steps the boundary) and the learning rate from ``lr`` to ``lr_end``.
-   Positivity is by parametrisation: box = centre +- softplus half-span, weights = exp,
+   gradients at cells far on the wrong side) and a small L2 penalty on amplitudes,
+   minimised with Adam. ``tau`` anneals from ``tau_start`` to ``tau_end`` radians
+   (early steps see far-away errors, late steps the boundary) and the learning rate
+   from ``lr`` to ``lr_end``. Positivity is by parametrisation: box = centre +-
+   softplus half-span, weights = exp of a bounded log (``LOG_WEIGHT_BOUND``),
    amplitudes = softplus, scales = ``min_scale`` + softplus with ``min_scale`` half a
    grid cell (a primitive cannot shrink below the grid's resolution to fit single
    cells). The iterate with the best hard IoU (checked every ``eval_every`` steps) is
@@ -55,7 +62,9 @@ class FitSettings:
 
     Attributes:
         box_steps: Adam steps on the box alone (stage 1).
-        steps: Adam steps on all parameters (stage 3).
+        steps: Adam steps on all parameters after the last placement round (stage 3).
+        round_steps: Adam steps after each earlier placement round; 0 places every
+            primitive in one round.
         lr, lr_end: Adam learning rate at the first and last step, annealed
             geometrically (parameters are radians or log-radians, O(1)).
         tau_start, tau_end: logistic temperature [rad], annealed geometrically.
@@ -71,6 +80,7 @@ class FitSettings:
 
     box_steps: int = 200
     steps: int = 1500
+    round_steps: int = 300
     lr: float = 0.05
     lr_end: float = 0.005
     tau_start: float = 0.2
@@ -84,7 +94,7 @@ class FitSettings:
     eval_every: int = 25
 
     def __post_init__(self):
-        for name in ("box_steps", "steps", "eval_every"):
+        for name in ("box_steps", "steps", "round_steps", "eval_every"):
             v = getattr(self, name)
             if int(v) != v or v < 0 or (name == "eval_every" and v < 1):
                 raise ValueError(
@@ -152,7 +162,8 @@ def _inv_softplus(y: np.ndarray) -> np.ndarray:
 class _GridField:
     """Differentiable field on the n^4 grid with unconstrained parameters."""
 
-    def __init__(self, init: FieldParams, n: int, space: JointSpace, min_scale: np.ndarray):
+    def __init__(self, init: FieldParams, n: int, space: JointSpace, min_scale: np.ndarray,
+                 active: np.ndarray | None = None):
         import torch
 
         t = lambda a: torch.tensor(np.asarray(a, dtype=float), dtype=torch.float64)  # noqa: E731
@@ -161,6 +172,8 @@ class _GridField:
         self.alpha = init.alpha
         self.pairs = init.pairs
         self.signs = t(init.signs)
+        # inactive slots (not placed yet) contribute nothing and get zero gradients
+        self.active = t(np.ones(len(init.signs)) if active is None else active)
         self.axes = t(np.stack(space.grid_axes(n)))  # (4, n)
         self.min_scale = t(min_scale)
         self.groups = [np.flatnonzero((init.pairs[:, 0] == i) & (init.pairs[:, 1] == j))
@@ -214,7 +227,7 @@ class _GridField:
         s = torch.sin(p["rotations"])[:, None, None]
         u = (c * dx + s * dy) / p["scales"][:, 0, None, None]
         v = (-s * dx + c * dy) / p["scales"][:, 1, None, None]
-        g = (self.signs * p["amplitudes"])[:, None, None] * torch.exp(-(u**2 + v**2))  # (K, n, n)
+        g = (self.signs * self.active * p["amplitudes"])[:, None, None] * torch.exp(-(u**2 + v**2))
         for (i, j), sel in zip(JOINT_PAIRS, self.groups):
             if sel.size:
                 shape = [1] * NUM_JOINTS
@@ -225,6 +238,7 @@ class _GridField:
     def params(self, template: FieldParams) -> FieldParams:
         with self.torch.no_grad():
             p = {k: v.detach().numpy().copy() for k, v in self.constrained().items()}
+        p["amplitudes"] = p["amplitudes"] * self.active.numpy()
         return FieldParams(signs=template.signs, pairs=template.pairs, alpha=template.alpha, **p)
 
 
@@ -300,11 +314,22 @@ def fit_occupancy(
         iou_box = occupancy_iou(occupancy_grid(box, n, space=space), tgt.reshape(-1))
         if len(signs) == 0:
             return FitResult(box, iou_box, iou_box, time.perf_counter() - start)
-        # Stage 2: greedy placement on the residuals; stage 3: everything together.
-        start_params = _place_primitives(base, free, tgt, space, n, settings, rng)
+        # Stages 2 and 3, in rounds: greedy placement on the residuals, then everything
+        # placed so far together.
         min_scale = settings.min_scale_cells * (space.span / n)[pairs]
-        fitted = _adam(_GridField(start_params, n, space, min_scale), start_params, tgt,
-                       settings.steps, settings, box_only=False)
+        per_round = len(JOINT_PAIRS) if settings.round_steps else len(free)
+        fitted = base
+        while True:
+            if free:
+                fitted, free = _place_primitives(fitted, free, per_round, tgt, space, n,
+                                                 settings, rng)
+            active = np.ones(len(signs), dtype=bool)
+            active[free] = False
+            steps = settings.round_steps if free else settings.steps
+            fitted = _adam(_GridField(fitted, n, space, min_scale, active), fitted, tgt, steps,
+                           settings, box_only=False)
+            if not free:
+                break
     finally:
         torch.set_num_threads(threads)
     score = occupancy_iou(occupancy_grid(fitted, n, space=space), tgt.reshape(-1))
@@ -407,9 +432,11 @@ def _loss(f, t, y, w, tau: float, settings: FitSettings):
 
 
 # ------------------------------------------------------------ greedy placement
-def _place_primitives(base: FieldParams, free: list[int], tgt: np.ndarray, space: JointSpace,
-                      n: int, settings: FitSettings, rng: np.random.Generator) -> FieldParams:
-    """Fill the ``free`` slots of ``base`` one by one with the candidate of largest IoU gain.
+def _place_primitives(base: FieldParams, free: list[int], count: int, tgt: np.ndarray,
+                      space: JointSpace, n: int, settings: FitSettings,
+                      rng: np.random.Generator) -> tuple[FieldParams, list[int]]:
+    """Fill ``count`` of the ``free`` slots of ``base``, one by one, each with the candidate
+    of largest IoU gain; returns the new field and the slots still free.
 
     Lazy greedy: every (pair, sign) group keeps the gain of its best candidate from the
     last time it was evaluated; the group on top is re-evaluated against the current
@@ -428,7 +455,7 @@ def _place_primitives(base: FieldParams, free: list[int], tgt: np.ndarray, space
     rotations, amplitudes = base.rotations.copy(), base.amplitudes.copy()
     free = list(free)
     stale: dict[tuple, float] = {}
-    while free:
+    for _ in range(min(count, len(free))):
         groups = {_group(pairs, signs, s): s for s in reversed(free)}  # first free slot
         for key in groups:
             stale.setdefault(key, np.inf)
@@ -446,9 +473,10 @@ def _place_primitives(base: FieldParams, free: list[int], tgt: np.ndarray, space
         centers[slot], scales[slot], rotations[slot], amplitudes[slot] = c, sc, 0.0, amp
         f = f + _bump(signs[slot] * amp, c, sc, axes[i], axes[j], i, j, n)
         free.remove(slot)
-    return FieldParams(lower=base.lower, upper=base.upper, weights=base.weights,
-                       centers=centers, scales=scales, rotations=rotations,
-                       amplitudes=amplitudes, signs=signs, pairs=pairs, alpha=base.alpha)
+    placed = FieldParams(lower=base.lower, upper=base.upper, weights=base.weights,
+                         centers=centers, scales=scales, rotations=rotations,
+                         amplitudes=amplitudes, signs=signs, pairs=pairs, alpha=base.alpha)
+    return placed, free
 
 
 DORMANT_AMPLITUDE = 1e-3
