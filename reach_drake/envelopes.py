@@ -319,7 +319,7 @@ def iou(a, b) -> float:
     union = np.count_nonzero(a | b)
     if union == 0:
         return 1.0
-    return np.count_nonzero(a & b) / union
+    return float(np.count_nonzero(a & b) / union)
 
 
 def volume_fraction(occ) -> float:
