@@ -1,0 +1,268 @@
+"""``reach-drake study capacity``: model capacity on real envelopes (paper Fig. 3, right).
+
+The paper (Sec. IV-A, "Model capacity validation") fits the compositional field to real
+reachability data and reports that both-sign primitives reconstruct better than
+subtractive-only ones and that error falls with the number of primitives per joint pair.
+Here the real data are the learning-rom recordings (Keyvanian et al., IEEE Humanoids
+2023), each turned into a one-class SVM reference envelope
+(:func:`reach_drake.envelopes.fit_envelope`); the compositional field is fitted to the
+envelope's occupancy on the 16^4 grid of :data:`reach_drake.space.SPACE`
+(:func:`reach_drake.fit.fit_occupancy`) and scored by IoU against it.
+
+Variants, for k primitives per joint pair:
+
+* ``both``: ``round(0.6 k)`` subtractive and the rest additive
+  (:func:`reach_drake.fit.both_signs_split`; 3/2 at k = 5 as in the paper; at k <= 1
+  this is the same structure as ``subtractive`` and is fitted once);
+* ``subtractive``: all k subtractive.
+
+Both variants get the same fitting protocol and :class:`reach_drake.fit.FitSettings`;
+each (envelope, k, variant) is one deterministic fit.
+
+Outputs in ``--out``: ``results.json`` (rewritten after every fit)::
+
+    {"envelopes": {NAME: {"both": {"0": iou, ..., "5": iou}, "subtractive": {...}}},
+     "mean": {"both": {...}, "subtractive": {...}},   # over envelopes with a value
+     "failed": {NAME: {WHAT: error}}, "envelope_info": {...}, "fits": [...],
+     "settings": {...}, "wall_time_s": ...}
+
+plus ``capacity.csv`` (one row per envelope, variant and k, and the means) and
+``capacity.png`` (IoU vs primitives per pair; thick lines are means, thin lines single
+envelopes). A failing envelope or fit is recorded under ``failed`` and the study goes on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_DATA_DIR = Path("../shared/data/learning_rom")
+VARIANTS = ("both", "subtractive")
+QUICK_PER_PAIR = (0, 2)
+QUICK_FIT = {"box_steps": 50, "round_steps": 50, "steps": 100, "eval_every": 20,
+             "widths_cells": (2.0,), "flip_fractions": (0.5, 1.0)}
+QUICK_SVM_SAMPLES = 2000
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``reach-drake study capacity``."""
+    parser.add_argument(
+        "--data-dir", type=Path, default=DEFAULT_DATA_DIR, metavar="DIR",
+        help="folder of learning-rom .mat files (relative paths are resolved against the "
+             "current directory; default: %(default)s)",
+    )
+    parser.add_argument("--out", type=Path, required=True, metavar="OUT",
+                        help="output folder for results.json, capacity.csv, capacity.png")
+    parser.add_argument(
+        "--quick", action="store_true",
+        help=f"smoke run: primitives per pair {list(QUICK_PER_PAIR)}, short fits "
+             f"({QUICK_FIT['steps']} steps), SVMs on {QUICK_SVM_SAMPLES} frames",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
+    parser.add_argument("--max-per-pair", type=int, default=5, metavar="K",
+                        help="largest number of primitives per joint pair (default: %(default)s)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study; returns 0 on success, 2 on bad arguments, 1 if every envelope failed."""
+    data_dir = args.data_dir if args.data_dir.is_absolute() else Path.cwd() / args.data_dir
+    data_dir = data_dir.resolve()
+    if not data_dir.is_dir():
+        print(f"reach-drake study capacity: error: --data-dir {data_dir} does not exist; "
+              "clone penn-figueroa-lab/learning-rom and pass its solved_angles/2023-04-01 "
+              "folder", file=sys.stderr)
+        return 2
+    files = sorted(data_dir.glob("*.mat"))
+    if not files:
+        print(f"reach-drake study capacity: error: no .mat files in {data_dir}", file=sys.stderr)
+        return 2
+    if args.max_per_pair < 0:
+        print(f"reach-drake study capacity: error: --max-per-pair must be >= 0; got "
+              f"{args.max_per_pair}", file=sys.stderr)
+        return 2
+
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from ..envelopes import (
+        DEFAULT_MAX_SAMPLES,
+        count_islands,
+        fit_envelope,
+        load_learning_rom,
+        volume_fraction,
+    )
+    from ..fit import FitSettings, both_signs_split
+    from ..space import DEFAULT_GRID_N
+
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    if args.quick:
+        ks = [k for k in QUICK_PER_PAIR if k <= args.max_per_pair]
+        settings = FitSettings(**QUICK_FIT)
+        max_samples = QUICK_SVM_SAMPLES
+    else:
+        ks = list(range(args.max_per_pair + 1))
+        settings = FitSettings()
+        max_samples = DEFAULT_MAX_SAMPLES
+    split = {"both": both_signs_split, "subtractive": lambda k: k}
+
+    start = time.perf_counter()
+    results: dict = {
+        "envelopes": {},
+        "mean": {v: {} for v in VARIANTS},
+        "failed": {},
+        "envelope_info": {},
+        "fits": [],
+        "settings": {
+            "data_dir": str(data_dir),
+            "quick": bool(args.quick),
+            "seed": args.seed,
+            "grid_n": DEFAULT_GRID_N,
+            "per_pair": ks,
+            "negative_per_pair": {v: {str(k): split[v](k) for k in ks} for v in VARIANTS},
+            "svm_max_samples": max_samples,
+            "fit": dataclasses.asdict(settings),
+        },
+        "wall_time_s": 0.0,
+    }
+
+    def save() -> None:
+        results["wall_time_s"] = time.perf_counter() - start
+        _write_json(out / "results.json", results)
+
+    save()
+    n_structures = len({(k, split[v](k)) for k in ks for v in VARIANTS})
+    with tqdm(total=len(files) * n_structures, desc="capacity", unit="fit", file=sys.stderr) as bar:
+        for path in files:
+            name = path.stem
+            try:
+                rec = load_learning_rom(path)
+                env = fit_envelope(rec.q, max_samples=max_samples, seed=args.seed, name=name)
+                target = env.occupancy(DEFAULT_GRID_N)
+            except Exception as e:  # record and go on with the next envelope
+                results["failed"].setdefault(name, {})["envelope"] = f"{type(e).__name__}: {e}"
+                bar.update(n_structures)
+                save()
+                continue
+            results["envelope_info"][name] = {
+                "subject": rec.subject, "condition": rec.condition, "side": rec.side,
+                "n_frames": int(rec.q.shape[0]), "n_dropped_nan": rec.n_dropped_nan,
+                "svm_nu": env.nu, "svm_gamma": env.gamma, "svm_n_train": env.n_train,
+                "volume_fraction": volume_fraction(target), "islands": count_islands(target),
+            }
+            entry = results["envelopes"].setdefault(name, {v: {} for v in VARIANTS})
+            done: dict[tuple[int, int], object] = {}  # k <= 1: both == subtractive
+            for k in ks:
+                for variant in VARIANTS:
+                    neg = split[variant](k)
+                    if (k, neg) not in done:
+                        bar.set_postfix_str(f"{name} k={k} neg={neg}")
+                        try:
+                            done[(k, neg)] = _fit_structure(
+                                target, k, neg, args.seed, settings, results["fits"], name)
+                        except Exception as e:  # record and go on
+                            done[(k, neg)] = None
+                            results["failed"].setdefault(name, {})[f"per_pair={k},neg={neg}"] = (
+                                f"{type(e).__name__}: {e}")
+                        bar.update(1)
+                    if done[(k, neg)] is not None:
+                        entry[variant][str(k)] = done[(k, neg)].iou
+                    _update_means(results, ks)
+                    save()
+    _update_means(results, ks)
+    save()
+    _write_csv(out / "capacity.csv", results, ks)
+    _plot(out / "capacity.png", results, ks)
+    print(_summary(results, ks))
+    print(f"wrote {out / 'results.json'}, {out / 'capacity.csv'}, {out / 'capacity.png'}")
+    return 0 if results["envelopes"] else 1
+
+
+def _fit_structure(target, k: int, neg: int, seed: int, settings, log: list, name: str):
+    """One fit of the structure (k per pair, ``neg`` negative); appends a record to ``log``."""
+    from ..fit import fit_occupancy
+
+    fr = fit_occupancy(target, k, neg, seed=seed, settings=settings)
+    log.append({
+        "envelope": name, "per_pair": k, "negative_per_pair": neg, "iou": fr.iou,
+        "iou_box": fr.iou_box, "wall_time_s": fr.wall_time_s,
+    })
+    return fr
+
+
+def _update_means(results: dict, ks: list[int]) -> None:
+    """Mean IoU over the envelopes that have a value, per variant and k."""
+    for variant in VARIANTS:
+        for k in ks:
+            vals = [e[variant][str(k)] for e in results["envelopes"].values()
+                    if str(k) in e[variant]]
+            if vals:
+                results["mean"][variant][str(k)] = sum(vals) / len(vals)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    """Write atomically, so a reader never sees half a file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def _write_csv(path: Path, results: dict, ks: list[int]) -> None:
+    import csv
+
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["envelope", "variant", "per_pair", "negative_per_pair", "iou"])
+        neg = results["settings"]["negative_per_pair"]
+        rows = list(results["envelopes"].items()) + [("mean", results["mean"])]
+        for name, entry in rows:
+            for variant in VARIANTS:
+                for k in ks:
+                    if str(k) in entry[variant]:
+                        w.writerow([name, variant, k, neg[variant][str(k)],
+                                    f"{entry[variant][str(k)]:.6f}"])
+
+
+def _plot(path: Path, results: dict, ks: list[int]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"both": "tab:blue", "subtractive": "tab:orange"}
+    labels = {"both": "additive + subtractive", "subtractive": "subtractive only"}
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for variant in VARIANTS:
+        for entry in results["envelopes"].values():
+            xs = [k for k in ks if str(k) in entry[variant]]
+            ax.plot(xs, [entry[variant][str(k)] for k in xs], color=colors[variant],
+                    lw=0.8, alpha=0.35)
+        xs = [k for k in ks if str(k) in results["mean"][variant]]
+        ax.plot(xs, [results["mean"][variant][str(k)] for k in xs], color=colors[variant],
+                lw=2.2, marker="o", label=f"{labels[variant]} (mean)")
+    ax.set_xlabel("primitives per joint pair")
+    ax.set_ylabel("IoU with SVM envelope (16$^4$ grid)")
+    ax.set_xticks(ks)
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(f"Model capacity, {len(results['envelopes'])} learning-rom envelopes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def _summary(results: dict, ks: list[int]) -> str:
+    lines = [f"{'mean IoU':<12}" + "".join(f"{'k=' + str(k):>7}" for k in ks)]
+    for variant in VARIANTS:
+        m = results["mean"][variant]
+        lines.append(f"{variant:<12}" + "".join(
+            f"{m[str(k)]:>7.3f}" if str(k) in m else f"{'-':>7}" for k in ks))
+    if results["failed"]:
+        lines.append(f"failed: {results['failed']}")
+    return "\n".join(lines)
