@@ -145,8 +145,10 @@ def both_signs_split(per_pair: int) -> int:
 # ------------------------------------------------------------------ torch field
 LOG_WEIGHT_BOUND = float(np.log(4.0))
 """Fitted weights w_i stay in [1/4, 4] (smoothly, w = exp(b tanh(r / b))). The zero
-crossing of w_i (u_i - q_i) is u_i whatever w_i, so w_i only shapes the soft corners;
-the bound keeps every term of the grid soft-min within float64 range."""
+crossing of w_i (u_i - q_i) is u_i whatever w_i, so w_i only shapes the soft corners.
+The bound also keeps :func:`reach_drake.field.occupancy_grid`, which scores the fit,
+exact: its single shift per field underflows when one joint's term is far below the
+others (e.g. w = 30 on a small box gives errors of several radians)."""
 
 
 def _bounded_log_weight_inverse(w: np.ndarray) -> np.ndarray:
@@ -227,7 +229,8 @@ class _GridField:
         s = torch.sin(p["rotations"])[:, None, None]
         u = (c * dx + s * dy) / p["scales"][:, 0, None, None]
         v = (-s * dx + c * dy) / p["scales"][:, 1, None, None]
-        g = (self.signs * self.active * p["amplitudes"])[:, None, None] * torch.exp(-(u**2 + v**2))
+        amp = self.signs * self.active * p["amplitudes"]
+        g = amp[:, None, None] * torch.exp(-(u**2 + v**2))  # (K, n, n)
         for (i, j), sel in zip(JOINT_PAIRS, self.groups):
             if sel.size:
                 shape = [1] * NUM_JOINTS
@@ -268,7 +271,8 @@ def fit_occupancy(
             skipped and only the remaining slots are placed greedily. Placement only
             adds primitives that raise the IoU (the others start dormant, see
             ``DORMANT_AMPLITUDE``) and the best iterate is kept, so the result is as
-            good as ``init`` or better.
+            good as ``init`` or better (weights of ``init`` outside the fitted range
+            ``LOG_WEIGHT_BOUND`` are clipped into it first).
         seed: breaks exact ties in the greedy placement; the fit is deterministic.
         settings: hyper-parameters (:class:`FitSettings` defaults if None).
         alpha: soft-min sharpness of the fitted field (not optimised; ignored with
@@ -367,7 +371,8 @@ def _embed(init: FieldParams, pairs: np.ndarray,
     return params, free
 
 
-def _initial_box(tgt: np.ndarray, space: JointSpace, n: int, q: float, alpha: float) -> FieldParams:
+def _initial_box(tgt: np.ndarray, space: JointSpace, n: int, q: float,
+                 alpha: float) -> FieldParams:
     """Box spanning the [q, 1 - q] quantiles of the occupied cells along each joint."""
     axes = space.grid_axes(n)
     cell = space.span / n
