@@ -332,16 +332,12 @@ def _grid_chunks(params, a, n, space, chunk):
         e = slice(s, s + chunk)
         lo, up, w = a["lower"][e][..., None], a["upper"][e][..., None], a["weights"][e][..., None]
         h = _smin2_np(axes[None] - lo, w * (up - axes[None]), alpha)  # (b, 4, n)
-        m = h.min(axis=(1, 2))  # (b,)
-        ex = np.exp(-alpha * (h - m[:, None, None]))
-        b = ex.shape[0]
-        total = (
-            ex[:, 0, :, None, None, None]
-            + ex[:, 1, None, :, None, None]
-            + ex[:, 2, None, None, :, None]
-            + ex[:, 3, None, None, None, :]
-        )
-        f = m[:, None, None, None, None] - np.log(np.maximum(total, 1e-300)) / alpha
+        b = h.shape[0]
+        # soft-min over the 4 joints as a tree of stable pairwise soft-mins (exact: the
+        # LogSumExp soft-min is associative), so no shift can underflow
+        s01 = _smin2_np(h[:, 0, :, None], h[:, 1, None, :], alpha)  # (b, n, n)
+        s23 = _smin2_np(h[:, 2, :, None], h[:, 3, None, :], alpha)
+        f = _smin2_np(s01[:, :, :, None, None], s23[:, None, None, :, :], alpha)
         if pairs.shape[0]:
             qi = axes[pairs[:, 0]]  # (K, n)
             qj = axes[pairs[:, 1]]

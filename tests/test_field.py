@@ -150,3 +150,10 @@ def test_stack_and_index_round_trip():
     np.testing.assert_array_equal(batch[1].centers, items[1].centers)
     with pytest.raises(ValueError, match="structure"):
         FieldParams.stack([items[0], random_params(rng, per_pair=2, neg=1)])
+
+
+def test_grid_path_is_exact_for_small_boxes_with_large_weights():
+    # one shift per field used to underflow here (found by the fit engineer): 9.4 rad off
+    mid = (SPACE.lower + SPACE.upper) / 2
+    p = FieldParams.box(mid - 0.3, mid + 0.3, weights=[30.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(evaluate_grid(p, 8), evaluate(p, SPACE.grid(8)), atol=1e-9)
