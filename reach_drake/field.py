@@ -479,3 +479,76 @@ def _cross(x, f, i0, i1):
     """Zero crossing of f between samples i0 and i1 by linear interpolation."""
     f0, f1 = f[i0], f[i1]
     return x[i0] + (x[i1] - x[i0]) * (f0 / (f0 - f1))
+
+
+# ------------------------------------------------------------ bank evaluation
+def evaluate_bank(params: FieldParams, q, *, chunk: int = 1024, threads: int | None = None) -> np.ndarray:
+    """Float32 values of a large batch of fields at shared configurations: (B, M).
+
+    For the belief's precomputation (every embedding on the candidate pool). Each
+    primitive's exponent is a quadratic polynomial in its pair's coordinates, so for all
+    fields and primitives of a pair it is one matrix product of the pool's monomials
+    [x^2, xy, y^2, x, y, 1] (centred on the pair's box of the space, in float64) with
+    per-primitive coefficients; exponentials and the signed sums follow in float32.
+    Agrees with :func:`evaluate` to about 1e-5 (float32) where f > -80 / alpha.
+    """
+    import torch
+
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != NUM_JOINTS:
+        raise ValueError(f"q must have shape (M, 4); got {q.shape}")
+    a, single = _batch_view(params)
+    old = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        b_total = a["lower"].shape[0]
+        out = np.empty((b_total, q.shape[0]), dtype=np.float32)
+        mid = (SPACE.lower + SPACE.upper) / 2
+        qc = q - mid  # centre to keep the expanded quadratic well conditioned
+        qt = torch.as_tensor(qc, dtype=torch.float64)
+        alpha = params.alpha
+        groups = [(pi, np.flatnonzero((params.pairs[:, 0] == i) & (params.pairs[:, 1] == j)))
+                  for pi, (i, j) in enumerate(JOINT_PAIRS)]
+        mono = {}
+        for pi, (i, j) in enumerate(JOINT_PAIRS):
+            x, y = qt[:, i], qt[:, j]
+            mono[pi] = torch.stack([x * x, x * y, y * y, x, y, torch.ones_like(x)], dim=1)  # (M, 6)
+        for s in range(0, b_total, chunk):
+            e = slice(s, s + chunk)
+            lo = torch.as_tensor(a["lower"][e] - mid, dtype=torch.float32)[:, None, :]
+            up = torch.as_tensor(a["upper"][e] - mid, dtype=torch.float32)[:, None, :]
+            w = torch.as_tensor(a["weights"][e], dtype=torch.float32)[:, None, :]
+            q32 = qt.float()[None]
+            # Eq. (4) flattened: the nested LogSumExp soft-mins are one soft-min over all
+            # 8 terms (associativity); exponents are capped at 80 so float32 cannot
+            # overflow (this floors f at about -80 / alpha far outside the box)
+            lim = torch.tensor(80.0)
+            total = (torch.exp(torch.minimum(-alpha * (q32 - lo), lim))
+                     + torch.exp(torch.minimum(-alpha * w * (up - q32), lim))).sum(-1)
+            f = -torch.log(total) / alpha  # (b, M)
+            for pi, sel in groups:
+                if sel.size == 0:
+                    continue
+                i, j = JOINT_PAIRS[pi]
+                c = a["centers"][e][:, sel] - mid[[i, j]]  # (b, k, 2)
+                th = a["rotations"][e][:, sel]
+                sc = a["scales"][e][:, sel]
+                ct, st = np.cos(th), np.sin(th)
+                ia, ib = 1.0 / sc[..., 0] ** 2, 1.0 / sc[..., 1] ** 2
+                A = ct**2 * ia + st**2 * ib  # quad = A dx^2 + 2 Bq dx dy + C dy^2
+                Bq = ct * st * (ia - ib)
+                C = st**2 * ia + ct**2 * ib
+                cx, cy = c[..., 0], c[..., 1]
+                coef = np.stack([A, 2 * Bq, C, -2 * (A * cx + Bq * cy), -2 * (Bq * cx + C * cy),
+                                 A * cx**2 + 2 * Bq * cx * cy + C * cy**2], axis=-1)  # (b, k, 6)
+                bk = coef.shape[0] * coef.shape[1]
+                quad = mono[pi] @ torch.as_tensor(coef.reshape(bk, 6).T)  # (M, b*k) float64
+                g = torch.exp(-quad.float().clamp_min(0.0))
+                amp = torch.as_tensor((params.signs[sel] * a["amplitudes"][e][:, sel]).reshape(bk),
+                                      dtype=torch.float32)
+                f = f + (g * amp).reshape(q.shape[0], coef.shape[0], coef.shape[1]).sum(-1).T
+            out[e] = f.numpy()
+    finally:
+        torch.set_num_threads(old)
+    return out[0] if single else out

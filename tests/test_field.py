@@ -157,3 +157,16 @@ def test_grid_path_is_exact_for_small_boxes_with_large_weights():
     mid = (SPACE.lower + SPACE.upper) / 2
     p = FieldParams.box(mid - 0.3, mid + 0.3, weights=[30.0, 1.0, 1.0, 1.0])
     np.testing.assert_allclose(evaluate_grid(p, 8), evaluate(p, SPACE.grid(8)), atol=1e-9)
+
+
+def test_bank_path_agrees_with_pointwise_path():
+    from reach_drake.field import evaluate_bank
+
+    p = random_params(np.random.default_rng(9), b=40)
+    q = SPACE.sample_uniform(np.random.default_rng(1), 300)
+    ref = evaluate(p, q)
+    got = evaluate_bank(p, q, chunk=16)
+    assert got.dtype == np.float32 and got.shape == (40, 300)
+    near = ref > -3.5
+    np.testing.assert_allclose(got[near], ref[near], atol=1e-4)
+    np.testing.assert_array_equal(got >= 0, ref >= 0)

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from .. import __version__
-from ..field import FieldParams, evaluate_torch
+from ..field import FieldParams
 from .codec import ParamCodec
 
 LATENT_DIM = 16
@@ -82,18 +82,13 @@ class LatentModel:
         return self.codec.decode(self.decoder(z.float()).double())
 
     @torch.no_grad()
-    def field_values(self, q, z=None, *, chunk: int = 512, dtype=torch.float32) -> np.ndarray:
-        """(N, M) field values of the decoded codes at configurations q (M, 4)."""
-        z = self.codes if z is None else torch.as_tensor(np.asarray(z), dtype=torch.float32)
-        pairs, signs = self.codec.structure
-        qt = torch.as_tensor(np.asarray(q), dtype=dtype)
-        out = np.empty((z.shape[0], qt.shape[0]), dtype=np.float32 if dtype == torch.float32 else np.float64)
-        self.decoder.eval()
-        for s in range(0, z.shape[0], chunk):
-            p = self.codec.decode_torch(self.decoder(z[s:s + chunk].float()).to(dtype))
-            out[s:s + chunk] = evaluate_torch(p, qt, signs=signs, pairs=pairs,
-                                              alpha=self.codec.alpha).numpy()
-        return out
+    def field_values(self, q, z=None, *, chunk: int = 1024) -> np.ndarray:
+        """(N, M) float32 field values of the decoded codes (default: all training
+        embeddings) at configurations q (M, 4): the belief's precomputation, through
+        :func:`reach_drake.field.evaluate_bank`."""
+        from ..field import evaluate_bank
+
+        return evaluate_bank(self.decode(z), np.asarray(q, dtype=float), chunk=chunk)
 
     # ------------------------------------------------------------ checkpoints
     def save(self, path: str | Path) -> Path:
