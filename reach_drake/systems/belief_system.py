@@ -24,7 +24,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..belief import Belief, BeliefConfig, CandidatePool
 from ..space import NUM_JOINTS
-from .planners import cache_config
+from .planners import cache_config, check_event_system_args
 from .visualization import ReachEnvelope
 
 #: Size of the ``observation`` vector: q (4) [rad], y in {0, 1}, trial id.
@@ -91,12 +91,7 @@ class BeliefSystem(LeafSystem):
         offset: float = 0.0,
     ):
         super().__init__()
-        if not isinstance(pool, CandidatePool):
-            raise TypeError(f"pool must be a CandidatePool; got {type(pool).__name__}")
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a positive number of seconds; got {period!r}")
-        if not (np.isfinite(offset) and offset >= 0):
-            raise ValueError(f"offset must be a finite number of seconds >= 0; got {offset!r}")
+        check_event_system_args(pool, period, offset)
         self.pool = pool
         self.config = config if config is not None else BeliefConfig()
         # Validates the prior (shape, no NaN, some finite entry) the way belief.py does.

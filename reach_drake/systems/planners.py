@@ -19,6 +19,16 @@ from ..belief import Belief, BeliefConfig, CandidatePool, binary_entropy
 from ..space import NUM_JOINTS
 
 
+def check_event_system_args(pool, period: float, offset: float) -> None:
+    """Validate the arguments shared by the event-driven belief systems."""
+    if not isinstance(pool, CandidatePool):
+        raise TypeError(f"pool must be a CandidatePool; got {type(pool).__name__}")
+    if not (np.isfinite(period) and period > 0):
+        raise ValueError(f"period must be a positive number of seconds; got {period!r}")
+    if not (np.isfinite(offset) and offset >= 0):
+        raise ValueError(f"offset must be a finite number of seconds >= 0; got {offset!r}")
+
+
 def cache_config(config: BeliefConfig) -> BeliefConfig:
     """``config`` for a Belief used as a per-event computation cache: no policy tree.
 
@@ -104,12 +114,7 @@ class QueryPlanner(LeafSystem):
         offset: float = 0.0,
     ):
         super().__init__()
-        if not isinstance(pool, CandidatePool):
-            raise TypeError(f"pool must be a CandidatePool; got {type(pool).__name__}")
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a positive number of seconds; got {period!r}")
-        if not (np.isfinite(offset) and offset >= 0):
-            raise ValueError(f"offset must be a finite number of seconds >= 0; got {offset!r}")
+        check_event_system_args(pool, period, offset)
         self.pool = pool
         self.config = config if config is not None else BeliefConfig()
         self._cache = Belief(pool, cache_config(self.config))
