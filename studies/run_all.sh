@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Rerun every full study and benchmark of the paper into out/ (hours on 2 cores).
+# Usage: bash studies/run_all.sh [DATA_DIR]   (DATA_DIR: learning-rom .mat folder)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+data="${1:-../shared/data/learning_rom}"
+rd=".venv/bin/reach-drake"
+$rd bench field --out out/field
+$rd study capacity --data-dir "$data" --out out/capacity
+$rd study representation --out out/representation
+$rd bench speed --out out/speed
+$rd bench active --data-dir "$data" --out out/active
+$rd calibrate --out out/calibration --record out/calibration/session.html
