@@ -235,13 +235,18 @@ def train(population, config: TrainConfig | None = None, *, anchor_sets: list[An
 
 
 def infer_codes(model, params, *, steps: int = 300, lr: float = 0.05, w_prior: float = 1e-3,
-                seed: int = 0, threads: int = 2):
-    """Auto-decoder inference for unseen users: codes minimising Eq. (8) (+ prior) with the
-    decoder frozen, all users optimised together. Returns (B, latent_dim) float32."""
+                w_field: float | None = None, seed: int = 0, threads: int = 2):
+    """Auto-decoder inference for unseen users, decoder frozen, all users optimised
+    together: codes minimising Eq. (8) plus the field-consistency term that training
+    used (``w_field``; default: the model's training weight, 0 gives the paper's pure
+    parameter regression) and an l2 prior. Returns (B, latent_dim) float32."""
     import torch
 
     from .losses import recon_loss
 
+    cfg = TrainConfig(**{k: v for k, v in model.metadata.get("config", {}).items()
+                         if k in TrainConfig.__dataclass_fields__})
+    w_field = cfg.w_field if w_field is None else w_field
     torch.set_num_threads(threads)
     y_true = torch.as_tensor(model.codec.encode(params), dtype=torch.float32)
     if y_true.ndim == 1:
@@ -257,7 +262,10 @@ def infer_codes(model, params, *, steps: int = 300, lr: float = 0.05, w_prior: f
         for _ in range(steps):
             y = dec(z)
             b, pr = recon_loss(y, y_true, model.codec.box_dims)
-            loss = (b + pr) * y_true.shape[0] + w_prior * (z**2).sum()
+            loss = b + pr
+            if w_field > 0:
+                loss = loss + w_field * field_loss(model.codec, y, y_true, cfg, g)
+            loss = loss * y_true.shape[0] + w_prior * (z**2).sum()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
