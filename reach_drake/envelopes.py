@@ -361,3 +361,22 @@ def count_islands_batch(occ, n: int = DEFAULT_GRID_N) -> np.ndarray:
     if occ.ndim not in (2, NUM_JOINTS + 1):
         raise ValueError(f"batch occupancy must be (B, n^4) or (B, n, n, n, n); got {occ.shape}")
     return np.array([count_islands(o, n) for o in occ], dtype=int)
+
+
+def top_mass(w: np.ndarray, mass: float = 0.999) -> np.ndarray:
+    """Indices of the highest weights of ``w`` that together carry ``mass`` of its sum."""
+    w = np.asarray(w, dtype=float)
+    order = np.argsort(-w, kind="stable")
+    k = int(np.searchsorted(np.cumsum(w[order]), mass * w.sum()) + 1)
+    return order[: min(k, len(w))]
+
+
+def weighted_vote(w: np.ndarray, bits: np.ndarray, n_cells: int, *, chunk: int = 512) -> np.ndarray:
+    """``sum_i w_i occ_i >= 0.5`` (weights normalised) over bit-packed occupancy rows
+    ``bits`` (K, n_cells / 8), unpacked ``chunk`` rows at a time."""
+    w = np.asarray(w, dtype=float)
+    wt = (w / w.sum()).astype(np.float32)
+    acc = np.zeros(n_cells, dtype=np.float32)
+    for s in range(0, len(wt), chunk):
+        acc += wt[s:s + chunk] @ np.unpackbits(bits[s:s + chunk], axis=1, count=n_cells).astype(np.float32)
+    return acc >= 0.5

@@ -80,12 +80,10 @@ def iou_packed(bits: np.ndarray, truth_bits: np.ndarray) -> np.ndarray:
 
 def posterior_occupancy(w: np.ndarray, bits: np.ndarray, n_cells: int, mass: float = 0.999) -> np.ndarray:
     """sum_i w_i occ_i >= 0.5 over the top embeddings carrying ``mass`` of the posterior."""
-    order = np.argsort(-w)
-    k = int(np.searchsorted(np.cumsum(w[order]), mass) + 1)
-    top = order[:k]
-    wt = w[top] / w[top].sum()
-    occ = np.unpackbits(bits[top], axis=-1, count=n_cells).astype(np.float32)
-    return (wt.astype(np.float32) @ occ) >= 0.5
+    from ..envelopes import top_mass, weighted_vote
+
+    top = top_mass(w, mass)
+    return weighted_vote(w[top], bits[top], n_cells)
 
 
 class RealTruth:
@@ -135,20 +133,6 @@ def _raw_parameter_bank(model, rng):
     return model.codec.decode(shuffled)
 
 
-def _bank_values(params, q, chunk=256):
-    import torch
-
-    from ..field import evaluate_torch
-
-    out = np.empty((len(params), q.shape[0]), dtype=np.float32)
-    qt = torch.as_tensor(q, dtype=torch.float32)
-    for s in range(0, len(params), chunk):
-        p = {k: v.float() for k, v in params[s:s + chunk].to_torch().items()}
-        out[s:s + chunk] = evaluate_torch(p, qt, signs=params.signs, pairs=params.pairs,
-                                          alpha=params.alpha).numpy()
-    return out
-
-
 # ------------------------------------------------------------------------ run
 def run(args) -> int:
     import torch
@@ -157,7 +141,7 @@ def run(args) -> int:
 
     from ..belief import Belief, BeliefConfig, CandidatePool
     from ..envelopes import fit_envelope, load_learning_rom_dir
-    from ..field import occupancy_grid
+    from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
     from ..space import SPACE
 
@@ -198,7 +182,7 @@ def run(args) -> int:
     raw_pool = raw_bits = None
     if {"raw_parameter"} & set(methods):
         raw_params = _raw_parameter_bank(model, rng)
-        raw_pool = CandidatePool(pool_q, _bank_values(raw_params, pool_q))
+        raw_pool = CandidatePool(pool_q, evaluate_bank(raw_params, pool_q))
         raw_bits = pack(occupancy_grid(raw_params))
 
     real_envs = []

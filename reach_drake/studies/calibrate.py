@@ -116,11 +116,12 @@ class PosteriorOccupancy:
 
     def top(self, w: np.ndarray) -> np.ndarray:
         """Indices of the highest-weight embeddings carrying ``mass`` of ``w``."""
-        order = np.argsort(-w, kind="stable")
-        k = int(np.searchsorted(np.cumsum(w[order]), self.mass * w.sum()) + 1)
-        return order[: min(k, len(w))]
+        from ..envelopes import top_mass
+
+        return top_mass(w, self.mass)
 
     def occupancy(self, w) -> np.ndarray:
+        from ..envelopes import weighted_vote
         from ..field import occupancy_grid
 
         start = time.perf_counter()
@@ -132,13 +133,9 @@ class PosteriorOccupancy:
             self._bits[idx] = np.packbits(occupancy_grid(self.params[idx], self.n), axis=1)
             self._have[idx] = True
         self.evaluated += len(missing)
-        wt = (w[top] / w[top].sum()).astype(np.float32)
-        acc = np.zeros(self.cells, dtype=np.float32)
-        for s in range(0, len(top), self.chunk):
-            rows = self._bits[top[s : s + self.chunk]]
-            acc += wt[s : s + self.chunk] @ np.unpackbits(rows, axis=1, count=self.cells).astype(np.float32)
+        occ = weighted_vote(w[top], self._bits[top], self.cells, chunk=self.chunk)
         self.seconds += time.perf_counter() - start
-        return acc >= 0.5
+        return occ
 
     def save(self) -> bool:
         """Write the cache file if this session computed anything new; returns whether."""
