@@ -73,6 +73,7 @@ _U32 = 2.0**-24  # unit roundoff of float32
 # products of two such numbers then stay >= 1e-38, clear of float32 subnormals, which
 # slow every multiply-add that meets one by ~50x
 _FLUSH = 1e-19
+_VROWS = object()  # _FastEngine._rows_of's default: the engine's verification rows
 _TIE = 1e-12  # acquisition scores this close to the best [nats] tie; the lowest index wins
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
@@ -113,24 +114,60 @@ def _scaled(f: np.ndarray, gamma: float) -> np.ndarray:
     return np.divide(f, gamma, dtype=np.float64)
 
 
-_CONTROLLER = None
+class _BlasThreads:
+    """Get and set the BLAS libraries' thread counts cheaply.
 
+    The libraries are found once with ``threadpoolctl``; for OpenBLAS with its own
+    thread pool the raw ``openblas_{get,set}_num_threads`` functions are called directly
+    (about 1 us per switch, against 13 us for a ``threadpoolctl`` context). That skips
+    threadpoolctl's guard against Python threads fighting over OpenBLAS's process-wide
+    pool: beliefs are used from one thread.
+    """
 
-def _blas_threads(n: int | None):
-    """Context limiting BLAS to n threads (no-op for None or without threadpoolctl)."""
-    global _CONTROLLER
-    if n is None:
-        return contextlib.nullcontext()
-    if _CONTROLLER is None:
+    def __init__(self):
+        self.funcs: list[tuple[Callable[[], int], Callable[[int], None]]] = []
         try:
             from threadpoolctl import ThreadpoolController
         except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
-            _CONTROLLER = False
-        else:
-            _CONTROLLER = ThreadpoolController()
-    if _CONTROLLER is False:
-        return contextlib.nullcontext()
-    return _CONTROLLER.limit(limits=int(n), user_api="blas")
+            return
+        for lib in ThreadpoolController().select(user_api="blas").lib_controllers:
+            get = set_ = None
+            if getattr(lib, "threading_layer", None) != "openmp" and hasattr(lib, "_get_symbol"):
+                get = lib._get_symbol("openblas_get_num_threads")
+                set_ = lib._get_symbol("openblas_set_num_threads")
+            if get is None or set_ is None:
+                get, set_ = lib.get_num_threads, lib.set_num_threads
+            self.funcs.append((get, set_))
+
+    @contextlib.contextmanager
+    def _limit(self, n: int):
+        old = [get() for get, _ in self.funcs]
+        try:
+            for _, set_ in self.funcs:
+                set_(n)
+            yield old[0] if old else None
+        finally:
+            for (_, set_), o in zip(self.funcs, old):
+                set_(o)
+
+    def limit(self, n: int | None):
+        """Context running its block with n BLAS threads, restoring the previous counts;
+        it yields the count before the block (None without BLAS). n = None: unchanged."""
+        if n is None or not self.funcs:
+            return contextlib.nullcontext(self.funcs[0][0]() if self.funcs else None)
+        return self._limit(int(n))
+
+
+_BLAS: _BlasThreads | None = None
+
+
+def _blas_threads(n: int | None):
+    """Context running its block with n BLAS threads (None: unchanged); yields the count
+    the process had before it."""
+    global _BLAS
+    if _BLAS is None:
+        _BLAS = _BlasThreads()
+    return _BLAS.limit(n)
 
 
 # --------------------------------------------------------------------------- config
@@ -171,13 +208,15 @@ class BeliefConfig:
             ``tree_depth`` cycles depend only on the prior and the outcomes, so they are
             precomputed for all 2^tree_depth - 1 outcome histories (a policy tree, built
             once per prior) and a session that follows the tree pays one O(N) update per
-            cycle there. 8 (255 picks, ~3 s of setup at N = 10,000) covers the cycles where
-            the posterior is broadest; 0 disables.
+            cycle there. 10 (1,023 picks, ~2.5 s of setup at N = 10,000, once per prior)
+            covers the cycles where the posterior is broadest and a cycle costs most
+            (1-4 ms just after the tree); 0 disables.
         blas_threads: BLAS threads while an engine works (restored afterwards); None
-            leaves the process setting. 1 by default: the fast engine's products are
-            small and latency-bound, and a second thread on a shared 2-core machine mostly
-            waits (a 128-row product took 20 ms instead of 0.05 ms with 2 threads under
-            load).
+            leaves the process setting. 1 by default: most of the fast engine's products
+            are small and latency-bound, and a second thread on a shared 2-core machine
+            mostly waits (a 128-row product took 20 ms instead of 0.05 ms with 2 threads
+            under load). Its large, bandwidth-bound products (running sums over >= 256
+            rows, verification batches of >= 16 candidates) use the process's setting.
     """
 
     gamma: float = 0.05
@@ -188,7 +227,7 @@ class BeliefConfig:
     method: str = "fast"
     prune_mass: float = 0.3
     block_rows: int = 256
-    tree_depth: int = 8
+    tree_depth: int = 10
     blas_threads: int | None = 1
 
     def __post_init__(self):
@@ -487,10 +526,17 @@ class _FastEngine:
     """
 
     _BINS_PER_NAT = 2
-    _NBINS = 128  # rows more than 63.5 nats below the best are always dropped
-    _COPY_COST = 2.0  # copying a row into the compact table costs about 2 row-sums (CPU)
+    _NBINS = 80  # rows more than 39.5 nats below the best are always dropped
+    _COPY_COST = 4.0  # copying a row into the compact table costs about 4 row-sums (measured)
     _SLACK_BINS = 2  # kept beyond the cut: one nat, so small weight shifts need no append
-    _DEAD_NATS = 70.0  # rows this far below the best are skipped until a rescan
+    _DEAD_NATS = 48.0  # rows this far below the best are skipped until a rescan
+    # sums over this many rows are bandwidth-bound: a second core makes them ~1.8x faster
+    # (on a quiet machine; 600 rows x 4,096: 387 -> 214 us)
+    _PARALLEL_ROWS = 256
+    # first verifications sum the rows within this many nats of the best: a few hundred
+    # late in a session instead of thousands alive (the rest weighs ~1e-9 of the mass)
+    _NEAR_NATS = 20.0
+    _NEAR_MIN_ALIVE = 512  # below this many alive rows all of them are read anyway
 
     def __init__(self, pool: CandidatePool, cfg: BeliefConfig):
         self.cfg = cfg
@@ -523,6 +569,9 @@ class _FastEngine:
         self.alive: np.ndarray | None = None  # rows within _DEAD_NATS of the best
         self.rescan = True
         self.last: SelectionInfo | None = None
+        # BLAS threads for large products (the process's setting, which Belief passes in;
+        # the rest runs with BeliefConfig.blas_threads)
+        self.threads: int | None = None
 
     # ---- running sums
     def _rebuild(self, rows: np.ndarray) -> None:
@@ -599,11 +648,13 @@ class _FastEngine:
         ka = np.minimum(gap, nb - 1, out=gap).astype(np.intp)
         self.kbin[alive] = ka
         mass = np.bincount(ka, weights=wa, minlength=nb)
-        frac = (np.append(np.cumsum(mass[::-1])[::-1][1:], 0.0) + m_dead) / za  # dropped at b
+        cm = np.cumsum(mass)  # (the cost model's view; the dropped mass is recomputed below)
+        frac = (cm[-1] - cm + m_dead) / za  # dropped by a cut at b
         counts = np.cumsum(np.bincount(ka, minlength=nb))  # rows kept by a cut at b
         # cost of a cut: summing its rows vs verifying the candidates its interval admits
         cost = counts * float(self.m) + self.rho * frac * (4.0 * self.n)
-        cost[(frac > self.cfg.prune_mass) | (np.arange(nb) > nb - 2)] = np.inf
+        cost[frac > self.cfg.prune_mass] = np.inf
+        cost[nb - 1] = np.inf
         cut = int(np.argmin(cost))
         wide = min(cut + self._SLACK_BINS, nb - 2)
         n_need, n_wide = int(counts[cut]), int(counts[wide])
@@ -618,11 +669,21 @@ class _FastEngine:
         w, w32 = self.w, self.w32
         w[alive] = wa
         wa32 = wa.astype(np.float32)
-        wa32[wa32 < _FLUSH] = 0.0
+        np.multiply(wa32, wa32 >= _FLUSH, out=wa32)  # flush to 0
         w32[alive] = wa32
         # verification reads only the alive rows once they are few (dead rows weigh 0)
         self.vrows = alive if alive.size < self.n // 4 else None
         self.vw, self.vw32 = (wa, wa32) if self.vrows is not None else (w, w32)
+        # near rows (within _NEAR_NATS of the best) for the first float64 verifications;
+        # the rest weighs m_rest (exact up to float64 summation, plus the dead rows)
+        # (worth it only while they are few: gathers from scattered rows cost more)
+        if self.vrows is None or alive.size < self._NEAR_MIN_ALIVE:
+            self.nrows, self.nw, self.m_rest = self.vrows, self.vw, m_dead
+        else:
+            near = ka < self._NEAR_NATS * per
+            self.nrows, self.nw = alive[near], wa[near]
+            self.m_rest = (max(za - float(self.nw.sum()), 0.0) + 2 * self.n * 2.0**-53 * za
+                           + m_dead)
         wk = w if self.rows is None else w[self.rows]
         wk32 = w32 if self.rows is None else w32[self.rows]
         b = int(self.cfg.block_rows)
@@ -630,10 +691,11 @@ class _FastEngine:
         hc = self.HC[:wk.size] if self.bald else None
         u = np.zeros(self.m)
         ue = np.zeros(self.m) if self.bald else None
-        for s in range(0, wk.size, b):
-            u += wk32[s:s + b] @ sc[s:s + b]
-            if self.bald:
-                ue += wk32[s:s + b] @ hc[s:s + b]
+        with _blas_threads(self.threads if wk.size >= self._PARALLEL_ROWS else None):
+            for s in range(0, wk.size, b):
+                u += wk32[s:s + b] @ sc[s:s + b]
+                if self.bald:
+                    ue += wk32[s:s + b] @ hc[s:s + b]
         kk = min(b, wk.size) + 2  # terms, conversion of w to float32, float32 table entries
         wsum = float(wk.sum())
         # relative float32 rounding; flushed entries and weights, dead rows (absolute)
@@ -664,18 +726,29 @@ class _FastEngine:
         return np.clip(0.5 * (lo + hi), 0.0, 1.0), self.half_width
 
     # ---- selection: minimise a loss; entropy: |p_bar - 1/2|, BALD: -(H[p_bar] - E H[p_i])
-    def _loss_lower(self) -> np.ndarray:
-        """Lower bound of every candidate's loss from the bulk intervals."""
-        z, r = self.z, self.rnd
+    def _keys(self, eligible: np.ndarray) -> np.ndarray:
+        """Every candidate's sort key (inf where not eligible): a monotone transform of the
+        lower bound of its loss from the bulk intervals; :meth:`_key_of` maps a loss to
+        the key scale.
+
+        Entropy: p_bar - 1/2 lies in [(a - r) / z, (a + m_out + r) / z] with a = u - z / 2,
+        so the loss bound is max(|u - c0| - m_out / 2 - r, 0) / z with c0 = (z - m_out) / 2
+        and the key is |u - c0| (two passes over the pool). BALD: the bound itself.
+        """
         if not self.bald:
-            a = self.u - 0.5 * z  # p_bar - 1/2 lies in [(a - r) / z, (a + m_out + r) / z]
-            d = np.maximum(a, -a - self.m_out)
-            d -= r
-            np.maximum(d, 0.0, out=d)
-            d /= z
-            return d
-        lo, hi, elo = self._bulk_bounds()
-        return elo - binary_entropy(np.clip(0.5, lo, hi))
+            k = np.subtract(self.u, 0.5 * (self.z - self.m_out))
+            np.abs(k, out=k)
+        else:
+            lo, hi, elo = self._bulk_bounds()
+            k = elo - binary_entropy(np.clip(0.5, lo, hi))
+        k[~eligible] = np.inf
+        return k
+
+    def _key_of(self, loss: float) -> float:
+        """The key at which a candidate's loss lower bound equals ``loss`` (>= 0)."""
+        if self.bald:
+            return loss
+        return loss * self.z + 0.5 * self.m_out + self.rnd
 
     def _loss_interval(self, plo, phi, elo=None, ehi=None) -> tuple[np.ndarray, np.ndarray]:
         """Loss interval from intervals of p_bar (and of E H[p_i] for BALD)."""
@@ -707,24 +780,35 @@ class _FastEngine:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
         return lo, hi, f, (rel + tiny) * self.colmax[cols], p
 
-    def _verify64(self, cols: np.ndarray):
-        """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding)."""
-        w, z = self.vw, self.z
-        rel = _U32 + self.n * 2.0**-52
-        tiny = 2 * _FLUSH + self.m_dead / z  # flushed table entries, dead rows
-        p = (self._rows_of(self.ST, cols).astype(np.float64) @ w) / z
-        f = (self._rows_of(self.FT, cols).astype(np.float64) @ w) / z  # F is exact in float32
-        if self.bald:
-            e = (self._rows_of(self.HT, cols).astype(np.float64) @ w) / z
-            lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny,
-                                         e * (1 - rel) - tiny, e * (1 + rel) + tiny)
-        else:
-            lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
-        return lo, hi, f, (self.n * 2.0**-52 + tiny) * self.colmax[cols], p
+    def _verify64(self, cols: np.ndarray, near: bool = False):
+        """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding).
 
-    def _rows_of(self, table: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """table[cols] restricted to the verification rows (all rows, or the alive ones)."""
-        return table[cols] if self.vrows is None else table[np.ix_(cols, self.vrows)]
+        ``near``: sum only the rows within ``_NEAR_NATS`` of the best (a few hundred once
+        the posterior has narrowed); the others' mass m_rest widens the intervals: p_bar
+        (and E H[p_i]) by [0, m_rest / z], f_bar by m_rest / z times the column's |F| max.
+        """
+        z = self.z
+        if near:
+            rows, w, rest = self.nrows, self.nw, self.m_rest / z
+        else:
+            rows, w, rest = self.vrows, self.vw, self.m_dead / z  # dead rows
+        rel = _U32 + self.n * 2.0**-52
+        tiny = 2 * _FLUSH  # flushed table entries
+        p = (self._rows_of(self.ST, cols, rows).astype(np.float64) @ w) / z
+        f = (self._rows_of(self.FT, cols, rows).astype(np.float64) @ w) / z  # F exact in float32
+        if self.bald:
+            e = (self._rows_of(self.HT, cols, rows).astype(np.float64) @ w) / z
+            lo, hi = self._loss_interval(p * (1 - rel) - tiny, (p + rest) * (1 + rel) + tiny,
+                                         e * (1 - rel) - tiny, (e + rest) * (1 + rel) + tiny)
+        else:
+            lo, hi = self._loss_interval(p * (1 - rel) - tiny, (p + rest) * (1 + rel) + tiny)
+        return lo, hi, f, (self.n * 2.0**-52 + tiny + rest) * self.colmax[cols], p
+
+    def _rows_of(self, table: np.ndarray, cols: np.ndarray, rows=_VROWS) -> np.ndarray:
+        """table[cols] restricted to rows (default: the verification rows, i.e. all rows
+        or the alive ones; None: all rows)."""
+        rows = self.vrows if rows is _VROWS else rows
+        return table[cols] if rows is None else table[np.ix_(cols, rows)]
 
     def _fbar_all(self) -> np.ndarray:
         """f_bar on the whole pool from the definition (float64)."""
@@ -746,16 +830,20 @@ class _FastEngine:
         # candidates whose score may be within _TIE of the best count as tied: in |p - 1/2|
         # that is sqrt(_TIE / 2) at most (H(1/2 + d) - H(1/2 + d + e) >= 2 e^2)
         margin = _TIE if self.bald else math.sqrt(_TIE)
-        key = np.where(eligible, self._loss_lower(), np.inf)
+        key = self._keys(eligible)
         gate, fallback, settled = cfg.delta, False, False
         best_hi, n_ver, batch = np.inf, 0, 2
         found: list[tuple[np.ndarray, ...]] = []  # verified gate-passing (cols, loss lo, p_bar)
         while True:
             if n_ver == 0:  # first batch: the two best bounds, straight from the full array
-                live = np.argpartition(key, 1)[:2] if key.size > 2 else np.arange(key.size)
+                i = int(np.argmin(key))
+                k0, key[i] = key[i], np.inf
+                j = int(np.argmin(key))
+                key[i] = k0
+                live = np.asarray([i, j] if j != i else [i])
                 live = live[key[live] < np.inf]
             elif found:
-                live = np.flatnonzero(key <= best_hi + margin)
+                live = np.flatnonzero(key <= self._key_of(best_hi + margin))
             else:
                 live = np.flatnonzero(key < np.inf)
             if live.size and gate is not None and not found and n_ver >= 64 and not settled:
@@ -766,7 +854,7 @@ class _FastEngine:
                 if not found and gate is not None:
                     # no eligible candidate passes the gate: drop it (as the dense engine)
                     gate, fallback, n_ver = None, True, 0
-                    key = np.where(eligible, self._loss_lower(), np.inf)
+                    key = self._keys(eligible)
                     continue
                 break
             n = min(live.size, batch)
@@ -774,7 +862,11 @@ class _FastEngine:
             batch = min(2 * batch, 64)
             # small batches (the likely winners) in float64 at once: no tie refinement later
             small = cols.size <= 4 or self.n >= 2**20
-            lo, hi, f, df, p = self._verify64(cols) if small else self._verify32(cols)
+            if small:
+                lo, hi, f, df, p = self._verify64(cols, near=True)
+            else:  # 2 x cols x N products: large batches are worth the process's threads
+                with _blas_threads(self.threads if cols.size >= 16 else None):
+                    lo, hi, f, df, p = self._verify32(cols)
             n_ver += cols.size
             key[cols] = np.inf
             if gate is not None:
@@ -1020,7 +1112,9 @@ class Belief:
         return self._select(int(k))
 
     def _select(self, k: int) -> np.ndarray:
-        with _blas_threads(self.config.blas_threads):
+        self._sync()
+        with _blas_threads(self.config.blas_threads) as outer:
+            self._engine.threads = outer
             return self._select_unlimited(k)
 
     def _select_unlimited(self, k: int) -> np.ndarray:
@@ -1126,7 +1220,8 @@ class Belief:
 
     def _sync(self) -> None:
         if not self._synced:
-            with _blas_threads(self.config.blas_threads):
+            with _blas_threads(self.config.blas_threads) as outer:
+                self._engine.threads = outer
                 self._engine.sync(self._l, self._monotone)
             self._synced = self._monotone = True
 

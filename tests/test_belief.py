@@ -285,6 +285,37 @@ def test_fast_equals_dense_under_noise_gate_fallback_and_exhausted_candidates(ac
         dense.update(int(jd[0]), y)
 
 
+@pytest.mark.parametrize("near_nats", [20.0, 2.0])
+def test_fast_equals_dense_with_near_row_verification_and_parallel_sums(monkeypatch, near_nats):
+    # the code paths of large banks, at test size: first verifications over the rows near
+    # the best (with the rest's mass bounding them; 2 nats leaves wide intervals that must
+    # fall back to all rows), two BLAS threads for the running sums and big batches
+    from reach_drake.belief import _FastEngine
+    from reach_drake.field import evaluate
+    from reach_drake.studies.bench_speed import random_fields
+
+    monkeypatch.setattr(_FastEngine, "_NEAR_MIN_ALIVE", 0)
+    monkeypatch.setattr(_FastEngine, "_NEAR_NATS", near_nats)
+    monkeypatch.setattr(_FastEngine, "_PARALLEL_ROWS", 1)
+    rng = np.random.default_rng(5)
+    configs = CandidatePool.sample_configs(256, 4)
+    pool = CandidatePool(configs, evaluate(random_fields(1200, 6), configs, chunk=1))
+    truth = evaluate(random_fields(2, 98), configs, chunk=1)
+    fast, dense = both(pool, tree_depth=0)
+    near_used = 0
+    for f_true in truth:
+        fast.reset()
+        dense.reset()
+        for _ in range(60):
+            j = int(dense.select_queries(1)[0])
+            assert int(fast.select_queries(1)[0]) == j
+            near_used += fast._engine.nrows is not None and fast._engine.nrows.size < 1200
+            y = int(rng.random() < expit(f_true[j] / 0.05))
+            fast.update(j, y)
+            dense.update(j, y)
+    assert near_used > 20  # the near-row path was taken
+
+
 def test_bench_speed_quick_run_writes_the_results(tmp_path):
     from reach_drake.cli import main
 

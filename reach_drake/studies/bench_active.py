@@ -227,6 +227,17 @@ def run(args) -> int:
                 record()
         return curve, extra
 
+    beliefs = {}  # one per bank and configuration, reset per user: the tables and the
+    # fast engine's policy tree (a few seconds at N = 10,000) are built once
+
+    def belief_for(method):
+        key = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
+        if key not in beliefs:
+            beliefs[key] = Belief(raw_pool if key == "raw" else pool,
+                                  BeliefConfig(acquisition="bald") if key == "bald" else cfg)
+        beliefs[key].reset()
+        return beliefs[key]
+
     def active(belief, t, used):
         return belief.next_query()[0]
 
@@ -261,12 +272,7 @@ def run(args) -> int:
             for method in [m for m in methods if m in ("ours", "bald", "space_filling", "raw_parameter")]:
                 user_rng = np.random.default_rng(seed_u + [METHODS.index(method)])
                 try:
-                    if method == "bald":
-                        b = Belief(pool, BeliefConfig(acquisition="bald"))
-                    elif method == "raw_parameter":
-                        b = Belief(raw_pool, cfg)
-                    else:
-                        b = Belief(pool, cfg)
+                    b = belief_for(method)
                     chooser = space_filling if method == "space_filling" else active
                     bank = raw_bits if method == "raw_parameter" else bits
                     curve, extra = simulate(b, f_true, truth_bits, user_rng, bank, chooser,
