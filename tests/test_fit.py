@@ -105,3 +105,16 @@ def test_warm_start_keeps_the_smaller_model():
     assert np.array_equal(grown.params.signs, np.tile([-1.0, 1.0], 6))
     with pytest.raises(ValueError, match="more primitives on pair"):
         fit_occupancy(target, 2, 0, init=small.params, settings=TINY)
+
+
+def test_capacity_reports_the_better_of_scratch_and_warm_start():
+    from reach_drake.studies.capacity import _fit_structure
+
+    target = occupancy_grid(_synthetic_field())
+    log: list = []
+    small = _fit_structure(target, 1, 1, 0, TINY, log, "synthetic")
+    assert [r["start"] for r in log] == ["scratch"]  # nothing to warm-start from
+    grown = _fit_structure(target, 2, 1, 0, TINY, log, "synthetic", warm=small)
+    assert [r["start"] for r in log] == ["scratch", "scratch", "warm"]
+    assert grown.iou == max(log[1]["iou"], log[2]["iou"])
+    assert grown.iou >= small.iou  # more primitives never score below the smaller model

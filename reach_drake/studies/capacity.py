@@ -16,8 +16,13 @@ Variants, for k primitives per joint pair:
   this is the same structure as ``subtractive`` and is fitted once);
 * ``subtractive``: all k subtractive.
 
-Both variants get the same fitting protocol and :class:`reach_drake.fit.FitSettings`;
-each (envelope, k, variant) is one deterministic fit.
+Both variants get the same fitting protocol and :class:`reach_drake.fit.FitSettings`.
+Capacity is the best fit a structure reaches, so each (envelope, k >= 2, variant) is fitted
+twice, deterministically: from scratch, and warm-started from the same variant's fit with
+k - 1 per pair (its primitives kept, the new slots placed greedily; every variant's
+structure at k - 1 fits in the one at k); the better IoU is reported. A structure with more
+primitives thus never scores below a smaller one it contains (``--scratch-only`` fits once
+from scratch, as in earlier versions). Both fits are logged under ``fits`` (``start``).
 
 Outputs in ``--out``: ``results.json`` (rewritten after every fit)::
 
@@ -63,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
              f"({QUICK_FIT['steps']} steps), SVMs on {QUICK_SVM_SAMPLES} frames",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
+    parser.add_argument("--scratch-only", action="store_true",
+                        help="fit every structure once from scratch (no warm start from the "
+                             "fit with one primitive fewer per pair)")
     parser.add_argument("--max-per-pair", type=int, default=5, metavar="K",
                         help="largest number of primitives per joint pair (default: %(default)s)")
 
@@ -126,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
             "per_pair": ks,
             "negative_per_pair": {v: {str(k): split[v](k) for k in ks} for v in VARIANTS},
             "svm_max_samples": max_samples,
+            "warm_start": not args.scratch_only,
             "fit": dataclasses.asdict(settings),
         },
         "wall_time_s": 0.0,
@@ -162,9 +171,12 @@ def run(args: argparse.Namespace) -> int:
                     neg = split[variant](k)
                     if (k, neg) not in done:
                         bar.set_postfix_str(f"{name} k={k} neg={neg}")
+                        prev = done.get((k - 1, split[variant](k - 1)))
+                        warm = None if args.scratch_only or k < 2 else prev
                         try:
                             done[(k, neg)] = _fit_structure(
-                                target, k, neg, args.seed, settings, results["fits"], name)
+                                target, k, neg, args.seed, settings, results["fits"], name,
+                                warm=warm)
                         except Exception as e:  # record and go on
                             done[(k, neg)] = None
                             results["failed"].setdefault(name, {})[f"per_pair={k},neg={neg}"] = (
@@ -183,16 +195,26 @@ def run(args: argparse.Namespace) -> int:
     return 0 if results["envelopes"] else 1
 
 
-def _fit_structure(target, k: int, neg: int, seed: int, settings, log: list, name: str):
-    """One fit of the structure (k per pair, ``neg`` negative); appends a record to ``log``."""
+def _fit_structure(target, k: int, neg: int, seed: int, settings, log: list, name: str,
+                   warm=None):
+    """Fit the structure (k per pair, ``neg`` negative) from scratch and, given ``warm`` (a
+    FitResult of a structure it contains), from it too; the better fit (the scratch one on
+    a tie). Appends a record per fit to ``log``."""
     from ..fit import fit_occupancy
 
-    fr = fit_occupancy(target, k, neg, seed=seed, settings=settings)
-    log.append({
-        "envelope": name, "per_pair": k, "negative_per_pair": neg, "iou": fr.iou,
-        "iou_box": fr.iou_box, "wall_time_s": fr.wall_time_s,
-    })
-    return fr
+    best = None
+    for start, init in (("scratch", None), ("warm", warm)):
+        if start == "warm" and init is None:
+            continue
+        fr = fit_occupancy(target, k, neg, init=None if init is None else init.params,
+                           seed=seed, settings=settings)
+        log.append({
+            "envelope": name, "per_pair": k, "negative_per_pair": neg, "start": start,
+            "iou": fr.iou, "iou_box": fr.iou_box, "wall_time_s": fr.wall_time_s,
+        })
+        if best is None or fr.iou > best.iou:
+            best = fr
+    return best
 
 
 def _update_means(results: dict, ks: list[int]) -> None:
