@@ -171,8 +171,9 @@ def run(args: argparse.Namespace) -> int:
                     neg = split[variant](k)
                     if (k, neg) not in done:
                         bar.set_postfix_str(f"{name} k={k} neg={neg}")
-                        prev = done.get((k - 1, split[variant](k - 1)))
-                        warm = None if args.scratch_only or k < 2 else prev
+                        warm = None  # the same variant's fit with one primitive fewer per pair
+                        if k >= 2 and not args.scratch_only:
+                            warm = done.get((k - 1, split[variant](k - 1)))
                         try:
                             done[(k, neg)] = _fit_structure(
                                 target, k, neg, args.seed, settings, results["fits"], name,
