@@ -808,7 +808,10 @@ class _FastEngine:
         """table[cols] restricted to rows (default: the verification rows, i.e. all rows
         or the alive ones; None: all rows)."""
         rows = self.vrows if rows is _VROWS else rows
-        return table[cols] if rows is None else table[np.ix_(cols, rows)]
+        if rows is None:
+            return table[cols]
+        # one take with flat indices: about half the cost of table[np.ix_(cols, rows)]
+        return table.reshape(-1).take(np.asarray(cols)[:, None] * table.shape[1] + rows)
 
     def _fbar_all(self) -> np.ndarray:
         """f_bar on the whole pool from the definition (float64)."""
