@@ -482,7 +482,7 @@ def _cross(x, f, i0, i1):
 
 
 # ------------------------------------------------------------ bank evaluation
-def evaluate_bank(params: FieldParams, q, *, chunk: int = 1024, threads: int | None = None) -> np.ndarray:
+def evaluate_bank(params: FieldParams, q, *, chunk: int = 64, threads: int | None = None) -> np.ndarray:
     """Float32 values of a large batch of fields at shared configurations: (B, M).
 
     For the belief's precomputation (every embedding on the candidate pool). Each
@@ -491,6 +491,10 @@ def evaluate_bank(params: FieldParams, q, *, chunk: int = 1024, threads: int | N
     [x^2, xy, y^2, x, y, 1] (centred on the pair's box of the space, in float64) with
     per-primitive coefficients; exponentials and the signed sums follow in float32.
     Agrees with :func:`evaluate` to about 1e-5 (float32) where f > -80 / alpha.
+
+    ``chunk`` fields at a time: with 64 the per-pair intermediates (M x 5 chunk values)
+    stay in cache; 10,000 fields on 4,096 points took 4.1 s against 13.9 s with 1,024
+    (same values bit for bit).
     """
     import torch
 

@@ -170,3 +170,31 @@ def test_bank_path_agrees_with_pointwise_path():
     near = ref > -3.5
     np.testing.assert_allclose(got[near], ref[near], atol=1e-4)
     np.testing.assert_array_equal(got >= 0, ref >= 0)
+
+
+def test_evaluate_bank_does_not_depend_on_the_chunk_size():
+    from reach_drake.field import evaluate_bank
+    from reach_drake.population import generate
+
+    params = generate(70, seed=3).params
+    q = SPACE.sample_sobol(200, seed=1)
+    a = evaluate_bank(params, q, chunk=64)
+    b = evaluate_bank(params, q, chunk=1024)
+    c = evaluate_bank(params, q, chunk=7)
+    assert a.shape == (70, 200) and a.dtype == np.float32
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, c)
+
+
+def test_bench_field_prints_and_writes_the_timings(tmp_path, capsys):
+    import json
+
+    from reach_drake.cli import main
+
+    out = tmp_path / "field"
+    assert main(["bench", "field", "--n", "4", "--batch", "3", "--repeats", "1",
+                 "--pool", "16", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["grid_points"] == 256 and res["batch"] == 3
+    assert res["bank_pool"] == 16 and res["bank_embeddings"] > 0 and res["bank_s"] > 0
+    assert "bank precomputation" in capsys.readouterr().out

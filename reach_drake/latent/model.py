@@ -82,7 +82,7 @@ class LatentModel:
         return self.codec.decode(self.decoder(z.float()).double())
 
     @torch.no_grad()
-    def field_values(self, q, z=None, *, chunk: int = 1024) -> np.ndarray:
+    def field_values(self, q, z=None, *, chunk: int = 64) -> np.ndarray:
         """(N, M) float32 field values of the decoded codes (default: all training
         embeddings) at configurations q (M, 4): the belief's precomputation, through
         :func:`reach_drake.field.evaluate_bank`."""

@@ -1,8 +1,11 @@
 """``reach-drake bench field``: field evaluation speed on the 16^4 grid.
 
 Times one field on the n^4 grid (target <= 5 ms) and a batch of 1,000 fields (target
-<= 10 s) with the separable grid path of :func:`reach_drake.field.evaluate_grid`, and
-prints the numbers; ``--out`` also writes them as JSON.
+<= 10 s) with the separable grid path of :func:`reach_drake.field.evaluate_grid`, and the
+belief's precomputation: every training embedding of the latent model decoded and
+evaluated on a candidate pool (:meth:`~reach_drake.latent.model.LatentModel.field_values`;
+10,000 x 4,096 for the shipped model, target <= 10 s; ``--no-bank`` skips it). Prints the
+numbers; ``--out`` also writes them as JSON.
 """
 
 from __future__ import annotations
@@ -17,6 +20,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n", type=int, default=16, help="grid points per joint (default: %(default)s)")
     p.add_argument("--batch", type=int, default=1000, help="fields in the batch (default: %(default)s)")
     p.add_argument("--repeats", type=int, default=20, help="repeats of the single-field timing")
+    p.add_argument("--model", type=Path, default=None,
+                   help="latent checkpoint for the bank timing (default: shipped model)")
+    p.add_argument("--pool", type=int, default=4096,
+                   help="candidate configurations for the bank timing (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="torch threads for the bank timing (default: %(default)s)")
+    p.add_argument("--no-bank", action="store_true", help="skip the bank timing")
 
 
 def run(args) -> int:
@@ -27,9 +37,9 @@ def run(args) -> int:
     from ..field import evaluate_grid, occupancy_grid
     from ..population import generate
 
-    if args.n < 2 or args.batch < 1 or args.repeats < 1:
-        raise SystemExit(f"--n >= 2, --batch >= 1 and --repeats >= 1 required; got "
-                         f"{args.n}, {args.batch}, {args.repeats}")
+    if args.n < 2 or args.batch < 1 or args.repeats < 1 or args.pool < 1 or args.threads < 1:
+        raise SystemExit(f"--n >= 2, --batch, --repeats, --pool, --threads >= 1 required; got "
+                         f"{args.n}, {args.batch}, {args.repeats}, {args.pool}, {args.threads}")
     pop = generate(args.batch, seed=0)
     one = pop.params[0]
     evaluate_grid(one, args.n)  # warm up
@@ -50,7 +60,38 @@ def run(args) -> int:
            "values_shape": list(values.shape)}
     print(f"one field on {args.n}^4 = {args.n**4} points: {single_ms:.2f} ms (median of {args.repeats}; target <= 5 ms)")
     print(f"{args.batch} fields on {args.n}^4: values {batch_s:.2f} s, occupancy {batch_occ_s:.2f} s (target <= 10 s)")
+    if not args.no_bank:
+        res.update(_bank_timing(args))
+        print(f"bank precomputation: {res['bank_embeddings']} embeddings decoded and evaluated "
+              f"on {res['bank_pool']} configurations in {res['bank_s']:.2f} s "
+              f"({args.threads} torch threads; target <= 10 s)")
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     return 0
+
+
+def _bank_timing(args) -> dict:
+    """Time LatentModel.field_values over all training embeddings on a sampled pool."""
+    import time
+
+    import torch
+
+    from ..belief import CandidatePool
+    from ..latent import load_model
+
+    try:
+        model = load_model(args.model)
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"--model: {e}") from None
+    q = CandidatePool.sample_configs(args.pool, seed=0)
+    old = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    try:
+        t0 = time.perf_counter()
+        F = model.field_values(q)
+        dt = time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(old)
+    return {"bank_s": dt, "bank_embeddings": int(F.shape[0]), "bank_pool": int(F.shape[1]),
+            "bank_threads": int(args.threads)}
