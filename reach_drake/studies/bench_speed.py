@@ -73,18 +73,19 @@ def random_fields(n: int, seed: int):
 
 
 def _evaluate_bank(params, configs, desc: str, progress: bool):
-    """(B, M) float32 values of a FieldParams batch at configs, in blocks with a progress bar."""
+    """(B, M) float32 values of a FieldParams batch at configs (the belief's float32 bank
+    path, :func:`reach_drake.field.evaluate_bank`), in blocks with a progress bar."""
     import numpy as np
     from tqdm import tqdm
 
-    from ..field import evaluate
+    from ..field import evaluate_bank
 
     b = len(params)
     out = np.empty((b, len(configs)), np.float32)
-    block = 64
+    block = 512
     with tqdm(total=b, desc=desc, unit="field", disable=not progress) as bar:
         for s in range(0, b, block):
-            out[s:s + block] = evaluate(params[s:s + block], configs, chunk=1)
+            out[s:s + block] = evaluate_bank(params[s:s + block], configs)
             bar.update(min(block, b - s))
     return out
 
