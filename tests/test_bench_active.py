@@ -38,3 +38,12 @@ def test_quick_benchmark_writes_curves(tmp_path):
         # the oracle is an upper bound on any single embedding's IoU
         assert max(res[setting]["nearest_generated"]) <= res[setting]["oracle"][0] + 1e-9
     assert (out / "active.csv").exists() and (out / "active.png").stat().st_size > 1000
+
+
+def test_bad_belief_setting_is_a_clear_error(tmp_path):
+    import pytest
+
+    from reach_drake.cli import main
+
+    with pytest.raises(SystemExit, match="eta"):
+        main(["bench", "active", "--out", str(tmp_path / "a"), "--quick", "--eta", "1.5"])

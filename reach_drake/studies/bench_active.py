@@ -29,7 +29,8 @@ posterior mass (occupancies are precomputed as bit arrays, so an evaluation cost
 O(k n^4 / 8) bytes, not a field evaluation).
 
 Outcomes. A simulated attempt at q succeeds with probability sigmoid(f_true(q) / gamma)
-(Eq. 2, the belief's gamma), seeded per (setting, user, method). A generated user's
+(Eq. 2 with BeliefConfig's default gamma, whatever ``--gamma`` gives the belief), seeded
+per (setting, user, method). A generated user's
 f_true is its field; a real user's is the first-order signed distance of its SVM,
 decision(q) / |grad decision(q)| (radians), so both speak the same units.
 """
@@ -40,6 +41,7 @@ import argparse
 import csv
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +66,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 2 users, 10 queries, 512 candidates, 1,000 embeddings")
+    p.add_argument("--gamma", type=float, default=None,
+                   help="the belief's boundary softness [rad] (default: BeliefConfig); the "
+                        "simulated outcomes keep BeliefConfig's default")
+    p.add_argument("--eta", type=float, default=None,
+                   help="the belief's likelihood tempering (default: BeliefConfig)")
+    p.add_argument("--delta", type=float, default=None,
+                   help="the belief's entropy gate [rad] (default: BeliefConfig)")
 
 
 # --------------------------------------------------------------------- helpers
@@ -168,7 +177,13 @@ def run(args) -> int:
     if args.quick and model.num_embeddings > 1000:
         model.codes = model.codes[:1000]
     rng = np.random.default_rng(args.seed)
-    cfg = BeliefConfig()
+    overrides = {k: v for k, v in (("gamma", args.gamma), ("eta", args.eta), ("delta", args.delta))
+                 if v is not None}
+    try:
+        cfg = BeliefConfig(**overrides)
+    except ValueError as e:
+        raise SystemExit(f"bad belief setting: {e}") from None
+    outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
     n_cells = 16**4
     print(f"model: {model.num_embeddings} embeddings; pool {m_pool}; {n_users} users per setting; "
           f"{max_q} queries", flush=True)
@@ -200,6 +215,7 @@ def run(args) -> int:
 
     results = {"queries": counts, "settings": {"users": n_users, "max_queries": max_q, "pool": m_pool,
                                                "embeddings": model.num_embeddings, "belief": vars(cfg),
+                                               "outcome_gamma": outcome_gamma,
                                                "quick": bool(args.quick), "seed": args.seed}}
     per_user_rows = []
 
@@ -221,7 +237,7 @@ def run(args) -> int:
             j = chooser(belief, t, used)
             used[j] = True
             q = pool_q[j]
-            y = int(user_rng.random() < expit(float(truth_f(q[None])[0]) / cfg.gamma))
+            y = int(user_rng.random() < expit(float(truth_f(q[None])[0]) / outcome_gamma))
             belief.update(int(j), y)
             if t in counts:
                 record()
@@ -234,7 +250,7 @@ def run(args) -> int:
         key = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
         if key not in beliefs:
             beliefs[key] = Belief(raw_pool if key == "raw" else pool,
-                                  BeliefConfig(acquisition="bald") if key == "bald" else cfg)
+                                  replace(cfg, acquisition="bald") if key == "bald" else cfg)
         beliefs[key].reset()
         return beliefs[key]
 
