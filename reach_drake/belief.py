@@ -752,9 +752,10 @@ class _FastEngine:
 
     def _loss_interval(self, plo, phi, elo=None, ehi=None) -> tuple[np.ndarray, np.ndarray]:
         """Loss interval from intervals of p_bar (and of E H[p_i] for BALD)."""
-        if not self.bald:
-            lo = np.maximum(np.maximum(plo - 0.5, 0.5 - phi), 0.0)
-            hi = np.maximum(np.abs(plo - 0.5), np.abs(phi - 0.5))
+        if not self.bald:  # |p - 1/2| over [plo, phi]
+            a, b = plo - 0.5, phi - 0.5
+            lo = np.maximum(np.maximum(a, -b), 0.0)
+            hi = np.maximum(-a, b)  # = max(|a|, |b|) as a <= b
             return lo, hi
         hlo, hhi = _entropy_interval(plo, phi)
         return elo - hhi, ehi - hlo
@@ -879,9 +880,14 @@ class _FastEngine:
                     ok[unsure] = np.abs(self._verify64(cols[unsure])[2]) <= gate
                 cols, lo, hi, p = cols[ok], lo[ok], hi[ok], p[ok]
             if cols.size:
-                found.append((cols, lo, p, np.full(cols.size, small)))
+                found.append((cols, lo, p, small))
                 best_hi = min(best_hi, float(hi.min()))
-        cols, lo, p, precise = (np.concatenate(a) for a in zip(*found))
+        if len(found) == 1:  # the usual case late in a session: no concatenation
+            cols, lo, p, small = found[0]
+            precise = np.full(cols.size, small)
+        else:
+            cols, lo, p = (np.concatenate(a) for a in list(zip(*found))[:3])
+            precise = np.concatenate([np.full(c.size, sm) for c, _, _, sm in found])
         tied = lo <= best_hi + margin
         ties, p = cols[tied], p[tied]
         n_ties = 0
