@@ -1,1 +1,38 @@
 """Entry points of studies and benchmarks (one module per subcommand)."""
+
+from __future__ import annotations
+
+import argparse
+
+# BeliefConfig fields a benchmark may override from the command line: (option, help)
+_BELIEF_OPTIONS = {
+    "gamma": ("--gamma", "the belief's boundary softness [rad]"),
+    "eta": ("--eta", "the belief's likelihood tempering"),
+    "delta": ("--delta", "the belief's entropy gate [rad]"),
+    "min_distance": ("--min-distance", "minimum query distance, normalised units"),
+    "tree_depth": ("--tree-depth", "the fast engine's policy-tree depth"),
+}
+
+
+def add_belief_arguments(p: argparse.ArgumentParser, names: tuple[str, ...],
+                         notes: dict[str, str] | None = None) -> None:
+    """Add ``--gamma`` etc. (the BeliefConfig fields in ``names``), defaulting to
+    BeliefConfig's values; ``notes`` appends a sentence to an option's help."""
+    for name in names:
+        flag, text = _BELIEF_OPTIONS[name]
+        kind = int if name == "tree_depth" else float
+        extra = f"; {notes[name]}" if notes and name in notes else ""
+        p.add_argument(flag, dest=name, type=kind, default=None,
+                       help=f"{text} (default: BeliefConfig){extra}")
+
+
+def belief_config(args: argparse.Namespace, **fixed):
+    """BeliefConfig with ``fixed`` and the options of :func:`add_belief_arguments` that
+    were given; a bad value exits with a message naming it."""
+    from ..belief import BeliefConfig
+
+    given = {k: getattr(args, k) for k in _BELIEF_OPTIONS if getattr(args, k, None) is not None}
+    try:
+        return BeliefConfig(**fixed, **given)
+    except ValueError as e:
+        raise SystemExit(f"bad belief setting: {e}") from None

@@ -42,6 +42,8 @@ import csv
 import json
 import time
 from dataclasses import replace
+
+from . import add_belief_arguments, belief_config
 from pathlib import Path
 
 import numpy as np
@@ -66,13 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 2 users, 10 queries, 512 candidates, 1,000 embeddings")
-    p.add_argument("--gamma", type=float, default=None,
-                   help="the belief's boundary softness [rad] (default: BeliefConfig); the "
-                        "simulated outcomes keep BeliefConfig's default")
-    p.add_argument("--eta", type=float, default=None,
-                   help="the belief's likelihood tempering (default: BeliefConfig)")
-    p.add_argument("--delta", type=float, default=None,
-                   help="the belief's entropy gate [rad] (default: BeliefConfig)")
+    add_belief_arguments(p, ("gamma", "eta", "delta"), notes={
+        "gamma": "the simulated outcomes keep BeliefConfig's default"})
 
 
 # --------------------------------------------------------------------- helpers
@@ -177,12 +174,7 @@ def run(args) -> int:
     if args.quick and model.num_embeddings > 1000:
         model.codes = model.codes[:1000]
     rng = np.random.default_rng(args.seed)
-    overrides = {k: v for k, v in (("gamma", args.gamma), ("eta", args.eta), ("delta", args.delta))
-                 if v is not None}
-    try:
-        cfg = BeliefConfig(**overrides)
-    except ValueError as e:
-        raise SystemExit(f"bad belief setting: {e}") from None
+    cfg = belief_config(args)
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
     n_cells = 16**4
     print(f"model: {model.num_embeddings} embeddings; pool {m_pool}; {n_users} users per setting; "

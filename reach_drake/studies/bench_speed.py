@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from . import add_belief_arguments, belief_config
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -142,17 +144,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=2,
                    help="BLAS/torch threads for the process and the dense engine "
                         "(default: %(default)s)")
-    p.add_argument("--gamma", type=float, default=None,
-                   help="boundary softness [rad] (default: BeliefConfig)")
-    p.add_argument("--eta", type=float, default=None,
-                   help="likelihood tempering (default: BeliefConfig)")
-    p.add_argument("--delta", type=float, default=None,
-                   help="entropy gate [rad] (default: BeliefConfig)")
-    p.add_argument("--min-distance", type=float, default=None,
-                   help="minimum query distance, normalised units (default: BeliefConfig)")
+    add_belief_arguments(p, ("gamma", "eta", "delta", "min_distance"))
     p.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy")
-    p.add_argument("--tree-depth", type=int, default=None,
-                   help="fast engine's policy-tree depth (default: BeliefConfig)")
+    add_belief_arguments(p, ("tree_depth",))
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -163,18 +157,10 @@ def run(args) -> int:
     import torch
     from threadpoolctl import threadpool_limits
 
-    from ..belief import BeliefConfig
-
     for name in ("n", "m", "cycles", "session", "threads"):
         if getattr(args, name) < 1:
             raise SystemExit(f"--{name} must be >= 1; got {getattr(args, name)}")
-    overrides = {k: v for k, v in {"gamma": args.gamma, "eta": args.eta, "delta": args.delta,
-                                   "min_distance": args.min_distance,
-                                   "tree_depth": args.tree_depth}.items() if v is not None}
-    try:
-        fast_cfg = BeliefConfig(acquisition=args.acquisition, **overrides)
-    except ValueError as e:
-        raise SystemExit(f"bad belief setting: {e}") from None
+    fast_cfg = belief_config(args, acquisition=args.acquisition)
     # the dense reference runs at the process's thread count (its products are large)
     dense_cfg = replace(fast_cfg, method="dense", blas_threads=None)
     wall0 = time.perf_counter()
