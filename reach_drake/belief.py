@@ -73,7 +73,6 @@ _U32 = 2.0**-24  # unit roundoff of float32
 # products of two such numbers then stay >= 1e-38, clear of float32 subnormals, which
 # slow every multiply-add that meets one by ~50x
 _FLUSH = 1e-19
-_VROWS = object()  # _FastEngine._rows_of's default: the engine's verification rows
 _TIE = 1e-12  # acquisition scores this close to the best [nats] tie; the lowest index wins
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
@@ -771,10 +770,10 @@ class _FastEngine:
         rel = (self.n + 2) * _U32 / (1 - (self.n + 2) * _U32)
         tiny = 2 * _FLUSH * (1 + self.n / z) + self.m_dead / z  # flushed entries, dead rows
         w32 = self.vw32
-        p = (self._rows_of(self.ST, cols) @ w32).astype(np.float64) / z
-        f = (self._rows_of(self.FT, cols) @ w32).astype(np.float64) / z
+        p = (self._rows_of(self.ST, cols, self.vrows) @ w32).astype(np.float64) / z
+        f = (self._rows_of(self.FT, cols, self.vrows) @ w32).astype(np.float64) / z
         if self.bald:
-            e = (self._rows_of(self.HT, cols) @ w32).astype(np.float64) / z
+            e = (self._rows_of(self.HT, cols, self.vrows) @ w32).astype(np.float64) / z
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny,
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
@@ -805,10 +804,9 @@ class _FastEngine:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, (p + rest) * (1 + rel) + tiny)
         return lo, hi, f, (self.n * 2.0**-52 + tiny + rest) * self.colmax[cols], p
 
-    def _rows_of(self, table: np.ndarray, cols: np.ndarray, rows=_VROWS) -> np.ndarray:
-        """table[cols] restricted to rows (default: the verification rows, i.e. all rows
-        or the alive ones; None: all rows)."""
-        rows = self.vrows if rows is _VROWS else rows
+    @staticmethod
+    def _rows_of(table: np.ndarray, cols: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+        """table[cols] restricted to ``rows`` (None: all rows)."""
         if rows is None:
             return table[cols]
         # one take with flat indices: about half the cost of table[np.ix_(cols, rows)]

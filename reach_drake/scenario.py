@@ -131,9 +131,7 @@ class BeliefSettings:
     method: str = "fast"
 
     def to_config(self) -> BeliefConfig:
-        return BeliefConfig(gamma=self.gamma, eta=self.eta, delta=self.delta,
-                            min_distance=self.min_distance, acquisition=self.acquisition,
-                            method=self.method)
+        return BeliefConfig(**dataclasses.asdict(self))
 
 
 @dataclass

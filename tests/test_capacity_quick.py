@@ -2,19 +2,10 @@
 
 import json
 import shutil
-from pathlib import Path
 
 import pytest
 
 from reach_drake.cli import main
-
-
-@pytest.fixture(scope="module")
-def data_dir() -> Path:
-    d = Path(__file__).parents[1].parent / "shared/data/learning_rom"
-    if not d.is_dir():
-        pytest.skip(f"learning-rom data not found at {d}")
-    return d
 
 
 def test_quick_capacity_study(data_dir, tmp_path):

@@ -26,14 +26,6 @@ EXPECTED = {
 }
 
 
-@pytest.fixture(scope="module")
-def data_dir() -> Path:
-    d = Path(__file__).parents[1].parent / "shared/data/learning_rom"
-    if not d.is_dir():
-        pytest.skip(f"learning-rom data not found at {d}")
-    return d
-
-
 def _write(tmp_path: Path, name: str, matrix, var: str | None = None) -> Path:
     path = tmp_path / f"{name}.mat"
     scipy.io.savemat(path, {var or name: np.asarray(matrix, dtype=float)})

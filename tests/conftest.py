@@ -1,0 +1,14 @@
+"""Shared fixtures."""
+
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    """The learning-rom recordings in ../shared beside the repository (skip without them)."""
+    d = Path(__file__).parents[1].parent / "shared/data/learning_rom"
+    if not d.is_dir():
+        pytest.skip(f"learning-rom data not found at {d}")
+    return d
