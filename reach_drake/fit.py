@@ -11,6 +11,15 @@ once as general defaults and not tuned per envelope):
 1. **Box.** The box starts at a robust per-joint extent of the occupied cells (the
    ``box_quantile`` and ``1 - box_quantile`` quantiles of their centres, widened by half a
    cell) and is refined alone by gradient descent (stage 3's loss, box parameters only).
+   The box is the person's per-joint limits [l_i, u_i], so by default it stays inside the
+   joint space Q (``box_in_space``), as every generated user's does
+   (:mod:`reach_drake.population`): l = Q.lower + |a|, u = Q.upper - |b| (a side reflects
+   off Q's wall instead of saturating there; a sigmoid map made sides that start on the
+   wall, as they do for envelopes spanning a joint's whole range, nearly immovable).
+   Without that constraint a fit may move the box's sides radians beyond Q (seen: lower
+   bounds near -5 rad on every joint), where the box stops meaning joint limits and
+   becomes a large constant that subtractive primitives carve into any shape -- which is
+   how subtractive-only models matched both-sign ones in earlier versions.
 2. **Greedy placement on residuals.** Primitives are placed one at a time where they
    raise the IoU most, measured exactly on the grid: a primitive on joint pair (i, j)
    adds the same value h(q_i, q_j) to every cell of the column (q_i, q_j, ., .), so with
@@ -26,18 +35,18 @@ once as general defaults and not tuned per envelope):
    pair's worth) are placed, then everything placed so far is refined for
    ``round_steps`` steps, and after the last round for ``steps`` steps. Growing the
    model this way fits better than placing all slots on the bare box at once (on the
-   four learning-rom envelopes at 5 per pair, mean IoU of subtractive-only models rose
-   from 0.953 to 0.969; both-sign models stayed at 0.97). The loss is the soft IoU of
-   ``sigmoid(f / tau)`` plus a small class-balanced logistic term (which keeps
-   gradients at cells far on the wrong side) and a small L2 penalty on amplitudes,
-   minimised with Adam. ``tau`` anneals from ``tau_start`` to ``tau_end`` radians
-   (early steps see far-away errors, late steps the boundary) and the learning rate
-   from ``lr`` to ``lr_end``. Positivity is by parametrisation: box = centre +-
-   softplus half-span, weights = exp of a bounded log (``LOG_WEIGHT_BOUND``),
-   amplitudes = softplus, scales = ``min_scale`` + softplus with ``min_scale`` half a
-   grid cell (a primitive cannot shrink below the grid's resolution to fit single
-   cells). The iterate with the best hard IoU (checked every ``eval_every`` steps) is
-   kept.
+   four learning-rom envelopes at 5 per pair, with the box free to leave Q, mean IoU
+   of subtractive-only models rose from 0.953 to 0.969; both-sign models stayed at
+   0.97). The loss is the soft IoU of ``sigmoid(f / tau)`` plus a small class-balanced
+   logistic term (which keeps gradients at cells far on the wrong side) and a small L2
+   penalty on amplitudes, minimised with Adam. ``tau`` anneals from ``tau_start`` to
+   ``tau_end`` radians (early steps see far-away errors, late steps the boundary) and
+   the learning rate from ``lr`` to ``lr_end``. Positivity is by parametrisation: box as in stage 1 (or
+   centre +- softplus half-span without ``box_in_space``), weights = exp of a bounded
+   log (``LOG_WEIGHT_BOUND``), amplitudes = softplus, scales = ``min_scale`` + softplus
+   with ``min_scale`` half a grid cell (a primitive cannot shrink below the grid's
+   resolution to fit single cells). The iterate with the best hard IoU (checked every
+   ``eval_every`` steps) is kept.
 
 The field is evaluated on the grid with the same separable structure as
 :func:`reach_drake.field.evaluate_grid` (per-joint base terms, 2-D primitive planes),
@@ -76,6 +85,8 @@ class FitSettings:
             misclassified cells a primitive is meant to fix.
         min_scale_cells: smallest primitive scale, in grid cells.
         eval_every: steps between hard-IoU checks (the best iterate is returned).
+        box_in_space: keep the fitted box inside the joint space Q (see the module
+            docstring, "Box"); False lets its sides go anywhere, as in earlier versions.
     """
 
     box_steps: int = 200
@@ -92,6 +103,7 @@ class FitSettings:
     flip_fractions: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
     min_scale_cells: float = 0.5
     eval_every: int = 25
+    box_in_space: bool = True
 
     def __post_init__(self):
         for name in ("box_steps", "steps", "round_steps", "eval_every"):
@@ -165,7 +177,7 @@ class _GridField:
     """Differentiable field on the n^4 grid with unconstrained parameters."""
 
     def __init__(self, init: FieldParams, n: int, space: JointSpace, min_scale: np.ndarray,
-                 active: np.ndarray | None = None):
+                 active: np.ndarray | None = None, box_in_space: bool = False):
         import torch
 
         t = lambda a: torch.tensor(np.asarray(a, dtype=float), dtype=torch.float64)  # noqa: E731
@@ -178,13 +190,20 @@ class _GridField:
         self.active = t(np.ones(len(init.signs)) if active is None else active)
         self.axes = t(np.stack(space.grid_axes(n)))  # (4, n)
         self.min_scale = t(min_scale)
+        self.box_in_space = box_in_space
+        self.q_lower, self.q_upper = t(space.lower), t(space.upper)
         self.groups = [np.flatnonzero((init.pairs[:, 0] == i) & (init.pairs[:, 1] == j))
                        for i, j in JOINT_PAIRS]
         half = (init.upper - init.lower) / 2
+        center = (init.upper + init.lower) / 2
+        if box_in_space:  # lower = Q.lower + |a|, upper = Q.upper - |b| (see constrained())
+            # (a side exactly on the wall starts 1e-9 rad inside: d|a|/da is 0 at a = 0)
+            center = np.maximum(np.clip(init.lower, space.lower, space.upper) - space.lower, 1e-9)
+            half = np.maximum(space.upper - np.clip(init.upper, space.lower, space.upper), 1e-9)
         raw_scale = _inv_softplus(np.maximum(init.scales - min_scale, 1e-6))
         self.raw = {
-            "center": t((init.upper + init.lower) / 2),
-            "half": t(_inv_softplus(half)),
+            "center": t(center),
+            "half": t(half if box_in_space else _inv_softplus(half)),  # raw: see constrained()
             "logw": t(_bounded_log_weight_inverse(init.weights)),
             "centers": t(init.centers),
             "scales": t(raw_scale),
@@ -197,10 +216,19 @@ class _GridField:
     def constrained(self) -> dict:
         torch, b, r = self.torch, LOG_WEIGHT_BOUND, self.raw
         F = torch.nn.functional
-        half = F.softplus(r["half"])
+        if self.box_in_space:
+            # Each side reflects off Q's wall (|.|): no saturation at the wall, where real
+            # envelopes often sit, so a side there can still move inward at full speed.
+            span = self.q_upper - self.q_lower
+            lo = self.q_lower + torch.minimum(r["center"].abs(), span)
+            hi = self.q_upper - torch.minimum(r["half"].abs(), span)
+            lower, upper = torch.minimum(lo, hi), torch.maximum(lo, hi)
+        else:
+            half = F.softplus(r["half"])
+            lower, upper = r["center"] - half, r["center"] + half
         return {
-            "lower": r["center"] - half,
-            "upper": r["center"] + half,
+            "lower": lower,
+            "upper": upper,
             "weights": torch.exp(b * torch.tanh(r["logw"] / b)),
             "centers": r["centers"],
             "scales": self.min_scale + F.softplus(r["scales"]),
@@ -309,7 +337,7 @@ def fit_occupancy(
         rng = np.random.default_rng(seed)
         if init is None:  # stage 1: the box alone
             box = _initial_box(tgt, space, n, settings.box_quantile, alpha)
-            box = _adam(_GridField(box, n, space, np.zeros((0, 2))), box, tgt,
+            box = _adam(_GridField(box, n, space, np.zeros((0, 2)), box_in_space=settings.box_in_space), box, tgt,
                         settings.box_steps, settings, box_only=True)
             base, free = _embed(box, pairs, signs)
         else:
@@ -330,7 +358,8 @@ def fit_occupancy(
             active = np.ones(len(signs), dtype=bool)
             active[free] = False
             steps = settings.round_steps if free else settings.steps
-            fitted = _adam(_GridField(fitted, n, space, min_scale, active), fitted, tgt, steps,
+            fitted = _adam(_GridField(fitted, n, space, min_scale, active,
+                                   box_in_space=settings.box_in_space), fitted, tgt, steps,
                            settings, box_only=False)
             if not free:
                 break

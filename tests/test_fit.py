@@ -1,5 +1,7 @@
 """Tests of reach_drake.fit: fitting the compositional field to an occupancy."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -118,3 +120,38 @@ def test_capacity_reports_the_better_of_scratch_and_warm_start():
     assert [r["start"] for r in log] == ["scratch", "scratch", "warm"]
     assert grown.iou == max(log[1]["iou"], log[2]["iou"])
     assert grown.iou >= small.iou  # more primitives never score below the smaller model
+
+
+def test_fitted_box_stays_in_the_joint_space():
+    # a 4-D ball touching Q's walls: a subtractive-only fit with a free box moves its
+    # sides radians beyond Q and carves the large constant inside (earlier protocol)
+    u = (SPACE.grid(16) - SPACE.lower) / SPACE.span
+    target = (((u - 0.5) / 0.55) ** 2).sum(axis=1) <= 1
+    inside = fit_occupancy(target, 2, 2, settings=TINY)
+    assert np.all(inside.params.lower >= SPACE.lower) and np.all(inside.params.upper <= SPACE.upper)
+    assert inside.iou > 0.75
+    free = fit_occupancy(target, 2, 2, settings=replace(TINY, box_in_space=False))
+    assert np.any(free.params.lower < SPACE.lower - 1.0)
+
+
+def test_box_in_space_parametrisation_round_trips():
+    p = FieldParams.box(SPACE.lower + 0.1 * SPACE.span, SPACE.upper - 0.4 * SPACE.span)
+    model = _GridField(p, 16, SPACE, np.zeros((0, 2)), box_in_space=True)
+    c = model.constrained()
+    np.testing.assert_allclose(c["lower"].detach().numpy(), p.lower, atol=1e-12)
+    np.testing.assert_allclose(c["upper"].detach().numpy(), p.upper, atol=1e-12)
+    wide = FieldParams.box(SPACE.lower - 1.0, SPACE.upper + 1.0)  # clipped into Q
+    c = _GridField(wide, 16, SPACE, np.zeros((0, 2)), box_in_space=True).constrained()
+    np.testing.assert_allclose(c["lower"].detach().numpy(), SPACE.lower, atol=1e-5)
+    np.testing.assert_allclose(c["upper"].detach().numpy(), SPACE.upper, atol=1e-5)
+
+
+def test_box_sides_on_the_wall_can_move_inward():
+    # envelopes spanning a joint's whole range start with box sides on Q's walls; those
+    # sides must get gradients (|a| has a zero derivative at a = 0, a sigmoid a tiny one)
+    model = _GridField(FieldParams.box(SPACE.lower, SPACE.upper), 16, SPACE, np.zeros((0, 2)),
+                       box_in_space=True)
+    c = model.constrained()
+    (c["lower"].sum() - c["upper"].sum()).backward()
+    assert np.all(np.abs(model.raw["center"].grad.numpy()) == 1.0)
+    assert np.all(np.abs(model.raw["half"].grad.numpy()) == 1.0)

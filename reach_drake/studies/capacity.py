@@ -16,7 +16,10 @@ Variants, for k primitives per joint pair:
   this is the same structure as ``subtractive`` and is fitted once);
 * ``subtractive``: all k subtractive.
 
-Both variants get the same fitting protocol and :class:`reach_drake.fit.FitSettings`.
+Both variants get the same fitting protocol and :class:`reach_drake.fit.FitSettings`. The
+fitted box is a person's joint limits and stays inside the joint space Q (``--free-box``
+lifts that; then a subtractive-only model can push its box far beyond Q and carve the
+resulting large constant into any shape, and the two variants tie on these envelopes).
 Capacity is the best fit a structure reaches, so each (envelope, k >= 2, variant) is fitted
 twice, deterministically: from scratch, and warm-started from the same variant's fit with
 k - 1 per pair (its primitives kept, the new slots placed greedily; every variant's
@@ -71,6 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scratch-only", action="store_true",
                         help="fit every structure once from scratch (no warm start from the "
                              "fit with one primitive fewer per pair)")
+    parser.add_argument("--free-box", action="store_true",
+                        help="let the fitted box leave the joint space Q (earlier versions' "
+                             "protocol; see reach_drake.fit, 'Box')")
     parser.add_argument("--max-per-pair", type=int, default=5, metavar="K",
                         help="largest number of primitives per joint pair (default: %(default)s)")
 
@@ -111,11 +117,11 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.quick:
         ks = [k for k in QUICK_PER_PAIR if k <= args.max_per_pair]
-        settings = FitSettings(**QUICK_FIT)
+        settings = FitSettings(**QUICK_FIT, box_in_space=not args.free_box)
         max_samples = QUICK_SVM_SAMPLES
     else:
         ks = list(range(args.max_per_pair + 1))
-        settings = FitSettings()
+        settings = FitSettings(box_in_space=not args.free_box)
         max_samples = DEFAULT_MAX_SAMPLES
     split = {"both": both_signs_split, "subtractive": lambda k: k}
 
