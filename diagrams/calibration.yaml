@@ -43,6 +43,15 @@ belief:
   acquisition: entropy
   method: fast
 
+references:
+  # Reference users (reach_drake.references): compositional fits of real envelopes and
+  # perturbations of them, added to the latent model's embeddings in the belief's bank.
+  enabled: false
+  file: null                # null = the shipped reach_drake/data/references.npz
+  per_reference: 500
+  seed: 0
+  exclude_subjects: []      # a real participant's own subject is always left out
+
 pool:
   grid_n: 8                 # candidates: cell centres of the 8^4 grid ...
   presentable_only: true    # ... whose hand position the Panda can present

@@ -24,6 +24,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
     ("bench", "field", "reach_drake.studies.bench_field",
      "field evaluation speed on the 16^4 grid (one field, 1,000 fields)"),
     (None, "train", "reach_drake.latent.train", "train the latent auto-decoder on a synthetic population"),
+    (None, "references", "reach_drake.references",
+     "fit real envelopes with the compositional model (the belief's reference users)"),
     (None, "calibrate", "reach_drake.studies.calibrate",
      "run one simulated calibration session in the Drake Diagram"),
 ]

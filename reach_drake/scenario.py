@@ -135,6 +135,24 @@ class BeliefSettings:
 
 
 @dataclass
+class ReferenceSettings:
+    """Reference users in the belief's bank (reach_drake.references)."""
+
+    # Add perturbed compositional fits of real envelopes to the latent model's
+    # embeddings (prior uniform over all members).
+    enabled: bool = False
+    # References file (.npz from `reach-drake references`); null = the shipped one.
+    file: str | None = None
+    # Bank members per reference (its fit and perturbations of it).
+    per_reference: int = 500
+    # Seed of the perturbations.
+    seed: int = 0
+    # Subjects whose references are left out; a "real" participant's own subject is
+    # always left out too.
+    exclude_subjects: list[str] = field(default_factory=list)
+
+
+@dataclass
 class PoolConfig:
     """The candidate queries (see the module docstring)."""
 
@@ -219,6 +237,8 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     # The belief and acquisition.
     belief: BeliefSettings = field(default_factory=BeliefSettings)
+    # Reference users added to the belief's bank.
+    references: ReferenceSettings = field(default_factory=ReferenceSettings)
     # The candidate queries.
     pool: PoolConfig = field(default_factory=PoolConfig)
     # The trial protocol (StudyCoordinator): T queries, tolerances, time limits. Its
@@ -250,6 +270,8 @@ class Scenario:
             self.belief.to_config()
         except ValueError as e:
             raise ValueError(f"belief: {e}") from None
+        _check(self.references.per_reference >= 1, "references.per_reference", "must be >= 1",
+               self.references.per_reference)
         _check(self.pool.grid_n >= 2, "pool.grid_n", "must be >= 2", self.pool.grid_n)
         _check(np.isfinite(self.pool.max_reach) and self.pool.max_reach > 0, "pool.max_reach",
                "must be > 0", self.pool.max_reach)
@@ -417,7 +439,8 @@ def make_participant(config: ParticipantConfig) -> tuple[ParticipantProfile, dic
         profile = ParticipantProfile(f_true=envelope.decision, strength=strength, band=band,
                                      name=_system_name(recording.name))
         about = {"source": "real", "envelope": recording.name, "file": str(path),
-                 "condition": recording.condition, "side": recording.side}
+                 "subject": recording.subject, "condition": recording.condition,
+                 "side": recording.side}
     else:
         raise ValueError(f"participant.source must be one of {PARTICIPANT_SOURCES}; got {config.source!r}")
     about.update(strength_scale=config.strength_scale, band_tension=config.band_tension)
@@ -486,7 +509,7 @@ class CalibrationDiagram:
     coordinator: StudyCoordinator
     pool: CandidatePool
     pool_p_W: np.ndarray
-    model: Any  # LatentModel
+    model: Any  # LatentModel, or a references.ReferenceBank around it (references.enabled)
     meshcat: Meshcat | None = None
     meshcat_visualizer: MeshcatVisualizer | None = None
     reachability_visualizer: Any = None
@@ -546,6 +569,13 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     # Belief and queries.
     if model is None:
         model = load_model(scenario.model)
+    refs = scenario.references
+    if refs.enabled:
+        from .references import with_references
+
+        exclude = set(refs.exclude_subjects) | ({about["subject"]} if "subject" in about else set())
+        model = with_references(model, file=refs.file, per_reference=refs.per_reference,
+                                seed=refs.seed, exclude_subjects=sorted(exclude))
     plant_context = plant.CreateDefaultContext()
     p_WShoulder = plant.GetFrameByName("panda_link2", panda).CalcPoseInWorld(plant_context).translation()
     pool, pool_p_W = make_pool(model, config=scenario.pool, p_WShoulder=p_WShoulder,

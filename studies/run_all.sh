@@ -9,5 +9,8 @@ $rd bench field --out out/field
 $rd study capacity --data-dir "$data" --out out/capacity
 $rd study representation --out out/representation
 $rd bench speed --out out/speed
-$rd bench active --data-dir "$data" --out out/active
+# reference users from DATA_DIR's recordings (bench active leaves each real user's own
+# subject out of them)
+$rd references --data-dir "$data" --out out/references.npz
+$rd bench active --data-dir "$data" --out out/active --references out/references.npz
 $rd calibrate --out out/calibration --record out/calibration/session.html

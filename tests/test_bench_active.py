@@ -31,12 +31,20 @@ def test_quick_benchmark_writes_curves(tmp_path):
     assert res["queries"][0] == 0
     for setting in ("in_distribution", "out_of_distribution", "real"):
         for method in ("ours", "space_filling", "bald", "raw_parameter", "nearest_generated",
-                       "nearest_real", "oracle"):
+                       "nearest_real", "oracle", "ours_references", "oracle_references"):
             curve = res[setting][method]
             assert len(curve) == len(res["queries"])
             assert all(0.0 <= v <= 1.0 for v in curve)
         # the oracle is an upper bound on any single embedding's IoU
         assert max(res[setting]["nearest_generated"]) <= res[setting]["oracle"][0] + 1e-9
+        # the bank with references contains the latent bank
+        assert res[setting]["oracle_references"][0] >= res[setting]["oracle"][0] - 1e-9
+    refs = res["settings"]["references"]
+    assert refs["leave_subject_out"] and refs["per_reference"] == 50 and len(refs["names"]) == 4
+    assert len(refs["banks"]["generated users"]) == 4  # generated users: every reference
+    for subject, sources in refs["banks"].items():  # real users: never their own subject
+        if subject != "generated users":
+            assert sources and not any(f"_{subject}_" in name for name in sources)
     assert (out / "active.csv").exists() and (out / "active.png").stat().st_size > 1000
 
 

@@ -54,7 +54,7 @@ def test_shipped_yaml_loads_typed_with_drake_configs():
     assert scenario.session.num_queries == 20 and scenario.model is None
     # The file states the defaults (so editing a default without the file shows up here).
     defaults = Scenario()
-    for name in ("participant", "sensor", "belief", "pool", "session", "visualization"):
+    for name in ("participant", "sensor", "belief", "references", "pool", "session", "visualization"):
         assert getattr(scenario, name) == getattr(defaults, name), name
 
 
@@ -132,6 +132,27 @@ def test_real_participant_from_learning_rom():
     profile, about = make_participant(config)
     assert about["envelope"] == "ROM_Subject0_impairedR_Active"
     assert profile.envelope(np.deg2rad([[20.0, 60.0, 0.0, 90.0]])).shape == (1,)
+
+
+@pytest.mark.skipif(not REAL_DATA.is_dir(), reason="learning-rom data not present")
+def test_references_join_the_bank_without_the_participants_own_subject(tiny_model):
+    scenario = load_scenario(data=(
+        "session: {num_queries: 2}\npool: {grid_n: 5}\n"
+        "references: {enabled: true, per_reference: 3}\n"
+        f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{REAL_DATA}'}}"))
+    built = build_diagram(scenario, model=tiny_model)
+    bank = built.model
+    assert bank.num_latent == 30 and bank.num_embeddings == 30 + 2 * 3  # Subject1's two arms
+    assert {n.split("_")[1] for n in bank.names} == {"Subject1"}
+    assert built.pool.n_fields == 36
+    # the pool's values are the bank's members, the references' too
+    from reach_drake.field import evaluate
+
+    q = built.pool.configs[:7]
+    np.testing.assert_allclose(built.pool.F[33, :7], evaluate(bank.decode()[33], q), atol=1e-5)
+    np.testing.assert_allclose(bank.field_values(q)[33], evaluate(bank.decode()[33], q), atol=1e-5)
+    with pytest.raises(ValueError, match="references.per_reference"):
+        load_scenario(data="references: {per_reference: 0}").validate()
 
 
 def test_presentable_mask_keeps_targets_near_the_panda_above_the_table():

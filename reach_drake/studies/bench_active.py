@@ -22,6 +22,12 @@ Methods (keys of ``results.json``):
 * ``nearest_real`` -- retrieval of the most consistent real envelope (learning-rom arms
   in ``--data-dir``; a real test user's own envelope is left out; queries of ``ours``);
 * ``oracle`` -- the best IoU any single training embedding reaches (constant).
+* ``ours_references`` -- ``ours`` with the bank extended by reference users
+  (:func:`reach_drake.references.reference_bank`: compositional fits of real envelopes,
+  ``--references``, and ``--per-reference`` members of each), prior uniform over all
+  members. A real test user's own subject is left out of the references, so on the real
+  setting this measures how far other people's envelopes carry.
+* ``oracle_references`` -- the best IoU any single member of that extended bank reaches.
 
 Estimates. A belief's envelope estimate on the grid is the posterior probability of
 occupancy, ``sum_i w_i 1[f_i >= 0] >= 0.5`` over the embeddings carrying 99.9% of the
@@ -50,7 +56,8 @@ import numpy as np
 
 QUERY_COUNTS = [0, 5, 10, 15, 20, 30, 40, 50, 60, 70, 80, 90, 100]
 QUICK_COUNTS = [0, 5, 10]
-METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle"]
+METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
+           "ours_references", "oracle_references"]  # new methods go last: a method's outcome seed is its index
 SETTINGS = ["in_distribution", "out_of_distribution", "real"]
 TEST_SEED_OFFSET = 1_000_003  # test populations never share a seed with training
 
@@ -68,6 +75,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 2 users, 10 queries, 512 candidates, 1,000 embeddings")
+    p.add_argument("--references", type=Path, default=None, metavar="FILE",
+                   help="reference users for ours_references (default: the shipped "
+                        "reach_drake/data/references.npz; see reach-drake references)")
+    p.add_argument("--per-reference", type=int, default=None, metavar="N",
+                   help="bank members per reference (default: 500; --quick: 50)")
     add_belief_arguments(p, ("gamma", "eta", "delta"), notes={
         "gamma": "the simulated outcomes keep BeliefConfig's default"})
 
@@ -192,12 +204,13 @@ def run(args) -> int:
         raw_pool = CandidatePool(pool_q, evaluate_bank(raw_params, pool_q))
         raw_bits = pack(occupancy_grid(raw_params))
 
-    real_envs = []
+    real_envs, real_subject = [], {}
     if "real" in settings or "nearest_real" in methods:
         if not args.data_dir.is_dir():
             raise SystemExit(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)")
         recs = load_learning_rom_dir(args.data_dir)
         real_envs = [fit_envelope(r.q, name=r.name) for r in recs]
+        real_subject = {r.name: r.subject for r in recs}
         if not real_envs:
             raise SystemExit(f"no learning-rom recordings in {args.data_dir}")
     real_truth = [RealTruth(e) for e in real_envs]
@@ -205,10 +218,36 @@ def run(args) -> int:
     real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
     sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
 
+    refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
+    if {"ours_references", "oracle_references"} & set(methods):
+        from ..references import DEFAULT_PER_REFERENCE, load_references
+        refs = load_references(args.references)
+        per_ref = args.per_reference or (50 if args.quick else DEFAULT_PER_REFERENCE)
+        if per_ref < 1:
+            raise SystemExit(f"--per-reference must be >= 1; got {per_ref}")
+
+    def reference_pool(subject):
+        """The latent bank plus the references of everyone but ``subject``."""
+        from ..references import reference_bank
+
+        if subject not in ref_banks:
+            ref_params, names = reference_bank(refs, per_ref, seed=args.seed,
+                                               exclude_subjects={subject} if subject else ())
+            results["settings"]["references"]["banks"][subject or "generated users"] = sorted(set(names))
+            F_ref = evaluate_bank(ref_params, pool_q).astype(F.dtype)
+            ref_banks[subject] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
+                                  np.concatenate([bits, pack(occupancy_grid(ref_params))]))
+        return ref_banks[subject]
+
     results = {"queries": counts, "settings": {"users": n_users, "max_queries": max_q, "pool": m_pool,
                                                "embeddings": model.num_embeddings, "belief": vars(cfg),
                                                "outcome_gamma": outcome_gamma,
                                                "quick": bool(args.quick), "seed": args.seed}}
+    if refs is not None:
+        results["settings"]["references"] = {
+            "file": str(args.references or "shipped"), "per_reference": per_ref,
+            "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
+            "leave_subject_out": True, "banks": {}}  # test subject -> references used
     per_user_rows = []
 
     def write():
@@ -238,11 +277,16 @@ def run(args) -> int:
     beliefs = {}  # one per bank and configuration, reset per user: the tables and the
     # fast engine's policy tree (a few seconds at N = 10,000) are built once
 
-    def belief_for(method):
+    def belief_for(method, subject=None):
         key = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
+        if method == "ours_references":
+            key = ("references", subject)
         if key not in beliefs:
-            beliefs[key] = Belief(raw_pool if key == "raw" else pool,
-                                  replace(cfg, acquisition="bald") if key == "bald" else cfg)
+            if method == "ours_references":
+                beliefs[key] = Belief(reference_pool(subject)[0], cfg)
+            else:
+                beliefs[key] = Belief(raw_pool if key == "raw" else pool,
+                                      replace(cfg, acquisition="bald") if key == "bald" else cfg)
         beliefs[key].reset()
         return beliefs[key]
 
@@ -263,6 +307,10 @@ def run(args) -> int:
             seed_u = [args.seed, SETTINGS.index(setting), ui]
             if "oracle" in methods:
                 curves["oracle"].append([float(iou_packed(bits, truth_bits).max())] * len(counts))
+            if "oracle_references" in methods:
+                ref_bits = reference_pool(real_subject.get(real_name))[1]
+                curves["oracle_references"].append(
+                    [float(iou_packed(ref_bits, truth_bits).max())] * len(counts))
             retrieval = {}
             if "nearest_generated" in methods:
                 retrieval["nearest_generated"] = lambda b: float(
@@ -277,12 +325,16 @@ def run(args) -> int:
                     ll[~keep] = -np.inf
                     return float(iou_packed(real_bits[int(np.argmax(ll))][None], truth_bits)[0])
                 retrieval["nearest_real"] = nearest_real
-            for method in [m for m in methods if m in ("ours", "bald", "space_filling", "raw_parameter")]:
+            subject = real_subject.get(real_name)  # None for generated users
+            for method in [m for m in methods
+                           if m in ("ours", "bald", "space_filling", "raw_parameter", "ours_references")]:
                 user_rng = np.random.default_rng(seed_u + [METHODS.index(method)])
                 try:
-                    b = belief_for(method)
+                    b = belief_for(method, subject)
                     chooser = space_filling if method == "space_filling" else active
                     bank = raw_bits if method == "raw_parameter" else bits
+                    if method == "ours_references":
+                        bank = reference_pool(subject)[1]
                     curve, extra = simulate(b, f_true, truth_bits, user_rng, bank, chooser,
                                             retrieval if method == "ours" else None)
                     curves[method].append(curve)
@@ -325,7 +377,7 @@ def _plot(results, settings, path):
     x = results["queries"]
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
-            ax.plot(x, c, label=m, ls="--" if m == "oracle" else "-")
+            ax.plot(x, c, label=m, ls="--" if m.startswith("oracle") else "-")
         ax.set_title(setting.replace("_", " "))
         ax.set_xlabel("queries")
         ax.set_ylabel("IoU")

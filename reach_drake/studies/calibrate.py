@@ -58,6 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="record the session in Meshcat and save it as one self-contained HTML file")
     p.add_argument("--model", type=Path, default=None, metavar="CKPT",
                    help="latent model checkpoint (overrides the scenario's; default: shipped model)")
+    p.add_argument("--references", action="store_true",
+                   help="add reference users (fits of real envelopes, reach_drake.references) to "
+                        "the belief's bank; a real participant's own subject is left out "
+                        "(same as references.enabled in the scenario)")
     p.add_argument("--out", type=Path, required=True, help="output folder (results.json)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -148,10 +152,11 @@ class PosteriorOccupancy:
         return True
 
 
-def occupancy_cache_file(checkpoint, *, n: int = 16) -> Path | None:
+def occupancy_cache_file(checkpoint, *, n: int = 16, bank_key: str | None = None) -> Path | None:
     """Where the occupancies of ``checkpoint``'s embeddings are cached: the folder
     ``$REACH_DRAKE_CACHE`` (default ``~/.cache/reach_drake``), a file named by the
-    checkpoint's content hash. None for no checkpoint file or ``REACH_DRAKE_CACHE=off``."""
+    checkpoint's content hash (and ``bank_key``, the references' key, when the bank has
+    reference users). None for no checkpoint file or ``REACH_DRAKE_CACHE=off``."""
     import hashlib
     import os
 
@@ -162,7 +167,8 @@ def occupancy_cache_file(checkpoint, *, n: int = 16) -> Path | None:
     if not checkpoint.is_file():
         return None
     digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()[:20]
-    return Path(root) / f"occupancy_{digest}_{n}.npz"
+    suffix = f"_{bank_key}" if bank_key else ""
+    return Path(root) / f"occupancy_{digest}_{n}{suffix}.npz"
 
 
 def _categorical_entropy(w: np.ndarray) -> float:
@@ -280,6 +286,10 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
 
     start = time.perf_counter()
     truth = reachable_ground_truth(built.profile, SPACE.grid(16))
+    bank_key = getattr(built.model, "key", None)  # a ReferenceBank (references.enabled)
+    if bank_key and occupancy_cache is not None:
+        occupancy_cache = Path(occupancy_cache)
+        occupancy_cache = occupancy_cache.with_name(f"{occupancy_cache.stem}_{bank_key}.npz")
     estimator = PosteriorOccupancy(built.model, cache_file=occupancy_cache)
     truth_seconds = time.perf_counter() - start
     log(f"participant {built.participant}; true reachable volume {volume_fraction(truth):.3f} of Q")
@@ -296,7 +306,11 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         "real_time_factor": None,
         "participant": built.participant,
         "true_volume": volume_fraction(truth),
-        "model": {"checkpoint": scenario.model, "embeddings": built.model.num_embeddings},
+        "model": {"checkpoint": scenario.model, "embeddings": built.model.num_embeddings,
+                  "references": None if bank_key is None else {
+                      "members": built.model.num_embeddings - built.model.num_latent,
+                      "key": bank_key,
+                      "sources": sorted(set(built.model.names))}},
         "pool": {"size": built.pool.size, "grid_n": scenario.pool.grid_n},
         "num_queries": session.num_queries,
         "observed": 0,
@@ -426,6 +440,8 @@ def run(args) -> int:
             scenario.session = dataclasses.replace(scenario.session, num_queries=args.queries)
         if args.model is not None:
             scenario.model = str(args.model)
+        if args.references:
+            scenario.references = dataclasses.replace(scenario.references, enabled=True)
         scenario.validate()
         model = load_model(scenario.model)
     except (ValueError, FileNotFoundError) as e:

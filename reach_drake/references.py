@@ -1,0 +1,309 @@
+"""Reference users: compositional fits of real envelopes, perturbed into prior members.
+
+The paper's compositional model "provides a compact parametric fit to observed
+reachability data while enabling synthesis of new reachability profiles through
+parameter perturbation" (Sec. IV-A, Fig. 3 middle). This module does exactly that with
+the real recordings at hand: each learning-rom arm's one-class-SVM envelope
+(:func:`reach_drake.envelopes.fit_envelope`) is fitted by the compositional field
+(:func:`reach_drake.fit.fit_occupancy`, 5 primitives per pair, 3 negative, the box inside
+the joint space), and :func:`reference_bank` perturbs every fit into many plausible
+neighbours. The belief can then carry those neighbours next to the latent model's
+embeddings (``ours_references`` in ``reach-drake bench active``; ``belief.references``
+in a scenario).
+
+Why: generated users are built from ROM tables and a few coupling patterns, and real
+joint-space envelopes are much more strongly coupled (they fill 7-29% of their bounding
+box, generated users 37-70%). Measured leave-one-subject-out on the four shared arms
+(``reach-drake bench active``; a real user's own subject is never among the
+references): the best single bank member's IoU rises from 0.30 to 0.51 and the belief's
+estimate after 100 queries from 0.171 to 0.204 (see the README, "Reference users").
+
+Perturbation (:func:`perturb`; constants generic, not fitted to any subject): a random
+shift of every joint by N(0, 6 deg) (the generator's ``bound_noise_deg``) and stretch by
+a log-normal factor (sigma 0.1) about the box centre, applied to the whole field, so the
+fitted coupling pattern keeps its shape. As with generated users, perturbations whose
+16^4 envelope is empty (< 0.2% of the grid) or in several pieces are redrawn.
+
+The shipped file ``reach_drake/data/references.npz`` holds the fits of the four arms in
+``../shared/data/learning_rom`` (Keyvanian et al., IEEE Humanoids 2023; public repository
+penn-figueroa-lab/learning-rom); ``reach-drake references --data-dir DIR --out FILE``
+rebuilds it or builds one from other recordings.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .field import FieldParams, occupancy_grid
+from .space import SPACE, JointSpace
+
+REFERENCES_VERSION = "1.0"
+DEFAULT_REFERENCES = Path(__file__).parent / "data" / "references.npz"
+DEFAULT_PER_REFERENCE = 500
+
+
+@dataclass
+class Reference:
+    """One real arm's compositional fit.
+
+    Attributes:
+        name: recording name, e.g. ``"ROM_Subject1_healthyL_Active"``.
+        subject: the person, e.g. ``"Subject1"`` (used to leave a person's own arms out).
+        params: the fitted field (single, the default 5-per-pair structure).
+        fit_iou: IoU of the fit with the recording's SVM envelope on the 16^4 grid.
+    """
+
+    name: str
+    subject: str
+    params: FieldParams
+    fit_iou: float
+
+
+_ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "amplitudes")
+
+
+def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True) -> list[Reference]:
+    """Fit every learning-rom recording in ``data_dir`` (about 25 s per recording)."""
+    from tqdm import tqdm
+
+    from .envelopes import fit_envelope, load_learning_rom_dir
+    from .fit import fit_occupancy
+
+    recs = load_learning_rom_dir(data_dir)
+    out = []
+    for rec in tqdm(recs, desc="references", unit="arm", disable=not progress):
+        env = fit_envelope(rec.q, seed=seed, name=rec.name)
+        fr = fit_occupancy(env.occupancy(16), 5, 3, seed=seed, settings=settings)
+        out.append(Reference(rec.name, rec.subject, fr.params, float(fr.iou)))
+    return out
+
+
+def save_references(refs: list[Reference], path) -> None:
+    """Write ``refs`` to an ``.npz`` (arrays stacked, names and metadata as JSON)."""
+    if not refs:
+        raise ValueError("no references to save")
+    stacked = FieldParams.stack([r.params for r in refs])
+    meta = {"version": REFERENCES_VERSION, "alpha": stacked.alpha,
+            "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
+            "fit_iou": [r.fit_iou for r in refs]}
+    np.savez(path, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
+             **{k: getattr(stacked, k) for k in _ARRAYS})
+
+
+def load_references(path=None) -> list[Reference]:
+    """References from ``path`` (default: the shipped ``reach_drake/data/references.npz``)."""
+    path = Path(path) if path is not None else DEFAULT_REFERENCES
+    if not path.is_file():
+        raise FileNotFoundError(f"references file not found: {path}")
+    with np.load(path) as z:
+        try:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in _ARRAYS}
+            signs, pairs = z["signs"], z["pairs"]
+        except KeyError as e:
+            raise ValueError(f"{path}: not a references file (missing {e})") from None
+    if meta.get("version") != REFERENCES_VERSION:
+        raise ValueError(f"{path}: references version {meta.get('version')!r}, expected "
+                         f"{REFERENCES_VERSION!r}")
+    batch = FieldParams(signs=signs, pairs=pairs, alpha=meta["alpha"], **arrays)
+    return [Reference(n, s, batch[i], float(iou))
+            for i, (n, s, iou) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"]))]
+
+
+def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
+            shift_deg: float = 6.0, stretch_sigma: float = 0.1,
+            space: JointSpace = SPACE) -> FieldParams:
+    """``n`` copies of one field under random per-joint shifts and stretches (a batch).
+
+    Copy k maps joint angle q_j to c_j + s_j (q_j - c_j) + d_j, with c_j the centre of the
+    field's box, d_j ~ N(0, ``shift_deg``) and log s_j ~ N(0, ``stretch_sigma``): the same
+    coupling pattern in a person whose ranges sit a little elsewhere or are a little
+    wider or narrower. The box and every primitive are mapped exactly (a Gaussian's
+    covariance B S B^T, B = diag(s_i, s_j), re-expressed as rotation and scales);
+    amplitudes and weights are kept, so cancelling primitives stay cancelling (jittering
+    the parameters one by one instead breaks most fits of real envelopes into pieces).
+    Box sides are then kept inside Q with a span of at least 0.05 rad.
+    """
+    if params.batch_shape:
+        raise ValueError("perturb takes a single field, not a batch")
+    n = int(n)
+    c = (params.lower + params.upper) / 2
+    d = rng.normal(0.0, np.deg2rad(shift_deg), (n, 4))
+    st = np.exp(rng.normal(0.0, stretch_sigma, (n, 4)))
+    lo = c + st * (params.lower - c) + d
+    hi = c + st * (params.upper - c) + d
+    lo = np.clip(lo, space.lower, space.upper - 0.05)
+    hi = np.clip(hi, lo + 0.05, space.upper)
+    i, j = params.pairs[:, 0], params.pairs[:, 1]
+    ci, cj = c[i], c[j]
+    centers = np.stack([ci + st[:, i] * (params.centers[:, 0] - ci) + d[:, i],
+                        cj + st[:, j] * (params.centers[:, 1] - cj) + d[:, j]], axis=-1)
+    # covariance of each primitive's exponent: R diag(scale^2) R^T, then B . B
+    th = params.rotations
+    ct, sn = np.cos(th), np.sin(th)
+    a2, b2 = params.scales[:, 0] ** 2, params.scales[:, 1] ** 2
+    sxx = ct**2 * a2 + sn**2 * b2
+    syy = sn**2 * a2 + ct**2 * b2
+    sxy = ct * sn * (a2 - b2)
+    sxx, syy, sxy = st[:, i] ** 2 * sxx, st[:, j] ** 2 * syy, st[:, i] * st[:, j] * sxy
+    half_tr, diff = (sxx + syy) / 2, (sxx - syy) / 2
+    root = np.sqrt(diff**2 + sxy**2)
+    rot = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # angle of the first axis
+    scales = np.sqrt(np.stack([half_tr + root, np.maximum(half_tr - root, 1e-12)], axis=-1))
+    return FieldParams(lower=lo, upper=hi, weights=np.broadcast_to(params.weights, (n, 4)),
+                       centers=centers, scales=scales, rotations=rot,
+                       amplitudes=np.broadcast_to(params.amplitudes, (n, len(th))),
+                       signs=params.signs, pairs=params.pairs, alpha=params.alpha)
+
+
+MAX_DRAW_ROUNDS = 20
+
+
+def _concat(batches: list[FieldParams]) -> FieldParams:
+    first = batches[0]
+    return replace(first, **{k: np.concatenate([getattr(b, k) for b in batches]) for k in _ARRAYS})
+
+
+def _largest_island_fraction(occ: np.ndarray) -> np.ndarray:
+    """Per row of (B, 16^4): the largest face-connected region's share of occupied cells."""
+    from scipy import ndimage
+
+    structure = ndimage.generate_binary_structure(4, 1)
+    out = np.zeros(len(occ))
+    for b, o in enumerate(occ):
+        lab, count = ndimage.label(o.reshape((16,) * 4), structure=structure)
+        if count:
+            sizes = np.bincount(lab.ravel())[1:]
+            out[b] = sizes.max() / sizes.sum()
+    return out
+
+
+def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFERENCE, *,
+                   seed: int = 0, exclude_subjects=(), min_volume: float = 0.002,
+                   space: JointSpace = SPACE) -> tuple[FieldParams, list[str]]:
+    """``per_reference`` members per reference whose subject is not in
+    ``exclude_subjects`` -- the fit itself and ``per_reference - 1`` non-empty, one-piece
+    perturbations of it; returns the batch and each member's source name.
+
+    "In one piece": the largest connected region on the 16^4 grid holds at least 99% of
+    the occupied cells (a sub-cell shift of a thin real envelope leaves a few stray cells
+    that a strict one-island rule would reject). Deterministic from ``seed``; a
+    reference's perturbations do not depend on which other references are excluded.
+    Raises ``ValueError`` if every reference is excluded.
+    """
+    if int(per_reference) != per_reference or per_reference < 1:
+        raise ValueError(f"per_reference must be a positive integer; got {per_reference!r}")
+    exclude = set(exclude_subjects)
+    kept = [(i, r) for i, r in enumerate(refs) if r.subject not in exclude]
+    if not kept:
+        raise ValueError(f"every reference is excluded (subjects {sorted(exclude)})")
+    batches, names = [], []
+    for i, ref in kept:
+        rng = np.random.default_rng([seed, i])
+        got = [FieldParams.stack([ref.params])]  # the fit itself, then its neighbours
+        for _ in range(MAX_DRAW_ROUNDS):  # redraw empty or fragmented perturbations
+            cand = perturb(ref.params, per_reference, rng, space=space)
+            occ = occupancy_grid(cand, 16, space=space)
+            ok = (occ.mean(axis=1) >= min_volume) & (_largest_island_fraction(occ) >= 0.99)
+            got.append(cand[np.flatnonzero(ok)])
+            if sum(len(g) for g in got) >= per_reference:
+                break
+        n_ok = sum(len(g) for g in got)
+        if n_ok < per_reference:
+            raise ValueError(f"reference {ref.name}: only {n_ok} of {per_reference} "
+                             "perturbations are non-empty and in one piece")
+        batches.append(_concat(got)[np.arange(per_reference)])
+        names.extend([ref.name] * per_reference)
+    return _concat(batches), names
+
+
+# ------------------------------------------------------------------ command line
+def add_arguments(parser) -> None:
+    """Options of ``reach-drake references``."""
+    parser.add_argument("--data-dir", type=Path, default=Path("../shared/data/learning_rom"),
+                        metavar="DIR", help="folder of learning-rom .mat files (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_REFERENCES, metavar="FILE",
+                        help="output .npz (default: the shipped %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
+
+
+def run(args) -> int:
+    import sys
+
+    if not args.data_dir.is_dir():
+        print(f"reach-drake references: error: --data-dir {args.data_dir} is not a folder",
+              file=sys.stderr)
+        return 2
+    try:
+        refs = fit_references(args.data_dir, seed=args.seed)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"reach-drake references: error: {e}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save_references(refs, args.out)
+    for r in refs:
+        print(f"{r.name:<36} subject {r.subject:<10} fit IoU {r.fit_iou:.3f}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------- the belief's bank
+class ReferenceBank:
+    """A latent model's decoded embeddings followed by reference users.
+
+    Duck-types the parts of :class:`~reach_drake.latent.LatentModel` that the calibration
+    Diagram and its estimator use (``num_embeddings``, ``decode()``, ``field_values(q)``),
+    so a scenario with ``references.enabled`` gives the BeliefSystem one bank of
+    ``model.num_embeddings + len(names)`` members, prior uniform over all of them.
+
+    Args:
+        model: the latent model.
+        extra: the reference members (a batch, e.g. from :func:`reference_bank`) in the
+            model's primitive structure and alpha.
+        names: each extra member's source reference.
+        key: a string naming this bank's contents (cache files use it).
+    """
+
+    def __init__(self, model, extra: FieldParams, names: list[str], key: str):
+        latent = model.decode()
+        if not (np.array_equal(extra.pairs, latent.pairs) and np.array_equal(extra.signs, latent.signs)
+                and extra.alpha == latent.alpha):
+            raise ValueError("reference members do not have the latent model's primitive structure "
+                             "and alpha")
+        if len(names) != extra.batch_shape[0]:
+            raise ValueError(f"{len(names)} names for {extra.batch_shape[0]} reference members")
+        self.model = model
+        self.num_latent = int(model.num_embeddings)
+        self.extra, self.names, self.key = extra, list(names), key
+        self._params = _concat([latent, extra])
+
+    @property
+    def num_embeddings(self) -> int:
+        return self.num_latent + len(self.names)
+
+    def decode(self) -> FieldParams:
+        return self._params
+
+    def field_values(self, q) -> np.ndarray:
+        from .field import evaluate_bank
+
+        F = self.model.field_values(q)
+        return np.concatenate([F, evaluate_bank(self.extra, q).astype(F.dtype)])
+
+
+def with_references(model, *, file=None, per_reference: int = DEFAULT_PER_REFERENCE, seed: int = 0,
+                    exclude_subjects=()) -> ReferenceBank:
+    """``model``'s bank extended by the references of ``file`` (default: shipped) whose
+    subject is not excluded; see :func:`reference_bank`."""
+    import hashlib
+
+    path = Path(file) if file is not None else DEFAULT_REFERENCES
+    refs = load_references(path)
+    extra, names = reference_bank(refs, per_reference, seed=seed, exclude_subjects=exclude_subjects)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    key = f"refs_{digest}_{per_reference}_{seed}_" + "-".join(sorted(exclude_subjects))
+    return ReferenceBank(model, extra, names, key)

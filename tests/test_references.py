@@ -1,0 +1,122 @@
+"""Tests of reach_drake.references: real-envelope fits as the belief's reference users."""
+
+import numpy as np
+import pytest
+
+from reach_drake.field import FieldParams, default_structure, evaluate, occupancy_grid
+from reach_drake.references import (
+    Reference,
+    _largest_island_fraction,
+    load_references,
+    perturb,
+    reference_bank,
+    save_references,
+)
+from reach_drake.space import SPACE
+
+
+def _field(seed: int = 0) -> FieldParams:
+    rng = np.random.default_rng(seed)
+    pairs, signs = default_structure(5, 3)
+    k = len(signs)
+    lo = SPACE.lower + 0.2 * SPACE.span
+    up = SPACE.upper - 0.25 * SPACE.span
+    mid = (lo + up) / 2
+    return FieldParams(
+        lower=lo, upper=up, weights=np.ones(4),
+        centers=mid[pairs] + rng.normal(0, 0.3, (k, 2)), scales=0.3 + 0.3 * rng.random((k, 2)),
+        rotations=rng.uniform(-1, 1, k), amplitudes=0.1 * rng.random(k), signs=signs, pairs=pairs)
+
+
+def _refs() -> list[Reference]:
+    return [Reference("A_healthy", "A", _field(0), 0.95), Reference("A_impaired", "A", _field(1), 0.9),
+            Reference("B_healthy", "B", _field(2), 0.97)]
+
+
+def test_perturb_maps_the_whole_field():
+    p = _field()
+    q = SPACE.lower + np.random.default_rng(3).random((2000, 4)) * SPACE.span
+    same = perturb(p, 2, np.random.default_rng(0), shift_deg=0.0, stretch_sigma=0.0)
+    np.testing.assert_allclose(evaluate(same[1], q), evaluate(p, q), atol=1e-12)
+    # a pure shift (nothing clipped: the box is well inside Q) translates the field
+    moved = perturb(p, 1, np.random.default_rng(1), shift_deg=3.0, stretch_sigma=0.0)[0]
+    d = (moved.lower + moved.upper) / 2 - (p.lower + p.upper) / 2
+    assert np.abs(d).max() > 1e-3
+    np.testing.assert_allclose(evaluate(moved, q + d), evaluate(p, q), atol=1e-9)
+    # a stretch scales the box about its centre and keeps every primitive a valid Gaussian
+    wide = perturb(p, 50, np.random.default_rng(2), shift_deg=0.0, stretch_sigma=0.2)
+    ratio = (wide.upper - wide.lower) / (p.upper - p.lower)
+    assert ratio.std() > 0.05
+    inside = np.all((wide.lower > SPACE.lower) & (wide.upper < SPACE.upper), axis=1)
+    assert inside.sum() > 10  # the sides of these were not clipped into Q
+    np.testing.assert_allclose((wide.upper + wide.lower)[inside] / 2,
+                               np.broadcast_to((p.upper + p.lower) / 2, (inside.sum(), 4)))
+    assert np.all(wide.scales > 0)
+    # ... and maps every primitive exactly: h'(c + s (q - c)) = h(q), h = field - box
+    k = int(np.flatnonzero(inside)[0])
+    c = (p.upper + p.lower) / 2
+    qk = c + ratio[k] * (q - c)
+
+    def prims(f, x):
+        return evaluate(f, x) - evaluate(FieldParams.box(f.lower, f.upper, f.weights, alpha=f.alpha), x)
+    np.testing.assert_allclose(prims(wide[k], qk), prims(p, q), atol=1e-9)
+    with pytest.raises(ValueError, match="single field"):
+        perturb(wide, 2, np.random.default_rng(0))
+
+
+def test_reference_bank_leaves_subjects_out_and_keeps_one_piece():
+    refs = _refs()
+    bank, names = reference_bank(refs, 12, seed=4)
+    assert len(names) == 36 and bank.batch_shape == (36,)
+    assert names[:12] == ["A_healthy"] * 12 and names[-12:] == ["B_healthy"] * 12
+    np.testing.assert_array_equal(bank[0].lower, refs[0].params.lower)  # the fit itself first
+    occ = occupancy_grid(bank)
+    assert np.all(occ.mean(axis=1) >= 0.002)
+    assert np.all(_largest_island_fraction(occ) >= 0.99)
+    only_b, names_b = reference_bank(refs, 12, seed=4, exclude_subjects={"A"})
+    assert set(names_b) == {"B_healthy"}
+    np.testing.assert_array_equal(only_b.lower, bank[24:].lower)  # independent of exclusions
+    again, _ = reference_bank(refs, 12, seed=4)
+    np.testing.assert_array_equal(again.centers, bank.centers)
+    with pytest.raises(ValueError, match="every reference is excluded"):
+        reference_bank(refs, 12, exclude_subjects={"A", "B"})
+    with pytest.raises(ValueError, match="per_reference"):
+        reference_bank(refs, 0)
+
+
+def test_largest_island_fraction():
+    occ = np.zeros((2, 16, 16, 16, 16), dtype=bool)
+    occ[0, 2:6, 2:6, 2:6, 2:6] = True  # 256 cells
+    occ[1] = occ[0]
+    occ[1, 10, 10, 10, 10] = True  # a stray cell
+    frac = _largest_island_fraction(occ.reshape(2, -1))
+    assert frac[0] == 1.0 and frac[1] == pytest.approx(256 / 257)
+
+
+def test_save_load_round_trip(tmp_path):
+    refs = _refs()
+    path = tmp_path / "refs.npz"
+    save_references(refs, path)
+    back = load_references(path)
+    assert [r.name for r in back] == [r.name for r in refs]
+    assert [r.subject for r in back] == ["A", "A", "B"]
+    np.testing.assert_array_equal(back[2].params.centers, refs[2].params.centers)
+    with pytest.raises(FileNotFoundError, match="not found"):
+        load_references(tmp_path / "missing.npz")
+    np.savez(tmp_path / "bad.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a references file"):
+        load_references(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="no references"):
+        save_references([], path)
+
+
+def test_shipped_references_fit_the_shared_arms(data_dir):
+    refs = load_references()
+    assert len(refs) == 4 and {r.subject for r in refs} == {"Subject0", "Subject1"}
+    assert all(r.fit_iou > 0.9 for r in refs)
+    # the shipped fits are of the shared recordings
+    from reach_drake.envelopes import load_learning_rom_dir
+
+    assert sorted(r.name for r in refs) == sorted(r.name for r in load_learning_rom_dir(data_dir))
+    for r in refs:  # the fitted boxes are joint limits inside Q
+        assert np.all(r.params.lower >= SPACE.lower) and np.all(r.params.upper <= SPACE.upper)
