@@ -55,3 +55,23 @@ def test_bad_belief_setting_is_a_clear_error(tmp_path):
 
     with pytest.raises(SystemExit, match="eta"):
         main(["bench", "active", "--out", str(tmp_path / "a"), "--quick", "--eta", "1.5"])
+
+
+def test_references_of_only_the_users_own_subject_are_a_recorded_failure(tmp_path):
+    from reach_drake.references import load_references, save_references
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for f in DATA.glob("ROM_Subject0_*.mat"):
+        (data / f.name).symlink_to(f)
+    refs = tmp_path / "refs.npz"
+    save_references([r for r in load_references() if r.subject == "Subject0"], refs)
+    out = tmp_path / "bench"
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(data),
+                 "--settings", "real", "--methods", "ours,ours_references,oracle_references",
+                 "--references", str(refs)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert len(res["real"]["ours"]) == len(res["queries"])  # the other methods ran
+    failed = {(f["method"], f["user"]) for f in res["failures"]}
+    assert {m for m, _ in failed} == {"ours_references", "oracle_references"}
+    assert all("every reference is excluded" in f["error"] for f in res["failures"])

@@ -153,6 +153,10 @@ def test_references_join_the_bank_without_the_participants_own_subject(tiny_mode
     np.testing.assert_allclose(bank.field_values(q)[33], evaluate(bank.decode()[33], q), atol=1e-5)
     with pytest.raises(ValueError, match="references.per_reference"):
         load_scenario(data="references: {per_reference: 0}").validate()
+    everyone = dataclasses.replace(scenario, references=dataclasses.replace(
+        scenario.references, exclude_subjects=["Subject1"]))  # and the participant's Subject0
+    with pytest.raises(ValueError, match="every reference is excluded"):
+        build_diagram(everyone, model=tiny_model)
 
 
 def test_presentable_mask_keeps_targets_near_the_panda_above_the_table():

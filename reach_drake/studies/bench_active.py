@@ -308,9 +308,14 @@ def run(args) -> int:
             if "oracle" in methods:
                 curves["oracle"].append([float(iou_packed(bits, truth_bits).max())] * len(counts))
             if "oracle_references" in methods:
-                ref_bits = reference_pool(real_subject.get(real_name))[1]
-                curves["oracle_references"].append(
-                    [float(iou_packed(ref_bits, truth_bits).max())] * len(counts))
+                try:  # e.g. every reference is of this user's own subject
+                    ref_bits = reference_pool(real_subject.get(real_name))[1]
+                    curves["oracle_references"].append(
+                        [float(iou_packed(ref_bits, truth_bits).max())] * len(counts))
+                except Exception as e:  # recorded; the benchmark goes on
+                    results.setdefault("failures", []).append(
+                        {"setting": setting, "user": uname, "method": "oracle_references",
+                         "error": f"{type(e).__name__}: {e}"})
             retrieval = {}
             if "nearest_generated" in methods:
                 retrieval["nearest_generated"] = lambda b: float(

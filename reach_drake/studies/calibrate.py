@@ -447,6 +447,9 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"reach-drake calibrate: {e}") from None
     cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
-    run_session(scenario, out=args.out, model=model, record=args.record,
-                progress=not args.no_progress, occupancy_cache=cache)
+    try:
+        run_session(scenario, out=args.out, model=model, record=args.record,
+                    progress=not args.no_progress, occupancy_cache=cache)
+    except (ValueError, FileNotFoundError) as e:  # e.g. a bad references file
+        raise SystemExit(f"reach-drake calibrate: {e}") from None
     return 0
