@@ -87,6 +87,11 @@ class FitSettings:
         eval_every: steps between hard-IoU checks (the best iterate is returned).
         box_in_space: keep the fitted box inside the joint space Q (see the module
             docstring, "Box"); False lets its sides go anywhere, as in earlier versions.
+        distance_weight: weight [1/rad^2] of the mean squared difference between f and the
+            target's signed distance (:func:`signed_distance`). 0 fits the zero level set
+            only, and away from it |f| is free (fits of real envelopes reach |f| of
+            several radians); > 0 also makes f distance-like, as the observation model
+            sigmoid(f / gamma) of the belief assumes (used for reference users).
     """
 
     box_steps: int = 200
@@ -104,6 +109,7 @@ class FitSettings:
     min_scale_cells: float = 0.5
     eval_every: int = 25
     box_in_space: bool = True
+    distance_weight: float = 0.0
 
     def __post_init__(self):
         for name in ("box_steps", "steps", "round_steps", "eval_every"):
@@ -117,6 +123,8 @@ class FitSettings:
                 raise ValueError(f"{name} must be a positive number; got {v!r}")
         if not 0 <= self.box_quantile < 0.5:
             raise ValueError(f"box_quantile must be in [0, 0.5); got {self.box_quantile}")
+        if not (np.isfinite(self.distance_weight) and self.distance_weight >= 0):
+            raise ValueError(f"distance_weight must be >= 0; got {self.distance_weight!r}")
         if self.amplitude_l2 < 0:
             raise ValueError(f"amplitude_l2 must be >= 0; got {self.amplitude_l2}")
         if not self.widths_cells or min(self.widths_cells) <= 0:
@@ -192,6 +200,7 @@ class _GridField:
         self.min_scale = t(min_scale)
         self.box_in_space = box_in_space
         self.q_lower, self.q_upper = t(space.lower), t(space.upper)
+        self.space_span = space.span
         self.groups = [np.flatnonzero((init.pairs[:, 0] == i) & (init.pairs[:, 1] == j))
                        for i, j in JOINT_PAIRS]
         half = (init.upper - init.lower) / 2
@@ -425,6 +434,9 @@ def _adam(model: _GridField, template: FieldParams, tgt: np.ndarray, steps: int,
     names = ("center", "half", "logw") if box_only else tuple(model.raw)
     opt = torch.optim.Adam([model.raw[k] for k in names], lr=settings.lr)
     tgt_t = torch.tensor(tgt)
+    dist = None
+    if settings.distance_weight:
+        dist = torch.tensor(signed_distance(tgt, model.space_span / model.n), dtype=torch.float64)
     best_iou, best = -1.0, template
     for step in range(steps + 1):
         frac = step / max(steps, 1)
@@ -444,10 +456,30 @@ def _adam(model: _GridField, template: FieldParams, tgt: np.ndarray, steps: int,
         loss = _loss(f, t, y, w, tau, settings)
         if not box_only and settings.amplitude_l2:
             loss = loss + settings.amplitude_l2 * (p["amplitudes"] ** 2).mean()
+        if dist is not None:
+            loss = loss + settings.distance_weight * ((f - dist) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
     return best
+
+
+def signed_distance(occ: np.ndarray, cell: np.ndarray) -> np.ndarray:
+    """Signed distance [rad] of each cell centre to the boundary of the occupied region
+    (+ inside, - outside), Euclidean in joint angles, cells ``cell`` wide per joint.
+
+    Inside cells: distance to the nearest empty cell centre minus half a (mean) cell;
+    outside cells: minus the distance to the nearest occupied one, plus half a cell.
+    """
+    from scipy import ndimage
+
+    occ = np.asarray(occ, dtype=bool)
+    half = 0.5 * float(np.mean(cell))
+    if occ.all() or not occ.any():
+        raise ValueError("signed distance needs both occupied and empty cells")
+    inside = ndimage.distance_transform_edt(occ, sampling=cell) - half
+    outside = ndimage.distance_transform_edt(~occ, sampling=cell) - half
+    return np.where(occ, inside, -outside)
 
 
 def _loss(f, t, y, w, tau: float, settings: FitSettings):

@@ -6,7 +6,8 @@ parameter perturbation" (Sec. IV-A, Fig. 3 middle). This module does exactly tha
 the real recordings at hand: each learning-rom arm's one-class-SVM envelope
 (:func:`reach_drake.envelopes.fit_envelope`) is fitted by the compositional field
 (:func:`reach_drake.fit.fit_occupancy`, 5 primitives per pair, 3 negative, the box inside
-the joint space), and :func:`reference_bank` perturbs every fit into many plausible
+the joint space, f pulled toward the envelope's signed distance so that the belief's
+likelihood can use it, see ``REFERENCE_DISTANCE_WEIGHT``), and :func:`reference_bank` perturbs every fit into many plausible
 neighbours. The belief can then carry those neighbours next to the latent model's
 embeddings (``ours_references`` in ``reach-drake bench active``; ``belief.references``
 in a scenario).
@@ -44,6 +45,16 @@ from .space import SPACE, JointSpace
 REFERENCES_VERSION = "1.0"
 DEFAULT_REFERENCES = Path(__file__).parent / "data" / "references.npz"
 DEFAULT_PER_REFERENCE = 500
+REFERENCE_DISTANCE_WEIGHT = 0.1
+"""``FitSettings.distance_weight`` of the reference fits [1/rad^2]. The belief scores a
+member by sigmoid(f / gamma), so f must be distance-like: fitted for their zero level set
+alone, the real arms' fields reach a median |f| of 7 rad on the candidate pool (latent
+members 0.6 rad, the real users' own first-order signed distance 1.1 rad), and one
+wrong-side outcome then costs a reference ~70 nats: after 100 queries the posterior held
+no mass on the references even where a reference matched the user far better than the
+chosen latent member (IoU 0.60 vs 0.09). With this weight the median |f| is 0.9-1.4 rad
+and the fit IoU 0.95 / 0.94 instead of 0.975 / 0.944 (Subject0's arms; chosen once, not
+tuned on the benchmark)."""
 
 
 @dataclass
@@ -67,11 +78,17 @@ _ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "ampli
 
 
 def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True) -> list[Reference]:
-    """Fit every learning-rom recording in ``data_dir`` (about 25 s per recording)."""
+    """Fit every learning-rom recording in ``data_dir`` (about 25 s per recording).
+
+    ``settings``: :class:`~reach_drake.fit.FitSettings`; default: the fit's defaults with
+    ``distance_weight = REFERENCE_DISTANCE_WEIGHT``.
+    """
     from tqdm import tqdm
 
     from .envelopes import fit_envelope, load_learning_rom_dir
-    from .fit import fit_occupancy
+    from .fit import FitSettings, fit_occupancy
+
+    settings = settings or FitSettings(distance_weight=REFERENCE_DISTANCE_WEIGHT)
 
     recs = load_learning_rom_dir(data_dir)
     out = []

@@ -155,3 +155,33 @@ def test_box_sides_on_the_wall_can_move_inward():
     (c["lower"].sum() - c["upper"].sum()).backward()
     assert np.all(np.abs(model.raw["center"].grad.numpy()) == 1.0)
     assert np.all(np.abs(model.raw["half"].grad.numpy()) == 1.0)
+
+
+def test_signed_distance_on_a_hand_made_grid():
+    from reach_drake.fit import signed_distance
+
+    occ = np.zeros((16,) * 4, dtype=bool)
+    occ[4:12, 4:12, 4:12, 4:12] = True
+    cell = np.full(4, 0.1)
+    d = signed_distance(occ, cell)
+    assert np.all(d[occ] > 0) and np.all(d[~occ] < 0)
+    assert d[7, 7, 7, 7] == pytest.approx(4 * 0.1 - 0.05)  # 4 cells to the first empty one
+    assert d[4, 7, 7, 7] == pytest.approx(0.05)  # on the edge: half a cell inside
+    assert d[1, 7, 7, 7] == pytest.approx(-(3 * 0.1 - 0.05))
+    assert d[2, 2, 7, 7] == pytest.approx(-(np.hypot(0.2, 0.2) - 0.05))  # Euclidean
+    with pytest.raises(ValueError, match="both occupied and empty"):
+        signed_distance(np.ones((16,) * 4, bool), cell)
+
+
+def test_distance_weight_makes_the_fitted_field_distance_like():
+    target = occupancy_grid(_synthetic_field())
+    plain = fit_occupancy(target, 2, 1, settings=replace(TINY, amplitude_l2=0.0))
+    calibrated = fit_occupancy(target, 2, 1, settings=replace(TINY, distance_weight=0.1))
+    from reach_drake.fit import signed_distance
+
+    d = signed_distance(target.reshape((16,) * 4), SPACE.span / 16).reshape(-1)
+    err = [np.mean((evaluate_grid(r.params) - d) ** 2) for r in (plain, calibrated)]
+    assert err[1] < err[0]
+    assert calibrated.iou > 0.8
+    with pytest.raises(ValueError, match="distance_weight"):
+        FitSettings(distance_weight=-1.0)

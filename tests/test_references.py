@@ -118,5 +118,8 @@ def test_shipped_references_fit_the_shared_arms(data_dir):
     from reach_drake.envelopes import load_learning_rom_dir
 
     assert sorted(r.name for r in refs) == sorted(r.name for r in load_learning_rom_dir(data_dir))
+    q = SPACE.lower + np.random.default_rng(0).random((4000, 4)) * SPACE.span
     for r in refs:  # the fitted boxes are joint limits inside Q
         assert np.all(r.params.lower >= SPACE.lower) and np.all(r.params.upper <= SPACE.upper)
+        # distance-like fields (REFERENCE_DISTANCE_WEIGHT): a plain fit gives ~7 rad here
+        assert np.median(np.abs(evaluate(r.params, q))) < 2.0
