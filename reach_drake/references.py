@@ -16,8 +16,9 @@ Why: generated users are built from ROM tables and a few coupling patterns, and 
 joint-space envelopes are much more strongly coupled (they fill 7-29% of their bounding
 box, generated users 37-70%). Measured leave-one-subject-out on the four shared arms
 (``reach-drake bench active``; a real user's own subject is never among the
-references): the best single bank member's IoU rises from 0.30 to 0.51 and the belief's
-estimate after 100 queries from 0.171 to 0.204 (see the README, "Reference users").
+references): the best single bank member's IoU rises from 0.30 to 0.47 and the belief's
+estimate from 0.127 to 0.332 after 20 queries and from 0.171 to 0.378 after 100 (see the
+README, "Reference users").
 
 Perturbation (:func:`perturb`; constants generic, not fitted to any subject): a random
 shift of every joint by N(0, 6 deg) (the generator's ``bound_noise_deg``) and stretch by
