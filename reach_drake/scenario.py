@@ -7,7 +7,8 @@ with a comment per field nests Drake's own configs (``SimulatorConfig``,
 offending key); :func:`build_diagram` builds in a fixed order::
 
     plant + SceneGraph -> human, table, Panda -> collision filters -> Finalize
-    -> participant (band, motor controller) -> PoseSensor -> latent model, pool
+    -> participant (band, motor controller) -> PoseSensor -> latent model
+    (+ reference users), pool
     -> BeliefSystem, QueryPlanner -> PandaController -> StudyCoordinator
     -> (MeshcatVisualizer, ReachabilityVisualizer) -> Build
 
@@ -21,7 +22,8 @@ present: within ``pool.max_reach`` of the Panda's shoulder (its joint-2 centre) 
 IK on 600 uniform configurations of the default scene: within 0.9 m of the shoulder and
 above the table every target was presented, 0.9-1.0 m 41%, beyond 1.0 m none; about a
 third of the joint space qualifies.) The (N, M) field values are those of the latent
-model's decoded embeddings, computed with the separable grid path of
+model's decoded embeddings (followed, with ``references.enabled``, by the reference users
+of :mod:`reach_drake.references`), computed with the separable grid path of
 :func:`reach_drake.field.evaluate_grid` (the same values as ``LatentModel.field_values``
 to ~1e-6, about 30 times faster).
 """
