@@ -347,12 +347,25 @@ def count_islands(occ, n: int = DEFAULT_GRID_N) -> int:
     neighbours). ``occ`` is flat (n^4,) in C order or shaped (n, n, n, n). An empty grid
     has 0 islands.
     """
+    return _label(occ, n)[1]
+
+
+def _label(occ, n: int):
+    """Face-connected components of the occupied cells: (labels, count)."""
     from scipy import ndimage
 
-    grid = _as_grid(occ, n)
     structure = ndimage.generate_binary_structure(NUM_JOINTS, 1)
-    _, count = ndimage.label(grid, structure=structure)
-    return int(count)
+    labels, count = ndimage.label(_as_grid(occ, n), structure=structure)
+    return labels, int(count)
+
+
+def largest_island_fraction(occ, n: int = DEFAULT_GRID_N) -> float:
+    """Share of the occupied cells in the largest island (:func:`count_islands`); 0 if empty."""
+    labels, count = _label(occ, n)
+    if not count:
+        return 0.0
+    sizes = np.bincount(labels.ravel())[1:]
+    return float(sizes.max() / sizes.sum())
 
 
 def count_islands_batch(occ, n: int = DEFAULT_GRID_N) -> np.ndarray:

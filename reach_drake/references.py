@@ -186,20 +186,6 @@ def _concat(batches: list[FieldParams]) -> FieldParams:
     return replace(first, **{k: np.concatenate([getattr(b, k) for b in batches]) for k in _ARRAYS})
 
 
-def _largest_island_fraction(occ: np.ndarray) -> np.ndarray:
-    """Per row of (B, 16^4): the largest face-connected region's share of occupied cells."""
-    from scipy import ndimage
-
-    structure = ndimage.generate_binary_structure(4, 1)
-    out = np.zeros(len(occ))
-    for b, o in enumerate(occ):
-        lab, count = ndimage.label(o.reshape((16,) * 4), structure=structure)
-        if count:
-            sizes = np.bincount(lab.ravel())[1:]
-            out[b] = sizes.max() / sizes.sum()
-    return out
-
-
 def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFERENCE, *,
                    seed: int = 0, exclude_subjects=(), min_volume: float = 0.002,
                    space: JointSpace = SPACE) -> tuple[FieldParams, list[str]]:
@@ -213,6 +199,8 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
     reference's perturbations do not depend on which other references are excluded.
     Raises ``ValueError`` if every reference is excluded.
     """
+    from .envelopes import largest_island_fraction
+
     if int(per_reference) != per_reference or per_reference < 1:
         raise ValueError(f"per_reference must be a positive integer; got {per_reference!r}")
     exclude = set(exclude_subjects)
@@ -226,7 +214,8 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
         for _ in range(MAX_DRAW_ROUNDS):  # redraw empty or fragmented perturbations
             cand = perturb(ref.params, per_reference, rng, space=space)
             occ = occupancy_grid(cand, 16, space=space)
-            ok = (occ.mean(axis=1) >= min_volume) & (_largest_island_fraction(occ) >= 0.99)
+            whole = np.array([largest_island_fraction(o) for o in occ])
+            ok = (occ.mean(axis=1) >= min_volume) & (whole >= 0.99)
             got.append(cand[np.flatnonzero(ok)])
             if sum(len(g) for g in got) >= per_reference:
                 break

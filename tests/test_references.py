@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
+from reach_drake.envelopes import largest_island_fraction
 from reach_drake.field import FieldParams, default_structure, evaluate, occupancy_grid
 from reach_drake.references import (
     Reference,
-    _largest_island_fraction,
     load_references,
     perturb,
     reference_bank,
@@ -72,7 +72,7 @@ def test_reference_bank_leaves_subjects_out_and_keeps_one_piece():
     np.testing.assert_array_equal(bank[0].lower, refs[0].params.lower)  # the fit itself first
     occ = occupancy_grid(bank)
     assert np.all(occ.mean(axis=1) >= 0.002)
-    assert np.all(_largest_island_fraction(occ) >= 0.99)
+    assert all(largest_island_fraction(o) >= 0.99 for o in occ)
     only_b, names_b = reference_bank(refs, 12, seed=4, exclude_subjects={"A"})
     assert set(names_b) == {"B_healthy"}
     np.testing.assert_array_equal(only_b.lower, bank[24:].lower)  # independent of exclusions
@@ -89,8 +89,9 @@ def test_largest_island_fraction():
     occ[0, 2:6, 2:6, 2:6, 2:6] = True  # 256 cells
     occ[1] = occ[0]
     occ[1, 10, 10, 10, 10] = True  # a stray cell
-    frac = _largest_island_fraction(occ.reshape(2, -1))
-    assert frac[0] == 1.0 and frac[1] == pytest.approx(256 / 257)
+    assert largest_island_fraction(occ[0]) == 1.0
+    assert largest_island_fraction(occ[1].reshape(-1)) == pytest.approx(256 / 257)
+    assert largest_island_fraction(np.zeros(16**4, bool)) == 0.0
 
 
 def test_save_load_round_trip(tmp_path):
