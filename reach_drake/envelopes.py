@@ -188,6 +188,10 @@ def load_learning_rom_dir(folder: str | Path) -> list[RomRecording]:
 
 
 # ---------------------------------------------------------------- one-class SVM
+DEFAULT_DATA_DIR = Path("../shared/data/learning_rom")
+"""Where the commands look for learning-rom recordings by default (relative paths resolve
+against the working directory)."""
+
 DEFAULT_NU = 0.02
 """Default nu: upper bound on the fraction of frames treated as outliers (marker noise,
 Euler-angle flips), and lower bound on the fraction of support vectors."""

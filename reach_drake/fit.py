@@ -200,7 +200,6 @@ class _GridField:
         self.min_scale = t(min_scale)
         self.box_in_space = box_in_space
         self.q_lower, self.q_upper = t(space.lower), t(space.upper)
-        self.space_span = space.span
         self.groups = [np.flatnonzero((init.pairs[:, 0] == i) & (init.pairs[:, 1] == j))
                        for i, j in JOINT_PAIRS]
         half = (init.upper - init.lower) / 2
@@ -436,7 +435,8 @@ def _adam(model: _GridField, template: FieldParams, tgt: np.ndarray, steps: int,
     tgt_t = torch.tensor(tgt)
     dist = None
     if settings.distance_weight:
-        dist = torch.tensor(signed_distance(tgt, model.space_span / model.n), dtype=torch.float64)
+        cell = (model.q_upper - model.q_lower).numpy() / model.n
+        dist = torch.tensor(signed_distance(tgt, cell), dtype=torch.float64)
     best_iou, best = -1.0, template
     for step in range(steps + 1):
         frac = step / max(steps, 1)

@@ -231,7 +231,9 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
 # ------------------------------------------------------------------ command line
 def add_arguments(parser) -> None:
     """Options of ``reach-drake references``."""
-    parser.add_argument("--data-dir", type=Path, default=Path("../shared/data/learning_rom"),
+    from .envelopes import DEFAULT_DATA_DIR
+
+    parser.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
                         metavar="DIR", help="folder of learning-rom .mat files (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_REFERENCES, metavar="FILE",
                         help="output .npz (default: the shipped %(default)s)")

@@ -64,7 +64,9 @@ TEST_SEED_OFFSET = 1_000_003  # test populations never share a seed with trainin
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--data-dir", type=Path, default=Path("../shared/data/learning_rom"),
+    from ..envelopes import DEFAULT_DATA_DIR
+
+    p.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
                    help="folder of learning-rom .mat files for the real users (default: %(default)s)")
     p.add_argument("--model", type=Path, default=None, help="latent checkpoint (default: shipped model)")
     p.add_argument("--users", type=int, default=20, help="test users per setting (default: %(default)s)")

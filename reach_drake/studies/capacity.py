@@ -48,7 +48,6 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_DATA_DIR = Path("../shared/data/learning_rom")
 VARIANTS = ("both", "subtractive")
 QUICK_PER_PAIR = (0, 2)
 QUICK_FIT = {"box_steps": 50, "round_steps": 50, "steps": 100, "eval_every": 20,
@@ -58,6 +57,8 @@ QUICK_SVM_SAMPLES = 2000
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``reach-drake study capacity``."""
+    from ..envelopes import DEFAULT_DATA_DIR
+
     parser.add_argument(
         "--data-dir", type=Path, default=DEFAULT_DATA_DIR, metavar="DIR",
         help="folder of learning-rom .mat files (relative paths are resolved against the "
