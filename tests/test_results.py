@@ -1,0 +1,70 @@
+"""The shared results writer: atomic files, partial markers, resume without duplicates."""
+
+import json
+import os
+
+import pytest
+
+from reach_drake.results import (
+    ResultsRun,
+    UserError,
+    atomic_write_json,
+    check_writable_file,
+    prepare_out_dir,
+)
+
+
+def test_rows_are_durable_and_resume_skips_them(tmp_path):
+    run = ResultsRun(tmp_path / "o", command="t", config={"seed": 1})
+    run.add("a", {"x": 1.0})
+    run.add("b", {"x": float("nan")})
+    run.write({"mean": 1.0}, complete=False, total=3)
+    data = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert data["complete"] is False and data["progress"] == {"done": 2, "total": 3}
+    again = ResultsRun(tmp_path / "o", command="t", config={"seed": 1}, resume=True)
+    assert again.resumed == 2 and again.done("a") and not again.done("c")
+    assert again.get("b") == {"x": None}
+    with pytest.raises(ValueError, match="already recorded"):
+        again.add("a", {"x": 2.0})
+    again.add("c", {"x": 3.0})
+    assert list(ResultsRun(tmp_path / "o", command="t", config={"seed": 1}, resume="auto").rows) == ["a", "b", "c"]
+
+
+def test_torn_last_line_is_dropped(tmp_path):
+    run = ResultsRun(tmp_path, command="t", config={})
+    run.add("a", {"x": 1})
+    with open(run.rows_path, "a") as fh:
+        fh.write('{"key": "b", "row": {"x"')  # killed mid-write
+    again = ResultsRun(tmp_path, command="t", config={}, resume=True)
+    assert list(again.rows) == ["a"]
+    again.add("b", {"x": 2})
+    assert list(ResultsRun(tmp_path, command="t", config={}, resume=True).rows) == ["a", "b"]
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    ResultsRun(tmp_path, command="t", config={"seed": 1}).add("a", {})
+    with pytest.raises(UserError, match="another configuration"):
+        ResultsRun(tmp_path, command="t", config={"seed": 2}, resume=True)
+    # auto starts afresh instead; never always does
+    assert ResultsRun(tmp_path, command="t", config={"seed": 2}, resume="auto").rows == {}
+
+
+def test_out_checks_name_the_path(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(UserError, match=str(f)):
+        prepare_out_dir(f)
+    with pytest.raises(UserError, match="is a folder"):
+        check_writable_file(tmp_path)
+    if os.geteuid() != 0:  # root writes anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        with pytest.raises(UserError, match=str(ro)):
+            prepare_out_dir(ro / "sub")
+
+
+def test_atomic_json_leaves_no_temporaries(tmp_path):
+    atomic_write_json(tmp_path / "r.json", {"a": float("inf"), "b": [1, 2]})
+    assert json.loads((tmp_path / "r.json").read_text()) == {"a": None, "b": [1, 2]}
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
