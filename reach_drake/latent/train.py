@@ -297,7 +297,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the shipped model is reach_drake/data/default_model.pt (default: %(default)s)")
     p.add_argument("--population-size", type=int, default=d.population_size,
                    help="number of generated training users (default: %(default)s)")
-    p.add_argument("--population-seed", type=int, default=d.population_seed)
+    p.add_argument("--population-seed", type=int, default=d.population_seed,
+                   help="seed of the generated training population; test users never use it "
+                        "(default: %(default)s)")
     p.add_argument("--seed", type=int, default=d.seed, help="training seed (default: %(default)s)")
     p.add_argument("--epochs", type=int, default=d.epochs, help="default: %(default)s")
     p.add_argument("--quick", action="store_true",

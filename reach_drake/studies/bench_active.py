@@ -72,7 +72,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--users", type=int, default=20, help="test users per setting (default: %(default)s)")
     p.add_argument("--max-queries", type=int, default=100, help="default: %(default)s")
     p.add_argument("--pool", type=int, default=4096, help="candidate pool size (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the candidate pool, test users, references and outcomes "
+                        "(default: %(default)s)")
     p.add_argument("--settings", default=",".join(SETTINGS), help="comma list (default: all)")
     p.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all)")
     p.add_argument("--quick", action="store_true",

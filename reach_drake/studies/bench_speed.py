@@ -145,7 +145,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="BLAS/torch threads for the process and the dense engine "
                         "(default: %(default)s)")
     add_belief_arguments(p, ("gamma", "eta", "delta", "min_distance"))
-    p.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy")
+    p.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy",
+                   help="acquisition function: the paper's entropy or BALD (default: %(default)s)")
     add_belief_arguments(p, ("tree_depth",))
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
