@@ -48,6 +48,10 @@ from .space import SPACE, JointSpace
 
 POPULATION_VERSION = "1.0"
 
+#: Seed of the generated test users (calibrate's participants, bench active's test
+#: populations): never a training population's seed (0 by default).
+TEST_POPULATION_SEED = 1_000_003
+
 
 @dataclass
 class GeneratorConfig:

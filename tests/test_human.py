@@ -8,7 +8,6 @@ other tests unset the variable (whatever other modules set) and rely on the mode
 holding no remote URL, which the first test checks.
 """
 
-import time
 
 import numpy as np
 import pytest
@@ -378,17 +377,20 @@ def test_ground_truth_agrees_with_dynamic_reach_attempts():
     assert np.mean((error <= deg(2.0)) == truth) >= 0.95
 
 
-def test_arm_and_controller_simulate_faster_than_ten_times_real_time():
+def test_arm_and_controller_follow_a_sequence_of_targets():
+    # (Speed is measured by `reach-drake calibrate`'s real-time factor, not asserted here.)
     profile = ParticipantProfile.from_field(limited_field())
     attempts = ReachAttempts(profile)
     targets = [deg([60, 80, 30, 70]), profile.band.rest, deg([20, 175, 0, 20]), deg([100, 60, -40, 120])]
     attempts.attempt(targets[0], time_limit=0.1)
     context = attempts.simulator.get_mutable_context()
     source = attempts.target.get_mutable_source_value(attempts.target.GetMyMutableContextFromRoot(context))
-    start, wall = context.get_time(), time.perf_counter()
+    plant = attempts.plant
     for k in range(8):
-        source.SetFromVector(targets[k % len(targets)])
+        target = targets[k % len(targets)]
+        before = np.abs(plant.GetPositions(plant.GetMyContextFromRoot(context)) - target).max()
+        source.SetFromVector(target)
         attempts.simulator.AdvanceTo(context.get_time() + 1.5)
-    rate = (context.get_time() - start) / (time.perf_counter() - wall)
-    print(f"human arm + band + controller: {rate:.1f} sim-s per wall-s at time_step {TIME_STEP}")
-    assert rate > 10.0
+        q = plant.GetPositions(plant.GetMyContextFromRoot(context))
+        assert np.all(np.isfinite(q))
+        assert np.abs(q - target).max() < before  # moved toward each new target

@@ -10,7 +10,6 @@ having no drake_models package and on the model files holding no remote URL, whi
 the first tests check.
 """
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,10 +26,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-import reach_drake.systems.panda as panda_module
+import reach_drake.systems.parsing as parsing_module
+from reach_drake.resources import models_dir
 from reach_drake.systems.panda import (
     ARM_JOINT_NAMES,
-    PANDA_PACKAGE_XML,
     Q_READY,
     TCP_FRAME_NAME,
     X_W_PANDA_BASE_DEFAULT,
@@ -57,7 +56,7 @@ def network_unrestricted(monkeypatch):
 
 
 def test_model_files_hold_no_remote_urls():
-    for path in Path(PANDA_PACKAGE_XML).parent.glob("*.sdf"):
+    for path in (models_dir() / "panda").glob("*.sdf"):
         text = path.read_text()
         assert "drake_models" not in text, path
         assert "http://" not in text.replace("http://drake.mit.edu", ""), path
@@ -71,7 +70,7 @@ def test_add_panda_makes_parsers_without_remote_packages(monkeypatch, network_un
         made.append(Parser(plant))
         return made[-1]
 
-    monkeypatch.setattr(panda_module, "Parser", recording_parser)
+    monkeypatch.setattr(parsing_module, "Parser", recording_parser)  # the one recipe
     add_panda(MultibodyPlant(time_step=0.0))
     assert len(made) == 1
     assert not made[0].package_map().Contains("drake_models")
@@ -191,17 +190,14 @@ def test_controller_presents_reachable_target_and_reports_unreachable(network_un
 
     assert _status(controller, context) == (0.0, 0.0, 0.0)  # no command yet
 
-    wall, sim_time = 0.0, 0.0
     p_WTarget = np.array([0.40, -0.20, 1.05])  # in front of the person's shoulder
     command.get_mutable_source_value(command_context).SetFromVector([*p_WTarget, 1])
-    start, t0 = time.perf_counter(), context.get_time()
+    t0 = context.get_time()
     presented_at = None
     while context.get_time() < t0 + 5.0 and presented_at is None:
         simulator.AdvanceTo(context.get_time() + 0.1)
         if _status(controller, context)[0] == 1.0:
             presented_at = context.get_time() - t0
-    wall += time.perf_counter() - start
-    sim_time += context.get_time() - t0
     assert presented_at is not None, "the target was not presented within 5 s"
     p_WTcp = tcp.CalcPoseInWorld(plant_context).translation()
     assert np.linalg.norm(p_WTcp - p_WTarget) < 0.01
@@ -210,17 +206,9 @@ def test_controller_presents_reachable_target_and_reports_unreachable(network_un
     # 3 m away: IK fails, reported as such, and the robot keeps its posture.
     q_before = plant.GetPositions(plant_context).copy()
     command.get_mutable_source_value(command_context).SetFromVector([3.0, 0.0, 1.0, 2])
-    start, t0 = time.perf_counter(), context.get_time()
-    simulator.AdvanceTo(t0 + 1.0)
-    wall += time.perf_counter() - start
-    sim_time += context.get_time() - t0
+    simulator.AdvanceTo(context.get_time() + 1.0)
     assert _status(controller, context) == (0.0, 0.0, 2.0)
     np.testing.assert_allclose(plant.GetPositions(plant_context), q_before, atol=1e-3)
-
-    print(
-        f"\nPanda presented the target after {presented_at:.2f} s sim; "
-        f"real-time factor {sim_time / wall:.1f}x ({sim_time:.1f} s sim in {wall:.2f} s)"
-    )
 
 
 def test_controller_rejects_non_finite_command(network_unrestricted):

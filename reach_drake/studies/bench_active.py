@@ -54,12 +54,14 @@ from pathlib import Path
 
 import numpy as np
 
+# Test populations never share a seed with training (one home: population.py).
+from ..population import TEST_POPULATION_SEED as TEST_SEED_OFFSET
+
 QUERY_COUNTS = [0, 5, 10, 15, 20, 30, 40, 50, 60, 70, 80, 90, 100]
 QUICK_COUNTS = [0, 5, 10]
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
            "ours_references", "oracle_references"]  # new methods go last: a method's outcome seed is its index
 SETTINGS = ["in_distribution", "out_of_distribution", "real"]
-TEST_SEED_OFFSET = 1_000_003  # test populations never share a seed with training
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

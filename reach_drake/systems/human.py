@@ -75,6 +75,7 @@ from pydrake.systems.primitives import (
 
 from .. import field as field_module
 from ..space import BOUNDS_DEG, JOINT_NAMES, NUM_JOINTS, SPACE, JointSpace
+from .parsing import make_parser, register_packages
 
 # ---------------------------------------------------------------------------- scene
 P_WSHOULDER = np.array([0.0, -0.20, 1.05])
@@ -108,15 +109,15 @@ _EFFORT_LIMIT = 500.0  # Nm; the participant's strength limits live in the contr
 
 
 def models_dir() -> Path:
-    """``<repo>/models``: the folder holding ``package.xml`` and the SDFormat files."""
-    return Path(__file__).parents[2] / "models"
+    """The installed ``models/`` folder (``package.xml`` and the SDFormat files)."""
+    from ..resources import models_dir as installed_models_dir
+
+    return installed_models_dir()
 
 
 def register_models(parser: Parser) -> None:
     """Make ``package://reach_drake_models/...`` resolvable by ``parser`` (idempotent)."""
-    package_map = parser.package_map()
-    if not package_map.Contains(PACKAGE_NAME):
-        package_map.AddPackageXml(str(models_dir() / "package.xml"))
+    register_packages(parser)
 
 
 # ----------------------------------------------------------------------------- body
@@ -453,16 +454,8 @@ def add_table(plant: MultibodyPlant, *, parser: Parser | None = None) -> ModelIn
 
 
 def _parser_for(plant: MultibodyPlant, parser: Parser | None) -> Parser:
-    if parser is None:
-        parser = Parser(plant)
-        # Offline by construction: the remote drake_models package would download on
-        # first use. (DRAKE_ALLOW_NETWORK=none cannot be used instead: with an empty
-        # download cache it makes every Parser constructor raise in Drake 1.51.)
-        parser.package_map().Remove("drake_models")
-    elif parser.plant() is not plant:
-        raise ValueError("parser belongs to a different MultibodyPlant than plant")
-    register_models(parser)
-    return parser
+    # One recipe for every parser (offline, the project's packages): systems/parsing.py.
+    return make_parser(plant, parser)
 
 
 def human_joints(plant: MultibodyPlant, instance: ModelInstanceIndex) -> list:

@@ -29,8 +29,6 @@ straight joint-space path would break them):
 The target itself is exempt: it is presented where the person's hand should go.
 """
 
-from __future__ import annotations
-
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,12 +45,11 @@ from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation
 
+from .parsing import make_parser
+
 _log = logging.getLogger(__name__)
 
 PANDA_PACKAGE_NAME = "reach_drake_panda"
-PANDA_PACKAGE_XML = (
-    Path(__file__).resolve().parents[2] / "models" / "panda" / "package.xml"
-)
 PANDA_MODEL_URL = f"package://{PANDA_PACKAGE_NAME}/panda.sdf"
 TARGET_MODEL_URL = f"package://{PANDA_PACKAGE_NAME}/target.sdf"
 
@@ -116,21 +113,11 @@ def add_panda(
     """
     if plant.is_finalized():
         raise ValueError("add_panda needs a plant that is not finalized yet")
-    if parser is None:
-        parser = Parser(plant)
-        # Offline by construction: the models need nothing remote, and drake_models
-        # would download on first use. (DRAKE_ALLOW_NETWORK=none cannot guard this:
-        # with an empty download cache it makes Drake 1.51's Parser constructor raise.)
-        parser.package_map().Remove("drake_models")
-    elif parser.plant() is not plant:
-        raise ValueError("add_panda: `parser` was made for a different plant")
-    package_map = parser.package_map()
-    if not package_map.Contains(PANDA_PACKAGE_NAME):
-        if not PANDA_PACKAGE_XML.is_file():
-            raise FileNotFoundError(
-                f"the Panda model package is missing: {PANDA_PACKAGE_XML} does not exist"
-            )
-        package_map.AddPackageXml(str(PANDA_PACKAGE_XML))
+    # One recipe for every parser (offline, the project's packages): systems/parsing.py.
+    try:
+        parser = make_parser(plant, parser)
+    except ValueError:
+        raise ValueError("add_panda: `parser` was made for a different plant") from None
     (panda,) = parser.AddModelsFromUrl(PANDA_MODEL_URL)
     plant.WeldFrames(
         plant.world_frame(), plant.GetFrameByName(BASE_FRAME_NAME, panda), X_WBase
