@@ -1,6 +1,8 @@
 # A calibration session in the study Diagram (reach_drake.scenario.Scenario).
 # `reach-drake calibrate` reads this file by default; every key is optional (left out:
-# the dataclass default) and an unknown key or a wrong type is an error naming the key.
+# the dataclass default; an empty file is all defaults) and an unknown key or a wrong
+# type is an error naming the key. Relative paths (model, participant.data_dir,
+# references.file) are relative to the folder of this file, not the working directory.
 
 simulator_config:
   # Every system is discrete; run as fast as possible.
@@ -11,11 +13,12 @@ plant_config:
   # The scene's step: the controllers (0.02 s) and the coordinator (0.04 s) are
   # multiples of it.
   time_step: 0.004
-  # TAMSI: the faster contact solver here (see reach_drake/scenario.py); Drake
-  # deprecates it (removal on or after 2026-09-01): then use "lagged" (SAP).
-  discrete_contact_approximation: tamsi
+  # SAP with the lagged convex approximation (Drake's default); the deprecated TAMSI
+  # is refused. Real-time factor: README.
+  discrete_contact_approximation: lagged
 
-# Latent model checkpoint; null = the shipped reach_drake/data/default_model.pt.
+# Latent model checkpoint (relative: to this file's folder); null = the shipped
+# reach_drake/data/default_model.pt.
 model: null
 
 participant:
@@ -25,7 +28,10 @@ participant:
   seed: 1000003
   # For source: real.
   envelope: ROM_Subject0_impairedR_Active
-  data_dir: ../shared/data/learning_rom
+  # Folder of learning-rom .mat files (relative: to this file's folder); null =
+  # $REACH_DRAKE_DATA_DIR, else ../shared/data/learning_rom of the working directory or
+  # of the source checkout (reach_drake.envelopes.default_data_dir).
+  data_dir: null
   strength_scale: 1.0
   band_tension: 1.0
 
@@ -47,7 +53,8 @@ references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
   # perturbations of them, added to the latent model's embeddings in the belief's bank.
   enabled: false
-  file: null                # null = the shipped reach_drake/data/references.npz
+  file: null                # relative: to this file's folder; null = the shipped
+                            # reach_drake/data/references.npz
   per_reference: 500
   seed: 0
   exclude_subjects: []      # a real participant's own subject is always left out

@@ -18,6 +18,7 @@ reference envelopes"), a recording becomes a reference envelope through a one-cl
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -191,6 +192,26 @@ def load_learning_rom_dir(folder: str | Path) -> list[RomRecording]:
 DEFAULT_DATA_DIR = Path("../shared/data/learning_rom")
 """Where the commands look for learning-rom recordings by default (relative paths resolve
 against the working directory)."""
+
+DATA_DIR_ENV = "REACH_DRAKE_DATA_DIR"
+"""Environment variable naming the learning-rom folder (overrides the default search)."""
+
+
+def default_data_dir() -> Path:
+    """The learning-rom folder to use when none is given, wherever the command runs:
+    ``$REACH_DRAKE_DATA_DIR`` when set; else :data:`DEFAULT_DATA_DIR` of the working
+    directory when it exists (running from the repository); else the same path beside the
+    source checkout this package was imported from (an editable install run from another
+    folder) when it exists; else :data:`DEFAULT_DATA_DIR` itself, so the error names it."""
+    env = os.environ.get(DATA_DIR_ENV)
+    if env:
+        return Path(env)
+    if DEFAULT_DATA_DIR.is_dir():
+        return DEFAULT_DATA_DIR
+    checkout = Path(__file__).resolve().parents[1] / DEFAULT_DATA_DIR
+    if checkout.is_dir():
+        return checkout.resolve()
+    return DEFAULT_DATA_DIR
 
 DEFAULT_NU = 0.02
 """Default nu: upper bound on the fraction of frames treated as outliers (marker noise,

@@ -28,15 +28,17 @@ of :mod:`reach_drake.references`), computed with the separable grid path of
 to ~1e-6, about 30 times faster).
 """
 
+import copy
 import dataclasses
-import types
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydrake.common.yaml import yaml_load, yaml_load_typed
+import yaml
+from pydrake.common.yaml import yaml_dump, yaml_load, yaml_load_typed
 from pydrake.geometry import (
     CollisionFilterDeclaration,
     Meshcat,
@@ -44,13 +46,15 @@ from pydrake.geometry import (
     MeshcatVisualizerParams,
     Role,
 )
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from .belief import BeliefConfig, CandidatePool
+from .population import TEST_POPULATION_SEED
+from .resources import DEFAULT_SCENARIO_NAME, diagrams_dir
+from .results import UserError
 from .space import SPACE
 from .systems.belief_system import BeliefSystem, PredictiveEnvelope
 from .systems.coordinator import CoordinatorConfig, StudyCoordinator
@@ -67,15 +71,19 @@ from .systems.human import (
     hand_positions_np,
 )
 from .systems.panda import PandaController, PandaControllerConfig, add_panda
+from .systems.parsing import make_parser
 from .systems.sensors import PoseSensor
 
-#: The repository's scenario folder (``diagrams/``).
-DIAGRAMS_DIR = Path(__file__).resolve().parents[1] / "diagrams"
-DEFAULT_SCENARIO_FILE = DIAGRAMS_DIR / "calibration.yaml"
+#: The installed scenario folder (the repository's ``diagrams/``, package resource
+#: ``reach_drake.diagrams``) and the default scenario in it.
+DIAGRAMS_DIR = diagrams_dir()
+DEFAULT_SCENARIO_FILE = DIAGRAMS_DIR / DEFAULT_SCENARIO_NAME
 
 PARTICIPANT_SOURCES = ("population", "ood", "real")
-#: Seed of the generated test users: never the training population's seed (0).
-TEST_POPULATION_SEED = 1_000_003
+
+
+class ScenarioError(UserError, ValueError):
+    """A bad scenario file or value; the message names the file and the key."""
 
 
 # ----------------------------------------------------------------- dataclasses
@@ -93,8 +101,10 @@ class ParticipantConfig:
     seed: int = TEST_POPULATION_SEED
     # real: recording name (the .mat file stem) in data_dir.
     envelope: str = "ROM_Subject0_impairedR_Active"
-    # real: folder of learning-rom .mat files (relative paths: to the working directory).
-    data_dir: str = "../shared/data/learning_rom"
+    # real: folder of learning-rom .mat files; null = envelopes.default_data_dir()
+    # ($REACH_DRAKE_DATA_DIR, else ../shared/data/learning_rom of the working directory or
+    # of the source checkout). A relative path in a scenario file is relative to that file.
+    data_dir: str | None = None
     # Multiplier of the default (healthy adult man) joint strength; < 1 is weaker.
     strength_scale: float = 1.0
     # Resistance band tension (multiplier of the default band's stiffness and damping).
@@ -143,7 +153,8 @@ class ReferenceSettings:
     # Add perturbed compositional fits of real envelopes to the latent model's
     # embeddings (prior uniform over all members).
     enabled: bool = False
-    # References file (.npz from `reach-drake references`); null = the shipped one.
+    # References file (.npz from `reach-drake references`); null = the shipped one. A
+    # relative path in a scenario file is relative to that file.
     file: str | None = None
     # Bank members per reference (its fit and perturbations of it).
     per_reference: int = 500
@@ -184,36 +195,12 @@ class VisualizationSettings:
     reachability_period: float = 0.1
 
 
-def _resolved_dataclass(cls):
-    """A subclass of dataclass ``cls`` whose fields carry real types, not strings.
-
-    ``yaml_load_typed`` reads ``dataclasses.fields(schema)[i].type``, which is a string
-    when the class's module uses ``from __future__ import annotations`` (as
-    systems/panda.py does), and then fails on every key. The subclass has the same
-    fields, defaults and methods, and its instances are instances of ``cls``.
-    """
-    hints = typing.get_type_hints(cls)
-    specs = []
-    for f in dataclasses.fields(cls):
-        default = {"default": f.default} if f.default is not dataclasses.MISSING else {}
-        if f.default_factory is not dataclasses.MISSING:
-            default = {"default_factory": f.default_factory}
-        specs.append((f.name, hints[f.name], field(**default)))
-    return dataclasses.make_dataclass(cls.__name__, specs, bases=(cls,),
-                                      namespace={"__doc__": cls.__doc__, "__module__": __name__})
-
-
-#: :class:`~reach_drake.systems.panda.PandaControllerConfig`, loadable from YAML.
-PandaSettings = _resolved_dataclass(PandaControllerConfig)
-
-
 def _default_plant_config() -> MultibodyPlantConfig:
-    # TAMSI was the faster contact solver in both measurements: the Panda scene (~13.6x
-    # vs ~6-7x real time with SAP, Drake's default "lagged"), and this calibration scene,
-    # where contacts are rare (the arm with the table): 21-22 vs 20-21 simulated seconds
-    # per CPU second. Drake deprecates TAMSI (removal on or after 2026-09-01; it logs a
-    # warning): then use "lagged".
-    return MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="tamsi")
+    # SAP with the "lagged" convex approximation (Drake's default): TAMSI, measured a
+    # little faster here before (contacts are rare: the arm with the table), is
+    # deprecated in Drake 1.51 and logs a DRAKE_DEPRECATED warning on every run. The
+    # calibration job's real-time factor with "lagged" is in the README.
+    return MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged")
 
 
 def _default_simulator_config() -> SimulatorConfig:
@@ -231,7 +218,8 @@ class Scenario:
     # Drake's MultibodyPlant settings; time_step 0.004 s is the scene's step (the
     # controllers' 0.02 s and the coordinator's 0.04 s are multiples of it).
     plant_config: MultibodyPlantConfig = field(default_factory=_default_plant_config)
-    # Latent model checkpoint; null = the shipped default model.
+    # Latent model checkpoint; null = the shipped default model. A relative path in a
+    # scenario file is relative to that file.
     model: str | None = None
     # The simulated participant.
     participant: ParticipantConfig = field(default_factory=ParticipantConfig)
@@ -247,7 +235,7 @@ class Scenario:
     # period also sets the BeliefSystem's and QueryPlanner's polling (offset by half).
     session: CoordinatorConfig = field(default_factory=CoordinatorConfig)
     # The Panda's controller (IK clearances, speeds, gains).
-    panda: PandaSettings = field(default_factory=PandaSettings)
+    panda: PandaControllerConfig = field(default_factory=PandaControllerConfig)
     # Meshcat drawing and recording.
     visualization: VisualizationSettings = field(default_factory=VisualizationSettings)
 
@@ -287,7 +275,7 @@ class Scenario:
                 config.validate()
             except ValueError as e:
                 raise ValueError(f"{prefix}: {e}") from None
-        approximations = ("", "tamsi", "sap", "similar", "lagged")
+        approximations = ("", "sap", "similar", "lagged")  # not the deprecated "tamsi"
         _check(self.plant_config.discrete_contact_approximation in approximations,
                "plant_config.discrete_contact_approximation", f"must be one of {approximations}",
                self.plant_config.discrete_contact_approximation)
@@ -309,35 +297,79 @@ def load_scenario(*, filename=None, data: str | None = None,
                   defaults: Scenario | None = None) -> Scenario:
     """A :class:`Scenario` from a YAML file (or YAML text ``data``) over ``defaults``.
 
-    Keys left out keep their defaults. Errors are ``ValueError`` naming the key with its
-    full path: an unknown key (``participant.sorce``) with the known ones, or a value
-    of the wrong type (``session.num_queries: expected an integer, got 'many'``), then
-    out-of-range values (:meth:`Scenario.validate`).
+    ``pydrake.common.yaml.yaml_load_typed`` with the dataclasses' own field types is the
+    only type system; keys left out keep their defaults and an empty file is all
+    defaults. Relative paths in a file (``model``, ``participant.data_dir``,
+    ``references.file``) are made relative to the file's folder (in ``data`` they stay
+    relative to the working directory). Every error is a :class:`ScenarioError` (a
+    ``UserError`` and a ``ValueError``) of one line naming the file and the key with its
+    full path: a missing or unreadable file, a YAML syntax error, an unknown key
+    (``participant.sorce``, with the known ones), a value Drake's loader rejects
+    (``session.num_queries``, with Drake's message), then out-of-range values
+    (:meth:`Scenario.validate`).
     """
     if (filename is None) == (data is None):
         raise ValueError("load_scenario needs exactly one of filename= or data=")
     where = str(filename) if filename is not None else "scenario data"
-    if filename is not None and not Path(filename).is_file():
-        raise FileNotFoundError(f"scenario file not found: {filename}")
+    if filename is not None:
+        data = _read_text(Path(filename))
     defaults = Scenario() if defaults is None else defaults
-    raw = yaml_load(filename=str(filename)) if filename is not None else yaml_load(data=data)
-    if raw is None:
-        raw = {}
-    _check_schema(raw, Scenario, "", where)
-    kwargs = {"filename": str(filename)} if filename is not None else {"data": data}
     try:
-        scenario = yaml_load_typed(schema=Scenario, defaults=defaults, **kwargs)
-    except Exception as e:  # anything the schema check did not foresee
-        raise ValueError(f"{where}: {type(e).__name__}: {e}") from None
+        raw = yaml_load(data=data) if data.strip() else None
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ScenarioError(f"{where}: not valid YAML{at}: {problem}") from None
+    if raw is None:  # an empty file (or only comments): every default
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where}: the scenario must be a mapping of Scenario fields; got "
+                            f"{_short(raw)}")
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=yaml_dump(raw), defaults=copy.deepcopy(defaults))
+    except Exception as e:  # Drake's loader: name the key it rejected
+        raise ScenarioError(f"{where}: {_explain(raw, defaults, e)}") from None
+    if filename is not None:
+        _resolve_paths(scenario, Path(filename).resolve().parent)
     try:
         scenario.validate()
     except ValueError as e:
-        raise ValueError(f"{where}: {e}") from None
+        raise ScenarioError(f"{where}: {e}") from None
     return scenario
 
 
-def _fields_of(schema) -> dict[str, Any] | None:
-    """Field name -> type of a dataclass or a pydrake config struct (None otherwise)."""
+def _read_text(path: Path) -> str:
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{path}: not a text (UTF-8) YAML file (byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot be read: {e.strerror or e}") from None
+
+
+def _resolve_paths(scenario: Scenario, base: Path) -> None:
+    """Relative paths of a scenario file are relative to its folder ``base``."""
+    def resolved(value):
+        if value is None or Path(value).is_absolute():
+            return value
+        return str(base / value)
+
+    scenario.model = resolved(scenario.model)
+    scenario.participant.data_dir = resolved(scenario.participant.data_dir)
+    scenario.references.file = resolved(scenario.references.file)
+
+
+def _short(value, limit: int = 60) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _field_types(schema) -> dict[str, Any] | None:
+    """Field name -> type of a dataclass or a pydrake config struct (None otherwise);
+    only to name the key of a loading error."""
     if dataclasses.is_dataclass(schema):
         hints = typing.get_type_hints(schema)
         return {f.name: hints[f.name] for f in dataclasses.fields(schema)}
@@ -347,73 +379,50 @@ def _fields_of(schema) -> dict[str, Any] | None:
     return None
 
 
-def _check_schema(value, schema, path: str, where: str) -> None:
-    fields = _fields_of(schema)
-    if not isinstance(value, dict):
-        raise ValueError(f"{where}: {path or 'the scenario'} must be a mapping of "
-                         f"{schema.__name__} fields; got {value!r}")
-    for key, item in value.items():
-        dotted = f"{path}.{key}" if path else str(key)
-        if key not in fields:
-            raise ValueError(f"{where}: unknown key {dotted!r}; {schema.__name__} has "
-                             f"{', '.join(sorted(fields))}")
-        _check_value(item, fields[key], dotted, where)
+def _drake_text(error: Exception) -> str:
+    text = " ".join(str(error).split()) or type(error).__name__
+    return re.sub(r"<class '(?:[\w]+\.)*([\w]+)'>", r"\1", text)
 
 
-_TYPE_WORDS = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+def _explain(raw: dict, defaults: Scenario, error: Exception) -> str:
+    """Which key of ``raw`` Drake's ``yaml_load_typed`` rejected, and why.
 
+    Narrows the error down by loading single branches of ``raw`` with the same loader
+    (no second type system): the first top-level key whose branch alone fails, then the
+    first key inside it, and so on.
+    """
+    def fails(path: list, value) -> Exception | None:
+        for key in reversed(path):
+            value = {key: value}
+        try:
+            yaml_load_typed(schema=Scenario, data=yaml_dump(value), defaults=copy.deepcopy(defaults))
+        except Exception as e:
+            return e
+        return None
 
-def _check_value(value, typ, path: str, where: str) -> None:
-    origin, args = typing.get_origin(typ), typing.get_args(typ)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return
-        options = [a for a in args if a is not type(None)]
-        errors = []
-        for option in options:
-            try:
-                _check_value(value, option, path, where)
-                return
-            except ValueError as e:
-                errors.append(str(e))
-        raise ValueError(errors[0])
-    if _fields_of(typ) is not None:
-        _check_schema(value, typ, path, where)
-        return
-    if origin is list:
-        if not isinstance(value, list):
-            raise ValueError(f"{where}: {path}: expected a list, got {value!r}")
-        for k, item in enumerate(value):
-            _check_value(item, args[0] if args else Any, f"{path}[{k}]", where)
-        return
-    if typ is Any:
-        return
-    ok = False
-    if typ is bool:
-        ok = isinstance(value, bool)
-    elif typ is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-        if isinstance(value, str):  # yaml_load_typed converts numeric strings
-            try:
-                int(value)
-                ok = True
-            except ValueError:
-                pass
-    elif typ is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        if isinstance(value, str):  # e.g. 4e-3, which YAML 1.1 reads as a string
-            try:
-                float(value)
-                ok = True
-            except ValueError:
-                pass
-    elif typ is str:
-        ok = isinstance(value, str)
-    else:
-        ok = True  # a type this check does not know: leave it to yaml_load_typed
-    if not ok:
-        word = _TYPE_WORDS.get(typ, getattr(typ, "__name__", str(typ)))
-        raise ValueError(f"{where}: {path}: expected {word}, got {value!r}")
+    schema, node, path, found = Scenario, raw, [], None
+    while isinstance(node, dict):
+        fields = _field_types(schema)
+        for key, value in node.items():
+            dotted = ".".join(map(str, path + [key]))
+            if fields is not None and key not in fields:
+                return (f"unknown key {dotted!r}; {getattr(schema, '__name__', 'it')} has "
+                        f"{', '.join(sorted(fields))}")
+            e = fails(path + [key], value)
+            if e is None:
+                continue
+            path.append(key)
+            found = e
+            sub = fields.get(key) if fields is not None else None
+            if _field_types(sub) is not None and not isinstance(value, dict):
+                return (f"{dotted} must be a mapping of {sub.__name__} fields; got {_short(value)}")
+            schema, node = sub, value
+            break
+        else:
+            break
+    if found is None:
+        return _drake_text(error)
+    return f"{'.'.join(map(str, path))}: {_drake_text(found)}"
 
 
 # ------------------------------------------------------------------- participant
@@ -433,9 +442,18 @@ def make_participant(config: ParticipantConfig) -> tuple[ParticipantProfile, dic
                  "condition": users.conditions[config.index],
                  "severity": float(users.severity[config.index])}
     elif config.source == "real":
-        from .envelopes import fit_envelope, load_learning_rom
+        from .envelopes import DATA_DIR_ENV, default_data_dir, fit_envelope, load_learning_rom
 
-        path = Path(config.data_dir) / f"{config.envelope}.mat"
+        folder = Path(config.data_dir) if config.data_dir is not None else default_data_dir()
+        if not folder.is_dir():
+            raise UserError(f"participant.data_dir {folder} is not a folder of learning-rom "
+                            f"recordings (set participant.data_dir in the scenario or "
+                            f"{DATA_DIR_ENV})")
+        path = folder / f"{config.envelope}.mat"
+        if not path.is_file():
+            names = sorted(p.stem for p in folder.glob("*.mat"))
+            raise UserError(f"participant.envelope {config.envelope!r}: no {path.name} in {folder} "
+                            f"(there: {', '.join(names) or 'no .mat files'})")
         recording = load_learning_rom(path)
         envelope = fit_envelope(recording.q, name=recording.name)
         profile = ParticipantProfile(f_true=envelope.decision, strength=strength, band=band,
@@ -537,9 +555,7 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
 
     # Plant and models.
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    parser = Parser(plant)
-    # Offline by construction (the remote drake_models package would download).
-    parser.package_map().Remove("drake_models")
+    parser = make_parser(plant)  # offline; the project's packages (systems/parsing.py)
     human = add_human_arm(plant, parser=parser)
     table = add_table(plant, parser=parser)
     panda = add_panda(plant, parser=parser)

@@ -1,4 +1,4 @@
-"""Scenario YAML loading (errors name the key) and build_diagram.
+"""Scenario YAML loading (errors name the file and the key) and build_diagram.
 
 The models parse offline by construction (build_diagram's Parser drops the remote
 drake_models package); DRAKE_ALLOW_NETWORK is unset here because Drake 1.51's Parser
@@ -6,29 +6,36 @@ constructor refuses to run under ``none`` (see tests/test_panda.py).
 """
 
 import dataclasses
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from pydrake.common.yaml import yaml_dump_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
 from reach_drake.latent import Decoder, LatentModel, ParamCodec
 from reach_drake.scenario import (
     DEFAULT_SCENARIO_FILE,
-    PandaSettings,
     Scenario,
+    ScenarioError,
     build_diagram,
     load_scenario,
     make_participant,
     make_simulator,
     presentable_mask,
 )
+from reach_drake.results import UserError
 from reach_drake.studies.calibrate import parse_participant
 from reach_drake.systems.panda import PandaControllerConfig
 
 REAL_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "learning_rom"
+if not REAL_DATA.is_dir() and Path("/work/shared/data/learning_rom").is_dir():  # a worktree
+    REAL_DATA = Path("/work/shared/data/learning_rom")
 
 
 @pytest.fixture(autouse=True)
@@ -50,7 +57,7 @@ def test_shipped_yaml_loads_typed_with_drake_configs():
     assert isinstance(scenario.simulator_config, SimulatorConfig)
     assert isinstance(scenario.panda, PandaControllerConfig)
     assert scenario.plant_config.time_step == pytest.approx(0.004)
-    assert scenario.plant_config.discrete_contact_approximation == "tamsi"
+    assert scenario.plant_config.discrete_contact_approximation == "lagged"  # not deprecated TAMSI
     assert scenario.session.num_queries == 20 and scenario.model is None
     # The file states the defaults (so editing a default without the file shows up here).
     defaults = Scenario()
@@ -70,7 +77,7 @@ model: /tmp/some.pt
     assert scenario.session.target_offset == [0.0, 0.0, 0.01]
     assert scenario.panda.speed_fraction == 0.5 and scenario.panda.kp == PandaControllerConfig().kp
     assert scenario.belief.delta is None and scenario.model == "/tmp/some.pt"
-    assert scenario.plant_config.discrete_contact_approximation == "tamsi"  # default kept
+    assert scenario.plant_config.discrete_contact_approximation == "lagged"  # default kept
 
 
 @pytest.mark.parametrize("text, message", [
@@ -78,38 +85,110 @@ model: /tmp/some.pt
     ("sesion: {num_queries: 3}", r"unknown key 'sesion'.*session"),
     ("plant_config: {time_stepp: 0.004}", r"unknown key 'plant_config\.time_stepp'.*time_step"),
     ("panda: {kpp: 3}", r"unknown key 'panda\.kpp'"),
-    ("session: {num_queries: many}", r"session\.num_queries: expected an integer, got 'many'"),
-    ("session: {num_queries: 2.5}", r"session\.num_queries: expected an integer"),
-    ("plant_config: {time_step: fast}", r"plant_config\.time_step: expected a number, got 'fast'"),
-    ("visualization: {record: 1}", r"visualization\.record: expected true or false"),
-    ("session: {target_offset: [0, zero, 0]}", r"session\.target_offset\[1\]: expected a number"),
-    ("model: 3", r"model: expected a string, got 3"),
+    ("session: {num_queries: many}", r"session\.num_queries: .*'many'"),
+    ("session: {num_queries: 2.5}", r"session\.num_queries: Expected a int value"),
+    ("plant_config: {time_step: fast}", r"plant_config\.time_step: .*'fast'"),
+    ("visualization: {record: 1}", r"visualization\.record: Expected a bool value"),
+    ("session: {target_offset: [0, zero, 0]}", r"session\.target_offset: .*'zero'"),
+    ("model: 3", r"model: Expected a str value"),
     ("participant: 7", r"participant must be a mapping"),
+    ("[1, 2]", r"the scenario must be a mapping"),
     ("participant: {source: nobody}", r"participant\.source must be one of"),
-    ("session: {num_queries: 0}", r"session: .*num_queries must be >= 1"),
     ("belief: {eta: 2.0}", r"belief: eta must be in"),
     ("plant_config: {discrete_contact_approximation: fastest}",
      r"plant_config\.discrete_contact_approximation must be one of"),
+    ("plant_config: {discrete_contact_approximation: tamsi}",
+     r"plant_config\.discrete_contact_approximation must be one of"),
 ])
 def test_errors_name_the_key(text, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ScenarioError, match=message) as e:
         load_scenario(data=text)
+    assert isinstance(e.value, UserError) and isinstance(e.value, ValueError)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("value", [0, -1])
+def test_num_queries_has_one_rule(value):
+    with pytest.raises(ScenarioError, match=rf"num_queries must be an integer >= 1; got {value}$"):
+        load_scenario(data=f"session: {{num_queries: {value}}}")
 
 
 def test_file_errors(tmp_path):
-    with pytest.raises(FileNotFoundError, match="scenario file not found"):
+    with pytest.raises(ScenarioError, match="scenario file not found: .*missing.yaml"):
         load_scenario(filename=tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("sensor:\n  rate: thirty\n")
-    with pytest.raises(ValueError, match=r"bad\.yaml: sensor\.rate: expected a number"):
+    with pytest.raises(ScenarioError, match=r"bad\.yaml: sensor\.rate: .*'thirty'"):
         load_scenario(filename=bad)
+    syntax = tmp_path / "syntax.yaml"
+    syntax.write_text("session:\n  num_queries: [3\n")
+    with pytest.raises(ScenarioError, match=r"syntax\.yaml: not valid YAML at line \d+, column \d+"):
+        load_scenario(filename=syntax)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"\xff\xfe\x00\x01scenario")
+    with pytest.raises(ScenarioError, match=r"binary\.yaml: not a text \(UTF-8\) YAML file"):
+        load_scenario(filename=binary)
+
+
+def test_an_empty_file_is_all_defaults(tmp_path):
+    for text in ("", "# only a comment\n", "\n\n"):
+        empty = tmp_path / "empty.yaml"
+        empty.write_text(text)
+        # (Drake's config structs have no ==: compare their YAML)
+        assert yaml_dump_typed(load_scenario(filename=empty)) == yaml_dump_typed(Scenario())
+
+
+def test_relative_paths_resolve_against_the_scenario_folder(tmp_path):
+    folder = tmp_path / "scenarios"
+    folder.mkdir()
+    (folder / "s.yaml").write_text(
+        "model: ckpt/m.pt\nparticipant: {data_dir: ../rom}\nreferences: {file: /abs/refs.npz}\n")
+    scenario = load_scenario(filename=folder / "s.yaml")
+    assert scenario.model == str(folder.resolve() / "ckpt/m.pt")
+    assert Path(scenario.participant.data_dir).resolve() == (tmp_path / "rom").resolve()
+    assert scenario.references.file == "/abs/refs.npz"
+    # YAML text has no folder: paths stay as written (relative to the working directory)
+    assert load_scenario(data="model: ckpt/m.pt").model == "ckpt/m.pt"
 
 
 def test_panda_settings_are_panda_controller_configs():
-    settings = PandaSettings(kp=50.0)
-    assert isinstance(settings, PandaControllerConfig) and settings.kd == PandaControllerConfig().kd
-    with pytest.raises(ValueError, match="speed_fraction"):
-        PandaSettings(speed_fraction=2.0).validate()
+    scenario = load_scenario(data="panda: {kp: 50.0}")
+    assert isinstance(scenario.panda, PandaControllerConfig) and scenario.panda.kp == 50.0
+    assert scenario.panda.kd == PandaControllerConfig().kd
+    with pytest.raises(ScenarioError, match="panda: .*speed_fraction"):
+        load_scenario(data="panda: {speed_fraction: 2.0}")
+
+
+def _calibrate(*args, cwd):
+    env = {k: v for k, v in os.environ.items() if k != "DRAKE_ALLOW_NETWORK"}
+    return subprocess.run([sys.executable, "-m", "reach_drake.cli", "calibrate", *args],
+                          capture_output=True, text=True, cwd=cwd, env=env, timeout=300)
+
+
+@pytest.mark.parametrize("content, expected", [
+    (b"sesion: {num_queries: 3}\n", "unknown key 'sesion'"),
+    (b"session:\n  num_queries: [3\n", "not valid YAML at line"),
+    (b"\xff\xfe\x00binary", "not a text (UTF-8) YAML file"),
+    (b"session: {num_queries: 0}\n", "num_queries must be an integer >= 1; got 0"),
+    (b"session: {num_queries: -1}\n", "num_queries must be an integer >= 1; got -1"),
+])
+def test_cli_reports_a_bad_scenario_in_one_line(tmp_path, content, expected):
+    bad = tmp_path / "bad scenario.yaml"
+    bad.write_bytes(content)
+    done = _calibrate("--scenario", str(bad), "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert lines[0].startswith(f"reach-drake calibrate: error: {bad}: ") and expected in lines[0], lines
+
+
+def test_cli_reports_a_missing_scenario_and_bad_queries(tmp_path):
+    done = _calibrate("--scenario", "nowhere.yaml", "--out", "out", cwd=tmp_path)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip() == "reach-drake calibrate: error: scenario file not found: nowhere.yaml"
+    done = _calibrate("--queries", "0", "--out", "out", cwd=tmp_path)
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert "--queries 0: " in done.stderr and "num_queries must be an integer >= 1; got 0" in done.stderr
 
 
 def test_participant_specs_and_sources():

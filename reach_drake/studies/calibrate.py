@@ -46,8 +46,8 @@ QUERY_SECONDS_LIMIT = 60.0  # simulated seconds allowed per trial before giving 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", type=Path, default=None,
-                   help="scenario YAML (default: diagrams/calibration.yaml of the repository, "
-                        "else the built-in defaults)")
+                   help="scenario YAML (default: the installed diagrams/calibration.yaml); "
+                        "relative paths in it are relative to its folder")
     p.add_argument("--participant", default=None, metavar="SPEC",
                    help="who to calibrate: population:INDEX, ood:INDEX (generated test users of "
                         "the scenario's participant.seed) or real:NAME (a learning-rom recording "
@@ -423,33 +423,34 @@ def run(args) -> int:
 
     from ..latent import load_model
     from ..latent.model import DEFAULT_CHECKPOINT
-    from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
+    from ..results import UserError
+    from ..scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
+    # No silent fallback: the default scenario is the installed diagrams/calibration.yaml
+    # and a missing file is an error (load_scenario names it).
+    scenario = load_scenario(filename=args.scenario if args.scenario is not None else DEFAULT_SCENARIO_FILE)
     try:
-        if args.scenario is not None:
-            scenario = load_scenario(filename=args.scenario)
-        elif DEFAULT_SCENARIO_FILE.is_file():
-            scenario = load_scenario(filename=DEFAULT_SCENARIO_FILE)
-        else:
-            scenario = Scenario()
         if args.participant is not None:
             scenario.participant = parse_participant(args.participant, scenario.participant)
         if args.queries is not None:
-            if args.queries < 1:
-                raise ValueError(f"--queries must be >= 1; got {args.queries}")
             scenario.session = dataclasses.replace(scenario.session, num_queries=args.queries)
         if args.model is not None:
             scenario.model = str(args.model)
         if args.references:
             scenario.references = dataclasses.replace(scenario.references, enabled=True)
-        scenario.validate()
+        try:
+            scenario.validate()
+        except ValueError as e:
+            if args.queries is not None and "num_queries" in str(e):
+                raise ValueError(f"--queries {args.queries}: {e}") from None
+            raise
         model = load_model(scenario.model)
     except (ValueError, FileNotFoundError) as e:
-        raise SystemExit(f"reach-drake calibrate: {e}") from None
+        raise UserError(str(e)) from None
     cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
     try:
         run_session(scenario, out=args.out, model=model, record=args.record,
                     progress=not args.no_progress, occupancy_cache=cache)
     except (ValueError, FileNotFoundError) as e:  # e.g. a bad references file
-        raise SystemExit(f"reach-drake calibrate: {e}") from None
+        raise UserError(str(e)) from None
     return 0

@@ -62,12 +62,10 @@ class CoordinatorConfig:
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
-        for name in ("num_queries", "max_unpresented"):
+        for name, least in (("num_queries", 1), ("max_unpresented", 0)):  # one rule each
             value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"CoordinatorConfig.{name} must be an integer >= 0; got {value!r}")
-        if self.num_queries < 1:
-            raise ValueError(f"CoordinatorConfig.num_queries must be >= 1; got {self.num_queries!r}")
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < least:
+                raise ValueError(f"CoordinatorConfig.{name} must be an integer >= {least}; got {value!r}")
         for name in ("period", "tolerance_deg", "hold_time", "peak_speed", "present_timeout",
                      "rest_tolerance_deg"):
             value = getattr(self, name)
