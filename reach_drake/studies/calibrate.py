@@ -91,14 +91,26 @@ def parse_participant(spec: str, config):
 class PosteriorOccupancy:
     """The envelope estimate of a posterior on the n^4 grid (module docstring).
 
-    Occupancies of embeddings are computed when first needed and kept packed (n^4 / 8
-    bytes each). With ``cache_file`` they are also read from and written to that
-    ``.npz`` (see :func:`occupancy_cache_file`), so later sessions with the same model
-    skip the evaluation (10,000 embeddings: 82 MB, about 40 s to compute here).
+    Occupancies of embeddings are computed when first needed (a progress bar when many
+    are: the first estimate, under a uniform prior, needs all of them) and kept packed
+    (n^4 / 8 bytes each). With ``cache_file`` (see :func:`occupancy_cache_file`) they are
+    also shared through that ``.npz`` so later sessions with the same model skip the
+    evaluation (10,000 embeddings: 82 MB, about 40 s to compute here):
+
+    * the file is written atomically (``results.atomic_write_bytes``: temporary file +
+      rename), so a reader never sees half of one;
+    * a large computation holds an exclusive lock (``fcntl.flock`` on ``FILE.lock``) and
+      re-reads the file first, so of several processes started together one computes
+      and the others load its result;
+    * a damaged file (truncated, not an ``.npz``, wrong shapes) is reported once through
+      ``log`` and recomputed.
     """
 
+    #: Computations at least this large are shared through the cache file at once.
+    SHARE_AT = 1000
+
     def __init__(self, model, *, n: int = 16, mass: float = 0.999, chunk: int = 256,
-                 cache_file: Path | None = None):
+                 cache_file: Path | None = None, progress: bool = True, log=None):
         self.params = model.decode()
         self.n, self.mass, self.chunk = n, mass, chunk
         self.cells = n**4
@@ -106,49 +118,125 @@ class PosteriorOccupancy:
         self._bits = np.zeros((count, self.cells // 8), dtype=np.uint8)
         self._have = np.zeros(count, dtype=bool)
         self.cache_file = None if cache_file is None else Path(cache_file)
-        self._loaded = 0
-        if self.cache_file is not None and self.cache_file.is_file():
-            try:
-                with np.load(self.cache_file) as data:
-                    if data["bits"].shape == self._bits.shape and int(data["n"]) == n:
-                        self._bits[:], self._have[:] = data["bits"], data["have"]
-                        self._loaded = int(self._have.sum())
-            except (OSError, KeyError, ValueError):
-                pass  # a bad cache is recomputed and rewritten
-        self.evaluated = 0
+        self.progress = progress
+        self.log = log if log is not None else (lambda text: print(text, file=sys.stderr))
+        self.damaged_reported = False
+        self.evaluated = 0  # embeddings computed by this process
+        self._unsaved = 0  # of which not yet in the cache file
         self.seconds = 0.0
+        self._loaded = self._merge_from_file()
 
+    # ------------------------------------------------------------ the cache file
+    def _merge_from_file(self) -> int:
+        """Take the occupancies the cache file has and this object lacks; returns how
+        many. A damaged file is reported (once) and ignored (it is rewritten later)."""
+        if self.cache_file is None or not self.cache_file.is_file():
+            return 0
+        import zipfile
+
+        try:
+            with np.load(self.cache_file, allow_pickle=False) as data:
+                bits, have, n = data["bits"], data["have"], int(data["n"])
+            if bits.shape != self._bits.shape or have.shape != self._have.shape or n != self.n:
+                raise ValueError(f"shapes {bits.shape}/{have.shape}/n={n} are not this model's")
+            if bits.dtype != np.uint8 or have.dtype != bool:
+                raise ValueError(f"dtypes {bits.dtype}/{have.dtype}")
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+            if not self.damaged_reported:
+                self.damaged_reported = True
+                reason = " ".join(str(e).split()) or type(e).__name__
+                self.log(f"occupancy cache {self.cache_file} is damaged ({type(e).__name__}: "
+                         f"{reason}); recomputing it")
+            return 0
+        new = have & ~self._have
+        self._bits[new] = bits[new]
+        self._have |= new
+        return int(new.sum())
+
+    def _write_file(self) -> None:
+        import io
+
+        from ..results import atomic_write_bytes
+
+        buffer = io.BytesIO()
+        np.savez(buffer, bits=self._bits, have=self._have, n=self.n)
+        self.cache_file.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(self.cache_file, buffer.getvalue())
+        self._unsaved = 0
+
+    def _locked(self):
+        """An exclusive lock on the cache (a no-op without fcntl)."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def lock():
+            try:
+                import fcntl
+            except ImportError:  # pragma: no cover - not POSIX
+                yield
+                return
+            self.cache_file.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.cache_file.with_name(self.cache_file.name + ".lock"), "a") as fh:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+                try:
+                    yield
+                finally:
+                    fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+        return lock()
+
+    # ------------------------------------------------------------ estimates
     def top(self, w: np.ndarray) -> np.ndarray:
         """Indices of the highest-weight embeddings carrying ``mass`` of ``w``."""
         from ..envelopes import top_mass
 
         return top_mass(w, self.mass)
 
+    def _compute(self, missing: np.ndarray) -> None:
+        from tqdm.auto import tqdm
+
+        from ..field import occupancy_grid
+
+        bar = tqdm(total=len(missing), desc="occupancy of the embeddings (once per model)",
+                   unit="embedding", file=sys.stderr,
+                   disable=not self.progress or len(missing) < self.SHARE_AT)
+        for s in range(0, len(missing), self.chunk):
+            idx = np.sort(missing[s : s + self.chunk])
+            self._bits[idx] = np.packbits(occupancy_grid(self.params[idx], self.n), axis=1)
+            self._have[idx] = True
+            bar.update(len(idx))
+        bar.close()
+        self.evaluated += len(missing)
+        self._unsaved += len(missing)
+
     def occupancy(self, w) -> np.ndarray:
         from ..envelopes import weighted_vote
-        from ..field import occupancy_grid
 
         start = time.perf_counter()
         w = np.asarray(w, dtype=float)
         top = self.top(w)
         missing = top[~self._have[top]]
-        for s in range(0, len(missing), self.chunk):
-            idx = np.sort(missing[s : s + self.chunk])
-            self._bits[idx] = np.packbits(occupancy_grid(self.params[idx], self.n), axis=1)
-            self._have[idx] = True
-        self.evaluated += len(missing)
+        if self.cache_file is not None and len(missing) >= self.SHARE_AT:
+            with self._locked():  # another process may have computed them meanwhile
+                self._loaded += self._merge_from_file()
+                missing = top[~self._have[top]]
+                if len(missing):
+                    self._compute(missing)
+                    self._write_file()
+        elif len(missing):
+            self._compute(missing)
         occ = weighted_vote(w[top], self._bits[top], self.cells, chunk=self.chunk)
         self.seconds += time.perf_counter() - start
         return occ
 
     def save(self) -> bool:
-        """Write the cache file if this session computed anything new; returns whether."""
-        if self.cache_file is None or self.evaluated == 0:
+        """Write the cache file (merged with what other processes wrote meanwhile) if
+        this session computed anything not yet in it; returns whether."""
+        if self.cache_file is None or self._unsaved == 0:
             return False
-        self.cache_file.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.cache_file.with_name(self.cache_file.name + ".tmp.npz")
-        np.savez(tmp, bits=self._bits, have=self._have, n=self.n)
-        tmp.replace(self.cache_file)
+        with self._locked():
+            self._merge_from_file()
+            self._write_file()
         return True
 
 
@@ -290,7 +378,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     if bank_key and occupancy_cache is not None:
         occupancy_cache = Path(occupancy_cache)
         occupancy_cache = occupancy_cache.with_name(f"{occupancy_cache.stem}_{bank_key}.npz")
-    estimator = PosteriorOccupancy(built.model, cache_file=occupancy_cache)
+    estimator = PosteriorOccupancy(built.model, cache_file=occupancy_cache, progress=progress, log=log)
     truth_seconds = time.perf_counter() - start
     log(f"participant {built.participant}; true reachable volume {volume_fraction(truth):.3f} of Q")
     kind = "presentable candidates" if scenario.pool.presentable_only else "candidates"

@@ -1,0 +1,75 @@
+"""The occupancy cache of calibrate's IoU estimate: shared, atomic, self-repairing."""
+
+import numpy as np
+import pytest
+import torch
+
+from reach_drake.latent import Decoder, LatentModel, ParamCodec
+from reach_drake.studies.calibrate import PosteriorOccupancy
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    torch.manual_seed(1)
+    codec = ParamCodec()
+    return LatentModel(decoder=Decoder(codec.dim, hidden=32, blocks=1), codes=torch.randn(40, 16), codec=codec)
+
+
+def estimator(model, path, lines, share_at=10):
+    est = PosteriorOccupancy(model, n=8, cache_file=path, progress=False, log=lines.append)
+    est.SHARE_AT = share_at
+    return est
+
+
+def test_a_second_process_loads_instead_of_computing(tiny_model, tmp_path):
+    path = tmp_path / "cache" / "occ.npz"
+    w = np.full(tiny_model.num_embeddings, 1.0 / tiny_model.num_embeddings)
+    lines = []
+    first = estimator(tiny_model, path, lines)
+    occ = first.occupancy(w)
+    assert first.evaluated == tiny_model.num_embeddings and path.is_file()  # shared at once
+    assert not list(path.parent.glob(".*.tmp"))  # no temporary file left behind
+    second = estimator(tiny_model, path, lines)
+    np.testing.assert_array_equal(second.occupancy(w), occ)
+    assert second.evaluated == 0 and not second.save()
+    assert lines == []
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "other_shape"])
+def test_a_damaged_cache_is_reported_once_and_recomputed(tiny_model, tmp_path, damage):
+    path = tmp_path / "occ.npz"
+    w = np.full(tiny_model.num_embeddings, 1.0 / tiny_model.num_embeddings)
+    lines = []
+    good = estimator(tiny_model, path, lines).occupancy(w)
+    data = path.read_bytes()
+    if damage == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "garbage":
+        path.write_bytes(b"\xff" * 100)
+    else:
+        np.savez(path, bits=np.zeros((3, 64), np.uint8), have=np.ones(3, bool), n=8)
+    again = estimator(tiny_model, path, lines)
+    np.testing.assert_array_equal(again.occupancy(w), good)
+    again.save()
+    assert again.evaluated == tiny_model.num_embeddings
+    assert len(lines) == 1 and str(path) in lines[0] and "damaged" in lines[0], lines
+    # rewritten whole: the next one loads it without a word
+    third = estimator(tiny_model, path, lines)
+    np.testing.assert_array_equal(third.occupancy(w), good)
+    assert third.evaluated == 0 and len(lines) == 1
+
+
+def test_small_computations_are_saved_at_the_end_merged(tiny_model, tmp_path):
+    path = tmp_path / "occ.npz"
+    lines = []
+    a, b = estimator(tiny_model, path, lines, share_at=10**6), estimator(tiny_model, path, lines, share_at=10**6)
+    wa = np.zeros(tiny_model.num_embeddings)
+    wa[:3] = 1 / 3
+    wb = np.zeros(tiny_model.num_embeddings)
+    wb[5:7] = 0.5
+    a.occupancy(wa)
+    b.occupancy(wb)
+    assert not path.exists()
+    assert a.save() and b.save()
+    c = estimator(tiny_model, path, lines)
+    assert c._loaded == 5 and set(np.flatnonzero(c._have)) == {0, 1, 2, 5, 6}
