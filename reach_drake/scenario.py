@@ -547,7 +547,7 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     """
     from .latent import load_model
     from .systems.planners import QueryPlanner
-    from .systems.visualization import ReachabilityVisualizer, start_meshcat
+    from .systems.visualization import ReachabilityVisualizer, set_scene_camera, start_meshcat
 
     scenario.validate()
     session = scenario.session
@@ -634,6 +634,7 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     meshcat_visualizer = reachability = None
     if viz.meshcat or viz.record or meshcat is not None:
         meshcat = meshcat if meshcat is not None else start_meshcat()
+        set_scene_camera(meshcat)  # person, table and Panda fill the view at load
         meshcat_visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph, meshcat,
             MeshcatVisualizerParams(publish_period=viz.publish_period, role=Role.kIllustration,

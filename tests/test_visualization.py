@@ -97,6 +97,36 @@ def test_records_session_into_self_contained_html(meshcat, tmp_path):
     assert not re.search(r"<link[^>]*\bhref\s*=\s*[\"']?https?:", html, re.IGNORECASE)
 
 
+def _project(points, camera, target, fov_deg=75.0, aspect=1400 / 760):
+    """Normalised image coordinates ([-1, 1] inside the view) of a z-up look-at camera
+    with three.js's (Meshcat's) default vertical field of view."""
+    camera, target = np.asarray(camera, float), np.asarray(target, float)
+    forward = (target - camera) / np.linalg.norm(target - camera)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    d = np.asarray(points, float) - camera
+    depth = d @ forward
+    assert np.all(depth > 0)
+    t = np.tan(np.deg2rad(fov_deg) / 2)
+    return np.stack([(d @ right) / (depth * t * aspect), (d @ up) / (depth * t)], axis=1)
+
+
+def test_scene_camera_frames_person_table_and_panda(meshcat):
+    from reach_drake.systems.visualization import SCENE_CAMERA_POSITION, SCENE_CAMERA_TARGET, set_scene_camera
+
+    # head top, seat, table-top corners, Panda base and its top in the ready posture
+    points = [(0, 0, 1.4), (0, 0, 0.45), (0.3, -0.75, 0.72), (1.2, -0.75, 0.72), (1.2, 0.45, 0.72),
+              (0.3, 0.45, 0.72), (1.10, -0.20, 0.72), (1.10, -0.20, 1.40)]
+    uv = _project(points, SCENE_CAMERA_POSITION, SCENE_CAMERA_TARGET)
+    assert np.all(np.abs(uv) < 0.95), uv  # all in view
+    span = uv.max(axis=0) - uv.min(axis=0)
+    assert span[0] > 0.8 and span[1] > 1.0, span  # > 40% of the width, > 50% of the height
+    set_scene_camera(meshcat)
+    commands = _scene_commands(meshcat.StaticHtml())
+    assert b"/Cameras/default" in commands  # the saved page opens with this view
+
+
 def test_find_external_resources_flags_network_tags():
     html = '<script src="https://cdn.example/x.js"></script><img src="local.png">'
     assert find_external_resources(html) == ['<script src="https://cdn.example/x.js']

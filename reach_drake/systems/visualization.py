@@ -37,6 +37,13 @@ REACHED_RGBA = Rgba(0.1, 0.8, 0.2, 1.0)
 MISSED_RGBA = Rgba(0.9, 0.1, 0.1, 1.0)
 QUERY_RGBA = Rgba(1.0, 0.85, 0.0, 0.8)
 
+#: The view a recording opens with (Drake's z-up world frame) [m]: from the person's
+#: right side, a little in front and above, looking at the middle of the scene (the seated person at
+#: the origin, the table top around x = 0.75, the Panda's base at x = 1.10), close
+#: enough that person, table and Panda fill most of a 1400x760 page.
+SCENE_CAMERA_TARGET = (0.55, -0.15, 0.85)
+SCENE_CAMERA_POSITION = (0.35, -1.35, 1.45)
+
 
 @dataclass(frozen=True)
 class ReachOutcomes:
@@ -143,9 +150,9 @@ class ReachabilityVisualizer(LeafSystem):
         publish_period: float = 0.1,
         max_outcomes: int = 64,
         max_envelope_snapshots: int = 64,
-        marker_radius: float = 0.02,
-        query_radius: float = 0.03,
-        point_size: float = 0.015,
+        marker_radius: float = 0.035,
+        query_radius: float = 0.05,
+        point_size: float = 0.025,
         min_p_bar: float = 0.5,
     ):
         super().__init__()
@@ -319,6 +326,13 @@ class ReachabilityVisualizer(LeafSystem):
                 self.envelope_path(self._max_snapshots - 1), cloud, self._point_size
             )
         self._drawn_envelope = envelope
+
+
+def set_scene_camera(meshcat: Meshcat, *, position=SCENE_CAMERA_POSITION,
+                     target=SCENE_CAMERA_TARGET) -> None:
+    """Point ``meshcat``'s camera at the scene (``Meshcat.SetCameraPose``); a saved
+    recording (``StaticHtml``) opens with this view."""
+    meshcat.SetCameraPose(np.asarray(position, dtype=float), np.asarray(target, dtype=float))
 
 
 def start_meshcat(*, port: int | None = None) -> Meshcat:
