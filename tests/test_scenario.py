@@ -214,6 +214,40 @@ def test_real_participant_from_learning_rom():
 
 
 @pytest.mark.skipif(not REAL_DATA.is_dir(), reason="learning-rom data not present")
+def test_default_data_dir_search(tmp_path, monkeypatch):
+    from reach_drake import envelopes
+
+    monkeypatch.setenv(envelopes.DATA_DIR_ENV, str(tmp_path / "rom"))
+    assert envelopes.default_data_dir() == tmp_path / "rom"
+    monkeypatch.delenv(envelopes.DATA_DIR_ENV)
+    (tmp_path / "shared" / "data" / "learning_rom").mkdir(parents=True)
+    (tmp_path / "repo").mkdir()
+    monkeypatch.chdir(tmp_path / "repo")  # the repository's layout: ../shared beside it
+    assert envelopes.default_data_dir() == envelopes.DEFAULT_DATA_DIR
+    assert envelopes.default_data_dir().resolve() == (tmp_path / "shared/data/learning_rom").resolve()
+
+
+def test_a_missing_data_dir_or_recording_is_a_one_line_error(tmp_path):
+    config = dataclasses.replace(Scenario().participant, source="real", data_dir=str(tmp_path / "none"))
+    with pytest.raises(UserError, match=r"participant\.data_dir .*none is not a folder.*REACH_DRAKE_DATA_DIR"):
+        make_participant(config)
+    (tmp_path / "ROM_SubjectX_healthyR_Active.mat").write_bytes(b"")
+    config = dataclasses.replace(config, data_dir=str(tmp_path), envelope="ROM_Nobody")
+    with pytest.raises(UserError, match=r"no ROM_Nobody\.mat in .*there: ROM_SubjectX_healthyR_Active"):
+        make_participant(config)
+
+
+@pytest.mark.skipif(not REAL_DATA.is_dir(), reason="learning-rom data not present")
+def test_real_participant_from_another_folder(tmp_path, monkeypatch):
+    from reach_drake.envelopes import DATA_DIR_ENV
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(DATA_DIR_ENV, str(REAL_DATA))
+    config = parse_participant("real:ROM_Subject0_impairedR_Active", load_scenario(filename=DEFAULT_SCENARIO_FILE).participant)
+    profile, about = make_participant(config)
+    assert about["file"] == str(REAL_DATA / "ROM_Subject0_impairedR_Active.mat")
+
+
 def test_references_join_the_bank_without_the_participants_own_subject(tiny_model):
     scenario = load_scenario(data=(
         "session: {num_queries: 2}\npool: {grid_n: 5}\n"
