@@ -3,8 +3,9 @@
 Style of Drake's ``examples/hardware_sim/hardware_sim.py``: a :class:`Scenario` dataclass
 with a comment per field nests Drake's own configs (``SimulatorConfig``,
 ``MultibodyPlantConfig``) and the project's; :func:`load_scenario` reads YAML with
-``pydrake.common.yaml.yaml_load_typed`` (after a schema check whose errors name the
-offending key); :func:`build_diagram` builds in a fixed order::
+``pydrake.common.yaml.yaml_load_typed`` and the dataclasses' own field types (the only
+type system; its errors are re-raised naming the file and the key); relative paths in a
+file resolve against its folder; :func:`build_diagram` builds in a fixed order::
 
     plant + SceneGraph -> human, table, Panda -> collision filters -> Finalize
     -> participant (band, motor controller) -> PoseSensor -> latent model
