@@ -159,6 +159,20 @@ def test_panda_settings_are_panda_controller_configs():
         load_scenario(data="panda: {speed_fraction: 2.0}")
 
 
+def test_yaml_dataclasses_carry_real_types():
+    """yaml_load_typed reads dataclasses.fields(...).type: a string annotation (a module
+    with ``from __future__ import annotations``) would break loading."""
+    seen, todo = set(), [Scenario]
+    while todo:
+        cls = todo.pop()
+        seen.add(cls)
+        for f in dataclasses.fields(cls):
+            assert not isinstance(f.type, str), f"{cls.__qualname__}.{f.name}: {f.type!r}"
+            if dataclasses.is_dataclass(f.type) and f.type not in seen:
+                todo.append(f.type)
+    assert PandaControllerConfig in seen and len(seen) >= 9
+
+
 def _calibrate(*args, cwd):
     env = {k: v for k, v in os.environ.items() if k != "DRAKE_ALLOW_NETWORK"}
     return subprocess.run([sys.executable, "-m", "reach_drake.cli", "calibrate", *args],
