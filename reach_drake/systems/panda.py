@@ -31,7 +31,6 @@ The target itself is exempt: it is presented where the person's hand should go.
 
 import logging
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import AbstractValue
