@@ -469,6 +469,14 @@ class _DenseEngine:
     def predictive_estimate(self) -> tuple[np.ndarray, float]:
         return self._stats[0].copy(), 0.0
 
+    def speed_state(self) -> None:
+        """Nothing is carried from one sync to the next (see _FastEngine.speed_state)."""
+        return None
+
+    def set_speed_state(self, state) -> None:
+        if state is not None:
+            raise ValueError(f"the dense engine has no speed state; got {state!r}")
+
 
 @dataclass
 class SelectionInfo:
@@ -596,6 +604,33 @@ class _FastEngine:
     def release(self) -> None:
         """Drop the compact table (the next sync starts from the full tables)."""
         self._rebuild(np.arange(self.n))
+
+    def speed_state(self) -> tuple:
+        """What a sync after a reset takes from earlier work, besides l and its arguments:
+        (rows of the compact table in table order, or None for the full tables; the ski
+        rental's waste; rho). Picks are the dense engine's whatever this is (only cost
+        depends on it); estimates and rounding also depend on it, so a Drake system
+        keeps it in its Context (:meth:`set_speed_state` puts it back). The compact table
+        itself is a cache: S[rows], rebuilt from the rows when they differ."""
+        rows = None if self.rows is None else self.rows.astype(np.int32)
+        return rows, float(self.waste), float(self.rho)
+
+    def set_speed_state(self, state) -> None:
+        """Continue from a :meth:`speed_state` (the next sync rescans l)."""
+        rows, waste, rho = state
+        if rows is None:
+            if self.rows is not None:
+                self._rebuild(np.arange(self.n))
+        else:
+            rows = np.asarray(rows, dtype=np.intp)
+            if rows.ndim != 1 or rows.size > self._cap or (rows.size and not (
+                    0 <= rows.min() and rows.max() < self.n)):
+                raise ValueError(f"speed state rows must be at most {self._cap} row indices "
+                                 f"in [0, {self.n}); got shape {rows.shape}")
+            if self.rows is None or not np.array_equal(self.rows, rows):
+                self._rebuild(rows)
+        self.waste, self.rho = float(waste), float(rho)
+        self.alive, self.rescan = None, True
 
     def _append(self, extra: np.ndarray) -> None:
         """Add rows to the compact table (the full tables once it would overflow)."""
@@ -1214,6 +1249,22 @@ class Belief:
         rows = _active_rows(w, z)
         return _exact_columns(self.pool.FT, np.arange(self.pool.size), w, z, self.config.gamma,
                               rows=None if rows.size == w.size else rows, bald=bald, var=var)
+
+    def engine_state(self):
+        """The selection engine's carried-over work (the fast engine's compact-table rows,
+        ski-rental count and cost estimate; None for the dense engine): a small value.
+
+        After :meth:`reset`, picks, :meth:`predictive_estimate` and selection diagnostics
+        are a function of the log-weights, the exclusions and this state, so a Drake
+        system that keeps it in its Context (and puts it back with
+        :meth:`set_engine_state` before each use) computes from its Context alone.
+        """
+        return self._engine.speed_state()
+
+    def set_engine_state(self, state) -> None:
+        """Continue from an :meth:`engine_state` (the next query re-syncs the engine)."""
+        self._engine.set_speed_state(state)
+        self._synced = self._monotone = False
 
     def predictive_estimate(self) -> tuple[np.ndarray, float]:
         """The engine's own p_bar on the pool and a rigorous bound on its error.

@@ -6,17 +6,21 @@ embeddings (paper Sec. V-A) as its state and applies each reach outcome once, wi
 :class:`PredictiveEnvelope` turns its pool predictive into the hand-position point
 cloud that :class:`~reach_drake.systems.visualization.ReachabilityVisualizer` draws.
 
-State and caches. The log-weights l (N,) are the system's abstract state (a numpy
-array: ``Value[object]`` deep-copies it on every unrestricted update, drake#18655, which
-for N = 10,000 is an 80 kB copy). A :class:`~reach_drake.belief.Belief` object is kept
-beside it only as a computation cache for the pool predictive: before it is used it is
-re-synchronised with the context's l (``Belief.reset(prior_logits=l)`` when they differ),
-so outputs depend on the context alone, as Drake requires.
+State and caches. Everything the system needs between events is in its Context: the
+log-weights l (N,) (abstract state, a numpy array: ``Value[object]`` deep-copies it on
+every unrestricted update, drake#18655, which for N = 10,000 is an 80 kB copy) and the
+id of the last applied observation (discrete). The large tables (the pool's field
+values, the fast engine's sigmoid tables) are constants of the system, pure functions of
+its construction arguments. A :class:`~reach_drake.belief.Belief` object is kept beside
+the state only as a workspace for the pool predictive: each evaluation resets it to the
+context's l and to the engine's initial work state (``Belief.set_engine_state``) before
+computing, so the output is a function of l alone, whatever was computed before and in
+whichever context (one Diagram may run in several Simulators).
+Wall-clock timing goes to an optional :class:`~reach_drake.systems.profiling.
+EventProfiler` passed in explicitly (write-only for the system).
 """
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -24,7 +28,8 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..belief import Belief, BeliefConfig, CandidatePool
 from ..space import NUM_JOINTS
-from .planners import cache_config, check_event_system_args
+from .planners import cache_config, check_event_id, check_event_system_args
+from .profiling import EventProfiler, timed
 from .visualization import ReachEnvelope
 
 #: Size of the ``observation`` vector: q (4) [rad], y in {0, 1}, trial id.
@@ -50,7 +55,8 @@ class BeliefSystem(LeafSystem):
         - applied_id
 
     - ``observation`` (6,): [q (4) rad, y, trial id]. A new id (different from the last
-      applied one, and > 0) is applied exactly once: l <- l + eta log p(y | q, z_i)
+      applied one, and > 0; ids are whole numbers >= 0, anything else -- NaN, inf,
+      2.5, -1 -- raises ``ValueError`` at the next event) is applied exactly once: l <- l + eta log p(y | q, z_i)
       (belief.py's Eq. 13-14). ``q`` equal to a pool candidate uses the pool's field
       values; any other q needs the pool's ``field_fn``. Id 0 means "nothing yet". When
       the port is not connected, nothing is ever applied.
@@ -58,7 +64,8 @@ class BeliefSystem(LeafSystem):
     - ``predictive`` (M,): p_bar (Eq. 11) on the pool's candidates. With the fast
       engine (``BeliefConfig.method="fast"``) this is the engine's certified estimate
       (``Belief.predictive_estimate``: within ~1e-4 of the exact value, without the
-      O(N M) exact pass); with ``"dense"`` it is exact.
+      O(N M) exact pass), computed from l and the engine's initial work state, so the
+      same l gives the same bits in any context; with ``"dense"`` it is exact.
     - ``applied_id`` (1,): the id of the last applied observation (0 before any), so
       that a caller can wait until its observation is in the posterior.
 
@@ -75,8 +82,9 @@ class BeliefSystem(LeafSystem):
         pool: the :class:`~reach_drake.belief.CandidatePool`.
         config: the :class:`~reach_drake.belief.BeliefConfig`.
         prior_logits: (N,) initial log-weights (read-only copy).
-        update_seconds: wall-clock seconds of each applied update (handler body only,
-            in order; Python-side bookkeeping for benchmarks, not simulation state).
+        profiler: the optional :class:`~reach_drake.systems.profiling.EventProfiler`
+            that receives the wall-clock duration of each applied update (handler body
+            only) as ``"belief_update"``; never read by the system.
         observation_input, posterior_output, predictive_output, applied_id_output:
             the ports.
     """
@@ -89,16 +97,19 @@ class BeliefSystem(LeafSystem):
         prior_logits=None,
         period: float = 0.04,
         offset: float = 0.0,
+        profiler: EventProfiler | None = None,
     ):
         super().__init__()
         check_event_system_args(pool, period, offset)
         self.pool = pool
         self.config = config if config is not None else BeliefConfig()
+        self.profiler = profiler
         # Validates the prior (shape, no NaN, some finite entry) the way belief.py does.
-        self._cache = Belief(pool, cache_config(self.config), prior_logits)
-        self.prior_logits = self._cache.logits
+        # A workspace, not state: reset to the context's l before every use.
+        self._work = Belief(pool, cache_config(self.config), prior_logits)
+        self._engine_state0 = self._work.engine_state()  # the engine's state as built
+        self.prior_logits = self._work.logits
         self.prior_logits.setflags(write=False)
-        self.update_seconds: list[float] = []
 
         self.observation_input = self.DeclareVectorInputPort("observation", OBSERVATION_SIZE)
         self._log_weights = self.DeclareAbstractState(AbstractValue.Make(self.prior_logits.copy()))
@@ -149,16 +160,15 @@ class BeliefSystem(LeafSystem):
         if not self.observation_input.HasValue(context):
             return EventStatus.DidNothing()
         obs = self.observation_input.Eval(context)
-        trial_id = obs[NUM_JOINTS + 1]
+        trial_id = check_event_id(obs[NUM_JOINTS + 1], "BeliefSystem: observation trial id")
         applied = context.get_discrete_state(self._applied).get_value()[0]
         if trial_id == applied or trial_id == 0:
             return EventStatus.DidNothing()
-        start = time.perf_counter()
-        l = context.get_abstract_state(self._log_weights).get_value()
-        new = l + self.config.eta * self._log_likelihood(obs[:NUM_JOINTS], obs[NUM_JOINTS])
-        state.get_mutable_abstract_state(self._log_weights).set_value(new)
-        state.get_mutable_discrete_state(self._applied).set_value([trial_id])
-        self.update_seconds.append(time.perf_counter() - start)
+        with timed(self.profiler, "belief_update"):
+            l = context.get_abstract_state(self._log_weights).get_value()
+            new = l + self.config.eta * self._log_likelihood(obs[:NUM_JOINTS], obs[NUM_JOINTS])
+            state.get_mutable_abstract_state(self._log_weights).set_value(new)
+            state.get_mutable_discrete_state(self._applied).set_value([trial_id])
         return EventStatus.Succeeded()
 
     def _log_likelihood(self, q, y) -> np.ndarray:
@@ -168,25 +178,24 @@ class BeliefSystem(LeafSystem):
         q = self.pool.space.validate(q, what="BeliefSystem observation q")
         hit = np.flatnonzero(np.all(self.pool.configs == q, axis=1))
         f = self.pool.FT[int(hit[0])] if hit.size else self.pool.evaluate(q)[:, 0]
-        return self._cache.log_likelihood(f, int(y))
+        return self._work.log_likelihood(f, int(y))
 
     # ---------------------------------------------------------------- outputs
     def _calc_posterior(self, context, output):
         output.SetFromVector(_softmax(context.get_abstract_state(self._log_weights).get_value()))
 
     def _calc_predictive(self, context, output):
-        belief = self._synced(context.get_abstract_state(self._log_weights).get_value())
-        if self.config.method == "fast":
-            p, _ = belief.predictive_estimate()
-        else:
-            p = belief.predictive()
-        output.SetFromVector(p)
+        output.SetFromVector(self.predictive(context.get_abstract_state(self._log_weights).get_value()))
 
-    def _synced(self, logits: np.ndarray) -> Belief:
-        """The cache Belief, reset to ``logits`` if it holds anything else."""
-        if not np.array_equal(self._cache.logits, logits):
-            self._cache.reset(prior_logits=logits)
-        return self._cache
+    def predictive(self, logits) -> np.ndarray:
+        """What ``predictive`` outputs for log-weights ``logits`` (N,): a pure function of
+        them (the workspace is reset to them and to the engine's initial state first)."""
+        belief = self._work
+        belief.reset(prior_logits=logits)
+        if self.config.method == "fast":
+            belief.set_engine_state(self._engine_state0)
+            return belief.predictive_estimate()[0]
+        return belief.predictive()
 
 
 def _softmax(l: np.ndarray) -> np.ndarray:
