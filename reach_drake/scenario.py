@@ -517,7 +517,8 @@ class CalibrationDiagram:
     reachability_visualizer: Any = None
 
 
-def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = None) -> CalibrationDiagram:
+def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = None,
+                  profiler=None) -> CalibrationDiagram:
     """Build the calibration-study Diagram of ``scenario`` (fixed order: module docstring).
 
     Args:
@@ -526,6 +527,8 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
             ``scenario.model`` (the shipped default when that is null).
         meshcat: a Meshcat to draw in; when None and the scenario asks for Meshcat,
             one is started on localhost.
+        profiler: an optional :class:`~reach_drake.systems.profiling.EventProfiler` that
+            the BeliefSystem and QueryPlanner report their handlers' wall-clock time to.
     """
     from .latent import load_model
     from .systems.planners import QueryPlanner
@@ -585,9 +588,9 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     belief_config = scenario.belief.to_config()
     half = 0.5 * session.period
     belief = builder.AddNamedSystem("belief", BeliefSystem(
-        pool=pool, config=belief_config, period=session.period, offset=half))
+        pool=pool, config=belief_config, period=session.period, offset=half, profiler=profiler))
     planner = builder.AddNamedSystem("query_planner", QueryPlanner(
-        pool=pool, config=belief_config, period=session.period, offset=half))
+        pool=pool, config=belief_config, period=session.period, offset=half, profiler=profiler))
     builder.Connect(belief.posterior_output, planner.posterior_input)
 
     # The robot.

@@ -6,7 +6,15 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import Demultiplexer
 
-from reach_drake.systems.coordinator import CoordinatorConfig, StudyCoordinator
+from reach_drake.systems.coordinator import (
+    END_BUDGET,
+    END_NO_CANDIDATE,
+    END_REASONS,
+    END_UNPRESENTED,
+    MAX_QUERIES,
+    CoordinatorConfig,
+    StudyCoordinator,
+)
 from reach_drake.systems.human import DEFAULT_REST_POSTURE, hand_positions_np
 from reach_drake.systems.visualization import ReachOutcomes
 
@@ -16,10 +24,12 @@ UNREACHABLE = 1  # the arm stops 20 deg short of query 1
 
 
 class ScriptedPlanner(LeafSystem):
-    """Answers request k with QUERIES[(k - 1) % 4] (as the QueryPlanner's ports)."""
+    """Answers request k with QUERIES[(k - 1) % 4] (as the QueryPlanner's ports); from
+    request ``left + 1`` on with NaN (the QueryPlanner's "no eligible candidate left")."""
 
-    def __init__(self):
+    def __init__(self, left=np.inf):
         super().__init__()
+        self.left = left
         self.request_input = self.DeclareVectorInputPort("request", 1)
         self._q = self.DeclareDiscreteState(np.full(4, np.nan))
         self._id = self.DeclareDiscreteState(1)
@@ -33,7 +43,8 @@ class ScriptedPlanner(LeafSystem):
         k = self.request_input.Eval(context)[0]
         if k == context.get_discrete_state(self._id).get_value()[0]:
             return EventStatus.DidNothing()
-        state.set_value(self._q, QUERIES[(int(k) - 1) % len(QUERIES)])
+        state.set_value(self._q, QUERIES[(int(k) - 1) % len(QUERIES)] if k <= self.left
+                        else np.full(4, np.nan))
         state.set_value(self._id, [k])
 
 
@@ -90,10 +101,10 @@ class FakeArm(LeafSystem):
         state.set_value(self._q, q + step)
 
 
-def build(config, panda):
+def build(config, panda, planner=None):
     builder = DiagramBuilder()
     coordinator = builder.AddSystem(StudyCoordinator(config=config, rest=DEFAULT_REST_POSTURE))
-    planner = builder.AddSystem(ScriptedPlanner())
+    planner = builder.AddSystem(planner if planner is not None else ScriptedPlanner())
     panda = builder.AddSystem(panda)
     arm = builder.AddSystem(FakeArm())
     ack = builder.AddSystem(Demultiplexer(6, 1))  # the "belief" applies at once: id = element 5
@@ -140,6 +151,7 @@ def test_session_records_reached_missed_and_ik_failure_and_goes_on():
     assert [t["observed"] for t in trials] == [True, True, False, True]
     assert "IK" in trials[2]["reason"] and trials[2]["t_attempt"] is None
     assert coordinator.num_observations(cc) == 3 and coordinator.num_trials(cc) == 4
+    assert coordinator.end_reason(cc) == END_REASONS[END_BUDGET]
     np.testing.assert_allclose([t["query"] for t in trials], QUERIES)
     assert trials[0]["error_deg"] < 3.0 and trials[1]["error_deg"] == pytest.approx(20.0, abs=0.5)
     for t in trials:
@@ -174,7 +186,42 @@ def test_unpresented_targets_time_out_and_end_the_session():
     trials = coordinator.trials(cc)
     assert [t["status"] for t in trials] == ["present_timeout", "present_timeout"]
     assert coordinator.num_observations(cc) == 0 and targets == []
+    assert coordinator.end_reason(cc) == END_REASONS[END_UNPRESENTED]
     assert trials[0]["t_end"] - trials[0]["t_request"] == pytest.approx(0.5, abs=0.1)
+
+
+def test_session_ends_with_a_reason_when_the_planner_has_no_candidate_left():
+    # Budget 10, but the planner runs out after 2 queries (issue 11.2: it used to ask
+    # the same query forever).
+    config = CoordinatorConfig(num_queries=10, hold_time=0.2, settle_time=0.4)
+    simulator, coordinator, panda = build(config, FakePanda(), ScriptedPlanner(left=2))
+    cc = coordinator.GetMyContextFromRoot(simulator.get_context())
+    assert coordinator.end_reason(cc) is None
+    cc, _ = run_until_done(simulator, coordinator)
+    assert [t["status"] for t in coordinator.trials(cc)] == ["reached", "missed"]
+    assert coordinator.num_observations(cc) == 2 and coordinator.num_trials(cc) == 2
+    assert coordinator.end_reason(cc) == END_REASONS[END_NO_CANDIDATE]
+    assert "no eligible candidate" in coordinator.end_reason(cc)
+    assert len(panda.commands) == 2  # the NaN answer is never sent to the robot
+    # Done means done: nothing changes any more.
+    t_end = coordinator.trials(cc)[-1]["t_end"]
+    simulator.AdvanceTo(simulator.get_context().get_time() + 1.0)
+    assert coordinator.done(cc) and coordinator.num_trials(cc) == 2 and len(panda.commands) == 2
+    assert coordinator.trials(cc)[-1]["t_end"] == t_end
+
+
+@pytest.mark.parametrize("name", ["num_queries", "max_unpresented"])
+@pytest.mark.parametrize("value", [MAX_QUERIES + 1, 10_000_000, 1_000_000_000])
+def test_budgets_beyond_the_state_limit_are_refused_naming_value_and_limit(name, value):
+    with pytest.raises(ValueError, match=f"{name} = {value} is more than the limit of {MAX_QUERIES}"):
+        CoordinatorConfig(**{name: value}).validate()
+
+
+def test_the_largest_budget_builds():
+    coordinator = StudyCoordinator(config=CoordinatorConfig(num_queries=MAX_QUERIES,
+                                                            max_unpresented=MAX_QUERIES),
+                                   rest=DEFAULT_REST_POSTURE)
+    assert coordinator.max_trials == 2 * MAX_QUERIES + 1
 
 
 def test_config_errors_name_the_field():

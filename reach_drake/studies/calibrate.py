@@ -187,12 +187,15 @@ def measure_belief_overhead(pool, config, observations, *, period: float = 0.04)
     from ..belief import Belief
     from ..systems.belief_system import BeliefSystem, make_observation
     from ..systems.planners import cache_config
+    from ..systems.profiling import EventProfiler
 
     if not observations:
         return {}
+    profiler = EventProfiler()  # the handler's own time, kept outside the system
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
-    belief = builder.AddSystem(BeliefSystem(pool=pool, config=config, period=period))
+    belief = builder.AddSystem(BeliefSystem(pool=pool, config=config, period=period,
+                                            profiler=profiler))
     builder.Connect(source.get_output_port(), belief.observation_input)
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -222,7 +225,7 @@ def measure_belief_overhead(pool, config, observations, *, period: float = 0.04)
         "diagram_tick_with_update_ms": 1e3 * float(np.median(applied)),
         "diagram_idle_tick_ms": 1e3 * float(np.median(idle)),
         "diagram_update_ms": 1e3 * float(np.median(applied) - np.median(idle)),
-        "diagram_handler_ms": 1e3 * float(np.median(belief.update_seconds)),
+        "diagram_handler_ms": profiler.median_ms("belief_update"),
         "library_update_ms": 1e3 * float(np.median(lib)),
         "same_posterior": same,
     }
@@ -274,8 +277,11 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         from ..latent.model import DEFAULT_CHECKPOINT
 
         occupancy_cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
+    from ..systems.profiling import EventProfiler
+
+    profiler = EventProfiler()
     start = time.perf_counter()
-    built = build_diagram(scenario, model=model)
+    built = build_diagram(scenario, model=model, profiler=profiler)
     simulator = make_simulator(built, scenario=scenario)
     build_seconds = time.perf_counter() - start
     session = scenario.session
@@ -316,6 +322,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         "observed": 0,
         "unpresented": 0,
         "done": False,
+        "end_reason": None,
         "recording": None,
         "scenario_yaml": yaml_dump_typed(scenario),
     }
@@ -381,6 +388,10 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         results["done"] = coordinator.done(coordinator_context)
         write()
     bar.close()
+    # A session can also end between trials (no eligible candidate left to ask).
+    results["done"] = coordinator.done(coordinator_context)
+    results["end_reason"] = coordinator.end_reason(coordinator_context)
+    log(f"session ended: {results['end_reason']}")
 
     if record is not None:
         path = save_recording(built.meshcat_visualizer, built.meshcat, record)
@@ -389,9 +400,8 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
 
     observations = [(t["query"], t["outcome"]) for t in results["trials"] if t["observed"]]
     overhead = measure_belief_overhead(built.pool, belief.config, observations, period=session.period)
-    overhead["in_session_handler_ms"] = 1e3 * float(np.median(belief.update_seconds)) if belief.update_seconds else None
-    overhead["planner_select_ms"] = (1e3 * float(np.median(built.planner.select_seconds))
-                                     if built.planner.select_seconds else None)
+    overhead["in_session_handler_ms"] = profiler.median_ms("belief_update")
+    overhead["planner_select_ms"] = profiler.median_ms("planner_select")
     results["belief_overhead"] = overhead
     if estimator.save():
         log(f"cached the occupancy of {int(estimator._have.sum())} embeddings in {estimator.cache_file}")
@@ -423,6 +433,7 @@ def run(args) -> int:
 
     from ..latent import load_model
     from ..latent.model import DEFAULT_CHECKPOINT
+    from ..results import UserError
     from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
 
     try:
@@ -435,8 +446,11 @@ def run(args) -> int:
         if args.participant is not None:
             scenario.participant = parse_participant(args.participant, scenario.participant)
         if args.queries is not None:
-            if args.queries < 1:
-                raise ValueError(f"--queries must be >= 1; got {args.queries}")
+            from ..systems.coordinator import MAX_QUERIES
+
+            if not 1 <= args.queries <= MAX_QUERIES:
+                raise UserError(f"--queries {args.queries} is outside 1..{MAX_QUERIES} (the most "
+                                "outcomes a session's state holds)")
             scenario.session = dataclasses.replace(scenario.session, num_queries=args.queries)
         if args.model is not None:
             scenario.model = str(args.model)
@@ -444,7 +458,7 @@ def run(args) -> int:
             scenario.references = dataclasses.replace(scenario.references, enabled=True)
         scenario.validate()
         model = load_model(scenario.model)
-    except (ValueError, FileNotFoundError) as e:
+    except (UserError, ValueError, FileNotFoundError) as e:
         raise SystemExit(f"reach-drake calibrate: {e}") from None
     cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
     try:

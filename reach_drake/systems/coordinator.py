@@ -23,14 +23,22 @@ from .human import DEFAULT_BODY, HumanBody, hand_positions_np
 from .visualization import ReachOutcomes
 
 
+#: Largest ``num_queries`` and ``max_unpresented``: the trial table (12 numbers per
+#: trial) lives in the Context and is copied at every event, so it must stay small
+#: (2 x 10,000 trials: 1.9 MB). No study here asks for more than a few hundred.
+MAX_QUERIES = 10_000
+
+
 @dataclass
 class CoordinatorConfig:
     """Parameters of :class:`StudyCoordinator` (loadable with ``yaml_load_typed``)."""
 
-    # Outcomes to observe: the session's query budget T.
+    # Outcomes to observe: the session's query budget T (at most 10,000). The session
+    # ends earlier when the planner has no eligible candidate left.
     num_queries: int = 20
     # Trials whose target cannot be presented (they are not observations and do not
-    # count toward num_queries) that the session tolerates; one more ends it early.
+    # count toward num_queries) that the session tolerates; one more ends it early
+    # (at most 10,000).
     max_unpresented: int = 20
     # Period [s] of the state machine's events; a multiple of the plant's time step
     # adds no simulator steps.
@@ -68,6 +76,12 @@ class CoordinatorConfig:
                 raise ValueError(f"CoordinatorConfig.{name} must be an integer >= 0; got {value!r}")
         if self.num_queries < 1:
             raise ValueError(f"CoordinatorConfig.num_queries must be >= 1; got {self.num_queries!r}")
+        for name in ("num_queries", "max_unpresented"):
+            value = getattr(self, name)
+            if value > MAX_QUERIES:
+                raise ValueError(
+                    f"CoordinatorConfig.{name} = {value} is more than the limit of {MAX_QUERIES} "
+                    "(the trial table lives in the Context)")
         for name in ("period", "tolerance_deg", "hold_time", "peak_speed", "present_timeout",
                      "rest_tolerance_deg"):
             value = getattr(self, name)
@@ -88,6 +102,15 @@ class CoordinatorConfig:
 START, REQUEST, PRESENT, ATTEMPT, OBSERVE, DONE = range(6)
 PHASE_NAMES = ("start", "request", "present", "attempt", "observe", "done")
 
+# Why a session ended (``end_reason``).
+END_BUDGET, END_UNPRESENTED, END_NO_CANDIDATE = 1, 2, 3
+END_REASONS = {
+    END_BUDGET: "num_queries outcomes were observed",
+    END_UNPRESENTED: "more than max_unpresented targets could not be presented",
+    END_NO_CANDIDATE: "no eligible candidate was left: every candidate is within the belief's "
+                      "min_distance of an earlier query",
+}
+
 # Trial outcomes (``status`` of a trial record).
 REACHED, MISSED, NOT_PRESENTED, PRESENT_TIMEOUT = 1, 2, 3, 4
 STATUS_NAMES = {REACHED: "reached", MISSED: "missed", NOT_PRESENTED: "not_presented",
@@ -102,8 +125,8 @@ REASONS = {
 # Layout of the machine vector.
 _PHASE, _N_OBS, _N_UNPRESENTED, _N_TRIALS, _T_PHASE, _REQ_ID, _CMD_ID = range(7)
 _Q = slice(7, 7 + NUM_JOINTS)  # current query
-_ENTROPY, _Y, _T_REQUEST, _T_PRESENT, _T_ATTEMPT, _LIMIT, _ERROR = range(11, 18)
-_MACHINE_SIZE = 18
+_ENTROPY, _Y, _T_REQUEST, _T_PRESENT, _T_ATTEMPT, _LIMIT, _ERROR, _END = range(11, 19)
+_MACHINE_SIZE = 19
 
 # Layout of a trial record.
 _R_Q = slice(0, NUM_JOINTS)
@@ -150,7 +173,8 @@ class StudyCoordinator(LeafSystem):
 
     A trial (events every ``config.period`` s, discrete update):
 
-    1. request: a new request id; wait for the planner's answer (``query_id``).
+    1. request: a new request id; wait for the planner's answer (``query_id``). A NaN
+       query (the planner has no eligible candidate left) ends the session.
     2. present: command the Panda to p_WTarget = p_WHand(q) + target_offset; the
        participant goes back to rest meanwhile. ``ik_success`` = 0 for this command
        records the trial as ``not_presented`` (no outcome, next trial); no presentation
@@ -162,8 +186,9 @@ class StudyCoordinator(LeafSystem):
     4. observe: ``observation`` = [q, y, trial id]; the trial ends when
        ``belief_applied_id`` equals the trial id.
 
-    The session ends (``done``) after ``num_queries`` outcomes, or when more than
-    ``max_unpresented`` targets could not be presented. Every trial is recorded in a
+    The session ends (``done``) after ``num_queries`` outcomes, when more than
+    ``max_unpresented`` targets could not be presented, or when the planner has no
+    eligible candidate left; :meth:`end_reason` says which. Every trial is recorded in a
     small discrete-state table (query, outcome, status, entropy, times, error):
     :meth:`trials` reads it back as dicts.
 
@@ -246,6 +271,10 @@ class StudyCoordinator(LeafSystem):
         """True once the session is over."""
         return int(self._machine_value(context)[_PHASE]) == DONE
 
+    def end_reason(self, context) -> str | None:
+        """Why the session ended (a sentence of ``END_REASONS``), None while it runs."""
+        return END_REASONS.get(int(self._machine_value(context)[_END]))
+
     def num_trials(self, context) -> int:
         """Trials finished so far (observed or not)."""
         return int(self._machine_value(context)[_N_TRIALS])
@@ -316,7 +345,10 @@ class StudyCoordinator(LeafSystem):
         elif phase == REQUEST:
             if self.query_id_input.Eval(context)[0] != m[_REQ_ID]:
                 return EventStatus.DidNothing()
-            self._present(s, context, t)
+            if np.isnan(self.query_input.Eval(context)).any():  # nothing left to ask
+                m[_PHASE], m[_T_PHASE], m[_END] = DONE, t, END_NO_CANDIDATE
+            else:
+                self._present(s, context, t)
         elif phase == PRESENT:
             if not self._check_presentation(s, context, t):
                 return EventStatus.DidNothing()
@@ -423,8 +455,10 @@ class StudyCoordinator(LeafSystem):
         m[_N_TRIALS] += 1
         s.set(self._query_position, np.full(3, np.nan))
         s.set(self._target, self.rest)
-        if m[_N_OBS] >= self.config.num_queries or m[_N_UNPRESENTED] > self.config.max_unpresented:
-            m[_PHASE], m[_T_PHASE] = DONE, t
+        if m[_N_OBS] >= self.config.num_queries:
+            m[_PHASE], m[_T_PHASE], m[_END] = DONE, t, END_BUDGET
+        elif m[_N_UNPRESENTED] > self.config.max_unpresented:
+            m[_PHASE], m[_T_PHASE], m[_END] = DONE, t, END_UNPRESENTED
         else:
             self._request_query(s, t)
 
