@@ -11,7 +11,7 @@ from reach_drake.field import evaluate
 from reach_drake.population import generate
 from reach_drake.space import SPACE
 from reach_drake.systems.belief_system import BeliefSystem, PredictiveEnvelope, make_observation
-from reach_drake.systems.planners import QueryPlanner
+from reach_drake.systems.planners import QueryPlanner, cache_config
 from reach_drake.systems.visualization import ReachEnvelope
 
 PERIOD = 0.04
@@ -188,3 +188,150 @@ def test_constructors_validate_their_arguments(bank):
     planner = QueryPlanner(pool=pool)
     with pytest.raises(ValueError, match="posterior"):
         planner.select(np.zeros(pool.n_fields))
+
+
+# ------------------------------------------------------------ state in the Context
+def _narrowing_logits(pool, config, outcomes):
+    """Log-weights after each of ``outcomes`` [(pool index, y)] (belief.py's updates)."""
+    library = Belief(pool, config)
+    out = []
+    for j, y in outcomes:
+        library.update(j, y)
+        out.append(library.logits)
+    return out
+
+
+def test_predictive_is_a_function_of_the_context_alone(bank):
+    # Two contexts of one BeliefSystem, evaluated in turn: each gets the bits a fresh
+    # system gives for its log-weights (the workspace's history does not leak).
+    _, pool = bank
+    config = BeliefConfig()
+    rng = np.random.default_rng(5)
+    outcomes = [(int(j), int(y)) for j, y in zip(rng.choice(pool.size, 14, replace=False),
+                                                 rng.integers(0, 2, 14))]
+    logits = _narrowing_logits(pool, config, outcomes)
+    belief = BeliefSystem(pool=pool, config=config)
+    a, b = belief.CreateDefaultContext(), belief.CreateDefaultContext()
+    seen_a, seen_b = [], []
+    for la, lb in zip(logits, logits[::-1]):
+        belief.set_log_weights(a, la)
+        belief.set_log_weights(b, lb)
+        seen_a.append(belief.predictive_output.Eval(a).copy())
+        seen_b.append(belief.predictive_output.Eval(b).copy())
+    for seen, ls in ((seen_a, logits), (seen_b, logits[::-1])):
+        for p, l in zip(seen, ls):
+            fresh = BeliefSystem(pool=pool, config=config)
+            c = fresh.CreateDefaultContext()
+            fresh.set_log_weights(c, l)
+            np.testing.assert_array_equal(p, fresh.predictive_output.Eval(c))
+            # ... which is a fresh library Belief's certified estimate, within its bound.
+            library = Belief(pool, cache_config(config), prior_logits=l)  # no policy tree
+            estimate, bound = library.predictive_estimate()
+            np.testing.assert_array_equal(p, estimate)
+            assert np.max(np.abs(p - library.predictive())) <= bound + 1e-12
+
+
+def test_planner_keeps_its_engine_state_in_the_context_and_two_contexts_do_not_mix(bank):
+    _, pool = bank
+    config = BeliefConfig(min_distance=0.05)
+    rng = np.random.default_rng(8)
+    outcomes = [(int(j), int(y)) for j, y in zip(rng.choice(pool.size, 10, replace=False),
+                                                 rng.integers(0, 2, 10))]
+    posteriors = [np.exp(l - l.max()) / np.exp(l - l.max()).sum()
+                  for l in _narrowing_logits(pool, config, outcomes)]
+
+    def drive(planner, contexts_and_posteriors):
+        """Answer requests 1, 2, ... in each context in turn; returns per context the
+        answers (query, entropy bits) and engine states."""
+        out = [[] for _ in contexts_and_posteriors]
+        for k in range(len(contexts_and_posteriors[0][1])):
+            for i, (c, ws) in enumerate(contexts_and_posteriors):
+                planner.posterior_input.FixValue(c, ws[k])
+                planner.request_input.FixValue(c, [k + 1.0])
+                planner.ExecuteForcedEvents(c)
+                out[i].append((planner.query_output.Eval(c).copy(),
+                               planner.query_entropy_output.Eval(c)[0],
+                               planner.engine_state(c)))
+        return out
+
+    def same(x, y):
+        for (qx, hx, ex), (qy, hy, ey) in zip(x, y):
+            np.testing.assert_array_equal(qx, qy)
+            assert hx == hy
+            assert (ex[0] is None) == (ey[0] is None) and ex[1:] == ey[1:]
+            if ex[0] is not None:
+                np.testing.assert_array_equal(ex[0], ey[0])
+
+    planner = QueryPlanner(pool=pool, config=config)
+    a, b = planner.CreateDefaultContext(), planner.CreateDefaultContext()
+    together = drive(planner, [(a, posteriors), (b, posteriors[::-1])])
+    fresh = QueryPlanner(pool=pool, config=config)
+    alone_a = drive(fresh, [(fresh.CreateDefaultContext(), posteriors)])[0]
+    fresh = QueryPlanner(pool=pool, config=config)
+    alone_b = drive(fresh, [(fresh.CreateDefaultContext(), posteriors[::-1])])[0]
+    same(together[0], alone_a)
+    same(together[1], alone_b)
+    # The engine's work state moved (it is state, not a constant) and the picks are
+    # belief.py's, whatever that state.
+    initial = QueryPlanner(pool=pool, config=config).engine_state(fresh.CreateDefaultContext())
+    assert any(e[1:] != initial[1:] or e[0] is not None for _, _, e in together[0])
+    issued = planner.issued(a)
+    assert len(set(issued.tolist())) == len(posteriors)
+
+
+def test_planner_answers_nan_when_no_eligible_candidate_is_left(bank):
+    # min_distance 2 (more than the normalised space's diagonal): one query excludes all.
+    _, pool = bank
+    planner = QueryPlanner(pool=pool, config=BeliefConfig(min_distance=2.5))
+    c = planner.CreateDefaultContext()
+    planner.posterior_input.FixValue(c, np.full(pool.n_fields, 1.0 / pool.n_fields))
+    planner.request_input.FixValue(c, [1.0])
+    planner.ExecuteForcedEvents(c)
+    first = planner.query_output.Eval(c).copy()
+    assert np.all(np.isfinite(first)) and planner.query_id_output.Eval(c)[0] == 1
+    assert not planner.eligible(planner.issued(c)).any()
+    planner.request_input.FixValue(c, [2.0])
+    planner.ExecuteForcedEvents(c)
+    assert planner.query_id_output.Eval(c)[0] == 2
+    assert np.all(np.isnan(planner.query_output.Eval(c)))
+    assert np.isnan(planner.query_entropy_output.Eval(c)[0])
+    assert len(planner.issued(c)) == 1
+    with pytest.raises(ValueError, match="no eligible candidate left"):
+        planner.select(np.full(pool.n_fields, 1.0), planner.issued(c))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -1.0, 2.5])
+def test_bad_trial_and_request_ids_are_rejected(bank, bad):
+    # Issue 11.7: a NaN trial id used to apply the same observation on every tick.
+    _, pool = bank
+    rig = BeliefRig(pool)
+    before = rig.belief.log_weights(rig.belief_context)
+    with pytest.raises(ValueError, match=r"BeliefSystem: observation trial id must be a whole number.*got"):
+        rig.observe(pool.configs[3], 1, bad)
+    np.testing.assert_array_equal(rig.belief.log_weights(rig.belief_context), before)
+    planner = QueryPlanner(pool=pool)
+    c = planner.CreateDefaultContext()
+    planner.posterior_input.FixValue(c, np.full(pool.n_fields, 1.0))
+    planner.request_input.FixValue(c, [bad])
+    with pytest.raises(ValueError, match="QueryPlanner: request id must be a whole number"):
+        planner.ExecuteForcedEvents(c)
+
+
+def test_handler_times_go_to_an_explicit_profiler(bank):
+    from reach_drake.systems.profiling import EventProfiler
+
+    _, pool = bank
+    profiler = EventProfiler()
+    belief = BeliefSystem(pool=pool, profiler=profiler)
+    planner = QueryPlanner(pool=pool, profiler=profiler)
+    assert not hasattr(belief, "update_seconds") and not hasattr(planner, "select_seconds")
+    c = belief.CreateDefaultContext()
+    for k in (1, 1, 2):  # the repeated id is not applied, so not timed
+        belief.observation_input.FixValue(c, make_observation(pool.configs[k], 1, k))
+        belief.ExecuteForcedEvents(c)
+    pc = planner.CreateDefaultContext()
+    planner.posterior_input.FixValue(pc, belief.weights(c))
+    planner.request_input.FixValue(pc, [1.0])
+    planner.ExecuteForcedEvents(pc)
+    assert len(profiler.samples("belief_update")) == 2 and len(profiler.samples("planner_select")) == 1
+    assert profiler.median_ms("belief_update") >= 0 and profiler.median_ms("nothing") is None
