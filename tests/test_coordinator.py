@@ -233,3 +233,58 @@ def test_config_errors_name_the_field():
         CoordinatorConfig(target_offset=[0.0, 1.0]).validate()
     with pytest.raises(ValueError, match="rest"):
         StudyCoordinator(rest=np.zeros(3))
+
+
+# ------------------------------------------------------------ whole sessions (issue 11.2)
+@pytest.fixture
+def network_unrestricted(monkeypatch):
+    monkeypatch.delenv("DRAKE_ALLOW_NETWORK", raising=False)
+
+
+def test_a_session_with_fewer_candidates_than_its_budget_ends_with_the_reason(tmp_path, network_unrestricted):
+    import json
+
+    import torch
+
+    from reach_drake.latent import Decoder, LatentModel, ParamCodec
+    from reach_drake.scenario import load_scenario
+    from reach_drake.studies.calibrate import run_session
+
+    torch.manual_seed(0)
+    codec = ParamCodec()
+    model = LatentModel(decoder=Decoder(codec.dim, hidden=32, blocks=1), codes=torch.randn(20, 16),
+                        codec=codec)
+    # 2^4 = 16 candidates, at most a few presentable, each excluding its neighbours.
+    scenario = load_scenario(data="session: {num_queries: 30}\npool: {grid_n: 2}")
+    results = run_session(scenario, out=tmp_path, model=model, progress=False, log=lambda *a: None)
+    on_disk = json.loads((tmp_path / "results.json").read_text())
+    assert on_disk["done"] and on_disk["end_reason"] == END_REASONS[END_NO_CANDIDATE]
+    assert on_disk["end_reason"] == results["end_reason"]
+    queries = [tuple(t["query"]) for t in on_disk["trials"]]
+    assert 0 < len(queries) <= on_disk["pool"]["size"] < 30
+    assert len(set(queries)) == len(queries)  # never the same query again
+    assert on_disk["observed"] < 30
+
+
+@pytest.mark.parametrize("value", ["10000000", "1000000000"])
+def test_cli_refuses_a_budget_beyond_the_limit_up_front(tmp_path, value):
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    run = subprocess.run([sys.executable, "-m", "reach_drake.cli", "calibrate", "--out", str(out),
+                          "--queries", value], capture_output=True, text=True, timeout=300)
+    assert run.returncode != 0
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
+    assert f"--queries {value}" in lines[0] and str(MAX_QUERIES) in lines[0]
+    assert not out.exists()  # refused before any work
+
+
+def test_a_scenario_file_with_a_budget_beyond_the_limit_is_refused_naming_the_file(tmp_path):
+    from reach_drake.scenario import load_scenario
+
+    path = tmp_path / "big.yaml"
+    path.write_text("session: {num_queries: 10000000}\n")
+    with pytest.raises(ValueError, match=r"big\.yaml.*num_queries = 10000000 is more than the limit of 10000"):
+        load_scenario(filename=path)
