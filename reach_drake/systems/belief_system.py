@@ -55,9 +55,9 @@ class BeliefSystem(LeafSystem):
         - applied_id
 
     - ``observation`` (6,): [q (4) rad, y, trial id]. A new id (different from the last
-      applied one, and > 0; ids are whole numbers >= 0, anything else -- NaN, inf,
-      2.5, -1 -- raises ``ValueError`` at the next event) is applied exactly once: l <- l + eta log p(y | q, z_i)
-      (belief.py's Eq. 13-14). ``q`` equal to a pool candidate uses the pool's field
+      applied one, and > 0) is applied exactly once: l <- l + eta log p(y | q, z_i)
+      (belief.py's Eq. 13-14). Ids are whole numbers >= 0: anything else (NaN, inf,
+      2.5, -1) raises ``ValueError`` at the next event. ``q`` equal to a pool candidate uses the pool's field
       values; any other q needs the pool's ``field_fn``. Id 0 means "nothing yet". When
       the port is not connected, nothing is ever applied.
     - ``posterior`` (N,): the weights p(z_i | D) = softmax(l) (sum to 1).
