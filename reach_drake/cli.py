@@ -66,7 +66,17 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", None):
         parser.error(f"this command is not available in this build: {args._missing}")
     mod = importlib.import_module(args._module)
-    return int(mod.run(args) or 0)
+    name = " ".join(x for x in (args.command, getattr(args, "subcommand", None)) if x)
+    from .results import UserError
+
+    try:
+        return int(mod.run(args) or 0)
+    except UserError as e:  # bad input: one line naming it, no traceback
+        print(f"{parser.prog} {name}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # Ctrl-C: results written so far stay (see README)
+        print(f"\n{parser.prog} {name}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

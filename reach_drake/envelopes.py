@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .results import InputFileError, MissingInputError
 from .space import DEFAULT_GRID_N, JOINT_NAMES, NUM_JOINTS, SPACE, JointSpace
 
 #: Column of each toolbox angle in a learning-rom matrix (``solve_raw2ROM.m``).
@@ -100,32 +101,33 @@ def load_learning_rom(path: str | Path) -> RomRecording:
     counted in ``n_dropped_nan`` (the wrist and forearm columns are not used, so a NaN
     there keeps the frame).
 
-    Raises:
-        FileNotFoundError: the file does not exist.
-        ValueError: the name does not follow ``ROM_<Subject#>_<healthy|impaired><L|R>_
-            <task>.mat``, the file is not a readable MATLAB file, holds no 2-D numeric
-            matrix, the matrix does not have the 7 toolbox columns, or every frame is NaN.
+    Raises (both :class:`~reach_drake.results.UserError`, message naming the file):
+        MissingInputError (a FileNotFoundError): the file does not exist.
+        InputFileError (a ValueError): the name does not follow ``ROM_<Subject#>_
+            <healthy|impaired><L|R>_<task>.mat``, the file is not a readable MATLAB file,
+            holds no 2-D numeric matrix, the matrix does not have the 7 toolbox columns,
+            or every frame is NaN.
     """
     import scipy.io
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"learning-rom file not found: {path}")
+        raise MissingInputError(f"learning-rom file not found: {path}")
     if path.suffix.lower() != ".mat":
-        raise ValueError(f"{path}: not a .mat file (suffix {path.suffix!r})")
+        raise InputFileError(f"{path}: not a .mat file (suffix {path.suffix!r})")
     m = _NAME_PATTERN.match(path.stem)
     if m is None:
-        raise ValueError(
+        raise InputFileError(
             f"{path}: file name must look like ROM_Subject1_healthyL_Active.mat "
             "(ROM_<Subject#>_<healthy|impaired><L|R>_<task>) so the arm side is known"
         )
     try:
         content = scipy.io.loadmat(path)
     except Exception as e:  # scipy raises several types for non-MATLAB content
-        raise ValueError(f"{path}: not a readable MATLAB .mat file ({e})") from e
+        raise InputFileError(f"{path}: not a readable MATLAB .mat file ({e})") from None
     raw = _pick_matrix(content, path)
     if raw.shape[1] != len(LEARNING_ROM_COLUMNS):
-        raise ValueError(
+        raise InputFileError(
             f"{path}: matrix has {raw.shape[1]} columns; expected "
             f"{len(LEARNING_ROM_COLUMNS)} ({', '.join(LEARNING_ROM_COLUMNS)})"
         )
@@ -133,7 +135,7 @@ def load_learning_rom(path: str | Path) -> RomRecording:
     deg = raw[:, cols]
     finite = np.all(np.isfinite(deg), axis=1)
     if not finite.any():
-        raise ValueError(f"{path}: all {raw.shape[0]} frames are NaN in the used columns")
+        raise InputFileError(f"{path}: all {raw.shape[0]} frames are NaN in the used columns")
     q = np.deg2rad(deg[finite])
     if m["side"] == "L":
         q = q * np.array([LEFT_ARM_MIRROR[j] for j in JOINT_NAMES])
@@ -159,32 +161,58 @@ def _pick_matrix(content: dict, path: Path) -> np.ndarray:
             if isinstance(v, np.ndarray) and v.ndim == 2 and np.issubdtype(v.dtype, np.number)
         ]
         if len(numeric) != 1:
-            raise ValueError(
+            raise InputFileError(
                 f"{path}: no matrix named {path.stem!r} and {len(numeric)} other 2-D numeric "
                 f"variables (found {sorted(variables)})"
             )
         chosen = numeric[0]
     if not (isinstance(chosen, np.ndarray) and chosen.ndim == 2
             and np.issubdtype(chosen.dtype, np.number)):
-        raise ValueError(f"{path}: variable {path.stem!r} is not a 2-D numeric matrix")
+        raise InputFileError(f"{path}: variable {path.stem!r} is not a 2-D numeric matrix")
     if chosen.shape[0] == 0:
-        raise ValueError(f"{path}: matrix {path.stem!r} has no rows")
+        raise InputFileError(f"{path}: matrix {path.stem!r} has no rows")
     return np.asarray(chosen, dtype=float)
 
 
-def load_learning_rom_dir(folder: str | Path) -> list[RomRecording]:
-    """All ``*.mat`` recordings in ``folder``, sorted by file name.
+def check_data_dir(folder: str | Path, *, option: str = "--data-dir",
+                   validate: bool = False) -> list[Path]:
+    """The ``*.mat`` files of a learning-rom folder, sorted by name, checked before any
+    expensive work.
 
-    Raises ``FileNotFoundError`` if the folder does not exist and ``ValueError`` if it
-    holds no ``.mat`` file (or one of them is bad, see :func:`load_learning_rom`).
+    Raises :class:`~reach_drake.results.MissingInputError` when ``folder`` does not exist
+    and :class:`~reach_drake.results.InputFileError` when it is a file or holds no
+    ``.mat`` file; with ``validate``, every file is also read
+    (:func:`load_learning_rom`) and the first bad one raises its InputFileError, which
+    names it. Messages start with ``option`` and name the folder or file.
     """
     folder = Path(folder)
+    if not folder.exists():
+        raise MissingInputError(
+            f"{option} {folder} does not exist (learning-rom recordings: clone "
+            "penn-figueroa-lab/learning-rom and pass its solved_angles/2023-04-01 folder)")
     if not folder.is_dir():
-        raise FileNotFoundError(f"learning-rom folder not found: {folder}")
+        raise InputFileError(f"{option} {folder} is a file, not a folder of .mat recordings")
     files = sorted(folder.glob("*.mat"))
     if not files:
-        raise ValueError(f"{folder}: no .mat files")
-    return [load_learning_rom(f) for f in files]
+        raise InputFileError(f"{option} {folder}: no .mat files in the folder")
+    if validate:
+        for f in files:
+            try:
+                load_learning_rom(f)
+            except InputFileError as e:
+                raise InputFileError(f"{option}: {e}") from None
+    return files
+
+
+def load_learning_rom_dir(folder: str | Path, *, option: str = "--data-dir") -> list[RomRecording]:
+    """All ``*.mat`` recordings in ``folder``, sorted by file name.
+
+    Raises :class:`~reach_drake.results.MissingInputError` (a ``FileNotFoundError``) if the
+    folder does not exist and :class:`~reach_drake.results.InputFileError` (a
+    ``ValueError``) if it holds no ``.mat`` file or one of them is bad (see
+    :func:`check_data_dir` and :func:`load_learning_rom`); the message names it.
+    """
+    return [load_learning_rom(f) for f in check_data_dir(folder, option=option)]
 
 
 # ---------------------------------------------------------------- one-class SVM

@@ -43,6 +43,15 @@ class UserError(Exception):
     with status 2; the message must name the bad value or file."""
 
 
+class InputFileError(UserError, ValueError):
+    """A bad input file or folder (unreadable, wrong format or shape); the message names
+    it. Also a ``ValueError``, so library callers that catch ``ValueError`` keep working."""
+
+
+class MissingInputError(InputFileError, FileNotFoundError):
+    """An input file or folder that does not exist (also a ``FileNotFoundError``)."""
+
+
 # ------------------------------------------------------------------ atomic files
 def _json_default(x):
     # numpy scalars and arrays without importing numpy here

@@ -1,0 +1,53 @@
+"""Loader checks: every bad input file or folder raises a UserError naming it (issue 11,
+items 3 and 8), before any expensive work."""
+
+import numpy as np
+import pytest
+import scipy.io
+
+from reach_drake.envelopes import check_data_dir, load_learning_rom
+from reach_drake.results import InputFileError, MissingInputError, UserError
+
+NAME = "ROM_Subject0_healthyR_Active"
+
+
+def _mat(folder, name, matrix):
+    path = folder / f"{name}.mat"
+    scipy.io.savemat(path, {name: matrix})
+    return path
+
+
+def test_check_data_dir_names_the_folder(tmp_path):
+    with pytest.raises(MissingInputError, match=str(tmp_path / "absent")):
+        check_data_dir(tmp_path / "absent")
+    with pytest.raises(InputFileError, match=rf"--data-dir {tmp_path}: no \.mat files"):
+        check_data_dir(tmp_path)
+    f = tmp_path / "f.txt"
+    f.write_text("x")
+    with pytest.raises(InputFileError, match="is a file"):
+        check_data_dir(f, option="--real-dir")
+    good = _mat(tmp_path, NAME, np.ones((20, 7)))
+    assert check_data_dir(tmp_path, validate=True) == [good]
+
+
+@pytest.mark.parametrize("kind", ["five_columns", "all_nan", "text"])
+def test_bad_mat_files_are_user_errors_naming_the_file(tmp_path, kind):
+    _mat(tmp_path, "ROM_Subject1_healthyL_Active", np.ones((20, 7)))
+    bad = tmp_path / f"{NAME}.mat"
+    if kind == "five_columns":
+        scipy.io.savemat(bad, {NAME: np.ones((20, 5))})
+        message = "5 columns; expected 7"
+    elif kind == "all_nan":
+        scipy.io.savemat(bad, {NAME: np.full((20, 7), np.nan)})
+        message = "all 20 frames are NaN"
+    else:
+        bad.write_text("just some text\n")
+        message = "not a readable MATLAB"
+    with pytest.raises(UserError, match=message) as err:
+        load_learning_rom(bad)
+    assert str(bad) in str(err.value) and "\n" not in str(err.value)
+    assert isinstance(err.value, ValueError)  # library callers catching ValueError still do
+    # the folder check finds it up front, without validate it only lists the files
+    assert len(check_data_dir(tmp_path)) == 2
+    with pytest.raises(InputFileError, match=str(bad)):
+        check_data_dir(tmp_path, validate=True)
