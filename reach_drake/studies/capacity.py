@@ -27,14 +27,21 @@ structure at k - 1 fits in the one at k); the better IoU is reported. A structur
 primitives thus never scores below a smaller one it contains (``--scratch-only`` fits once
 from scratch, as in earlier versions). Both fits are logged under ``fits`` (``start``).
 
-Outputs in ``--out``: ``results.json`` (rewritten after every fit)::
+Outputs in ``--out``: ``results.json`` (rewritten atomically after every envelope, with
+:class:`reach_drake.results.ResultsRun`)::
 
     {"envelopes": {NAME: {"both": {"0": iou, ..., "5": iou}, "subtractive": {...}}},
      "mean": {"both": {...}, "subtractive": {...}},   # over envelopes with a value
      "failed": {NAME: {WHAT: error}}, "envelope_info": {...}, "fits": [...],
-     "settings": {...}, "wall_time_s": ...}
+     "settings": {...}, "wall_time_s": ...,
+     "complete": false|true, "progress": {"done": envelopes recorded, "total": files,
+     "unit": "envelopes", "resumed": envelopes taken from the resumed log}, "config_hash": ...}
 
-plus ``capacity.csv`` (one row per envelope, variant and k, and the means) and
+Until ``"complete"`` is true the means are over the envelopes done so far. ``rows.jsonl``
+holds one row per finished envelope; ``--resume`` continues a killed run from it (the
+envelope it was on is fitted again) and, every row depending only on its file and the
+settings, ends with the same results as an uninterrupted run. At the end come
+``capacity.csv`` (one row per envelope, variant and k, and the means) and
 ``capacity.png`` (IoU vs primitives per pair; thick lines are means, thin lines single
 envelopes). A failing envelope or fit is recorded under ``failed`` and the study goes on.
 """
@@ -42,8 +49,6 @@ envelopes). A failing envelope or fit is recorded under ``failed`` and the study
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -80,42 +85,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "protocol; see reach_drake.fit, 'Box')")
     parser.add_argument("--max-per-pair", type=int, default=5, metavar="K",
                         help="largest number of primitives per joint pair (default: %(default)s)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in OUT (its rows.jsonl): envelopes already "
+                             "recorded are kept, the rest are fitted; refused when OUT holds a "
+                             "run of other settings")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the study; returns 0 on success, 2 on bad arguments, 1 if every envelope failed."""
+    """Run the study; returns 0 on success, 1 if every envelope failed. Bad arguments
+    raise :class:`~reach_drake.results.UserError` (the CLI prints one line, exit 2)."""
+    from ..envelopes import check_data_dir
+    from ..results import ResultsRun, UserError
+
     data_dir = args.data_dir if args.data_dir.is_absolute() else Path.cwd() / args.data_dir
     data_dir = data_dir.resolve()
-    if not data_dir.is_dir():
-        print(f"reach-drake study capacity: error: --data-dir {data_dir} does not exist; "
-              "clone penn-figueroa-lab/learning-rom and pass its solved_angles/2023-04-01 "
-              "folder", file=sys.stderr)
-        return 2
-    files = sorted(data_dir.glob("*.mat"))
-    if not files:
-        print(f"reach-drake study capacity: error: no .mat files in {data_dir}", file=sys.stderr)
-        return 2
+    files = check_data_dir(data_dir)
     if args.max_per_pair < 0:
-        print(f"reach-drake study capacity: error: --max-per-pair must be >= 0; got "
-              f"{args.max_per_pair}", file=sys.stderr)
-        return 2
+        raise UserError(f"--max-per-pair must be >= 0; got {args.max_per_pair}")
 
     import dataclasses
 
     from tqdm import tqdm
 
-    from ..envelopes import (
-        DEFAULT_MAX_SAMPLES,
-        count_islands,
-        fit_envelope,
-        load_learning_rom,
-        volume_fraction,
-    )
+    from ..envelopes import DEFAULT_MAX_SAMPLES
     from ..fit import FitSettings, both_signs_split
     from ..space import DEFAULT_GRID_N
 
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
     if args.quick:
         ks = [k for k in QUICK_PER_PAIR if k <= args.max_per_pair]
         settings = FitSettings(**QUICK_FIT, box_in_space=not args.free_box)
@@ -125,82 +121,117 @@ def run(args: argparse.Namespace) -> int:
         settings = FitSettings(box_in_space=not args.free_box)
         max_samples = DEFAULT_MAX_SAMPLES
     split = {"both": both_signs_split, "subtractive": lambda k: k}
+    study_settings = {
+        "data_dir": str(data_dir),
+        "quick": bool(args.quick),
+        "seed": args.seed,
+        "grid_n": DEFAULT_GRID_N,
+        "per_pair": ks,
+        "negative_per_pair": {v: {str(k): split[v](k) for k in ks} for v in VARIANTS},
+        "svm_max_samples": max_samples,
+        "warm_start": not args.scratch_only,
+        "fit": dataclasses.asdict(settings),
+    }
+    # One row per envelope (its info, IoUs, failures and fits); a killed run redoes only
+    # the envelope it was on. Everything that decides a row's values is in the config.
+    config = {**study_settings, "files": [f.name for f in files]}
+    run_log = ResultsRun(out, command="study capacity", config=config,
+                         resume="always" if args.resume else "never")
+    names = [f.stem for f in files]
 
     start = time.perf_counter()
-    results: dict = {
-        "envelopes": {},
-        "mean": {v: {} for v in VARIANTS},
-        "failed": {},
-        "envelope_info": {},
-        "fits": [],
-        "settings": {
-            "data_dir": str(data_dir),
-            "quick": bool(args.quick),
-            "seed": args.seed,
-            "grid_n": DEFAULT_GRID_N,
-            "per_pair": ks,
-            "negative_per_pair": {v: {str(k): split[v](k) for k in ks} for v in VARIANTS},
-            "svm_max_samples": max_samples,
-            "warm_start": not args.scratch_only,
-            "fit": dataclasses.asdict(settings),
-        },
-        "wall_time_s": 0.0,
-    }
+    results: dict = {}
 
-    def save() -> None:
+    def save(complete: bool = False) -> None:
+        rows = run_log.rows
+        results.clear()
+        results.update(_assemble(rows, names, ks, study_settings))
         results["wall_time_s"] = time.perf_counter() - start
-        _write_json(out / "results.json", results)
+        run_log.write(results, complete=complete, done=len(rows), total=len(files),
+                      unit="envelopes", resumed=run_log.resumed)
 
     save()
+    if run_log.resumed:
+        print(f"resuming: {run_log.resumed} of {len(files)} envelopes already in "
+              f"{run_log.rows_path}", file=sys.stderr)
     n_structures = len({(k, split[v](k)) for k in ks for v in VARIANTS})
-    with tqdm(total=len(files) * n_structures, desc="capacity", unit="fit", file=sys.stderr) as bar:
-        for path in files:
-            name = path.stem
-            try:
-                rec = load_learning_rom(path)
-                env = fit_envelope(rec.q, max_samples=max_samples, seed=args.seed, name=name)
-                target = env.occupancy(DEFAULT_GRID_N)
-            except Exception as e:  # record and go on with the next envelope
-                results["failed"].setdefault(name, {})["envelope"] = f"{type(e).__name__}: {e}"
-                bar.update(n_structures)
-                save()
-                continue
-            results["envelope_info"][name] = {
-                "subject": rec.subject, "condition": rec.condition, "side": rec.side,
-                "n_frames": int(rec.q.shape[0]), "n_dropped_nan": rec.n_dropped_nan,
-                "svm_nu": env.nu, "svm_gamma": env.gamma, "svm_n_train": env.n_train,
-                "volume_fraction": volume_fraction(target), "islands": count_islands(target),
-            }
-            entry = results["envelopes"].setdefault(name, {v: {} for v in VARIANTS})
-            done: dict[tuple[int, int], object] = {}  # k <= 1: both == subtractive
-            for k in ks:
-                for variant in VARIANTS:
-                    neg = split[variant](k)
-                    if (k, neg) not in done:
-                        bar.set_postfix_str(f"{name} k={k} neg={neg}")
-                        warm = None  # the same variant's fit with one primitive fewer per pair
-                        if k >= 2 and not args.scratch_only:
-                            warm = done.get((k - 1, split[variant](k - 1)))
-                        try:
-                            done[(k, neg)] = _fit_structure(
-                                target, k, neg, args.seed, settings, results["fits"], name,
-                                warm=warm)
-                        except Exception as e:  # record and go on
-                            done[(k, neg)] = None
-                            results["failed"].setdefault(name, {})[f"per_pair={k},neg={neg}"] = (
-                                f"{type(e).__name__}: {e}")
-                        bar.update(1)
-                    if done[(k, neg)] is not None:
-                        entry[variant][str(k)] = done[(k, neg)].iou
-                    _update_means(results, ks)
-                    save()
-    _update_means(results, ks)
-    save()
-    _write_csv(out / "capacity.csv", results, ks)
-    _plot(out / "capacity.png", results, ks)
+    todo = [f for f in files if not run_log.done(f.stem)]
+    with tqdm(total=len(todo) * n_structures, desc="capacity", unit="fit", file=sys.stderr) as bar:
+        for path in todo:
+            run_log.add(path.stem, _envelope_row(path, ks, split, args, settings, max_samples, bar))
+            save()
+    save(complete=True)
+    csv_path, png_path = out / "capacity.csv", out / "capacity.png"
+    _write_csv(csv_path, results, ks)
+    _plot(png_path, results, ks)
     print(_summary(results, ks))
-    print(f"wrote {out / 'results.json'}, {out / 'capacity.csv'}, {out / 'capacity.png'}")
+    print(f"wrote {run_log.results_path} ({len(results['envelopes'])} of {len(files)} envelopes "
+          f"fitted), {csv_path}, {png_path}; rows log {run_log.rows_path}")
     return 0 if results["envelopes"] else 1
+
+
+def _envelope_row(path: Path, ks, split, args, settings, max_samples: int, bar) -> dict:
+    """Everything the study records for one envelope: its info, IoU per variant and k,
+    failures and the fit log. Depends only on the file and the settings (not on other
+    envelopes), so a resumed run gives the same rows."""
+    from ..envelopes import count_islands, fit_envelope, load_learning_rom, volume_fraction
+    from ..space import DEFAULT_GRID_N
+
+    name = path.stem
+    n_structures = len({(k, split[v](k)) for k in ks for v in VARIANTS})
+    row: dict = {"iou": None, "info": None, "failed": {}, "fits": []}
+    try:
+        rec = load_learning_rom(path)
+        env = fit_envelope(rec.q, max_samples=max_samples, seed=args.seed, name=name)
+        target = env.occupancy(DEFAULT_GRID_N)
+    except Exception as e:  # record and go on with the next envelope
+        row["failed"]["envelope"] = f"{type(e).__name__}: {e}"
+        bar.update(n_structures)
+        return row
+    row["info"] = {
+        "subject": rec.subject, "condition": rec.condition, "side": rec.side,
+        "n_frames": int(rec.q.shape[0]), "n_dropped_nan": rec.n_dropped_nan,
+        "svm_nu": env.nu, "svm_gamma": env.gamma, "svm_n_train": env.n_train,
+        "volume_fraction": volume_fraction(target), "islands": count_islands(target),
+    }
+    entry = row["iou"] = {v: {} for v in VARIANTS}
+    done: dict[tuple[int, int], object] = {}  # k <= 1: both == subtractive
+    for k in ks:
+        for variant in VARIANTS:
+            neg = split[variant](k)
+            if (k, neg) not in done:
+                bar.set_postfix_str(f"{name} k={k} neg={neg}")
+                warm = None  # the same variant's fit with one primitive fewer per pair
+                if k >= 2 and not args.scratch_only:
+                    warm = done.get((k - 1, split[variant](k - 1)))
+                try:
+                    done[(k, neg)] = _fit_structure(target, k, neg, args.seed, settings,
+                                                    row["fits"], name, warm=warm)
+                except Exception as e:  # record and go on
+                    done[(k, neg)] = None
+                    row["failed"][f"per_pair={k},neg={neg}"] = f"{type(e).__name__}: {e}"
+                bar.update(1)
+            if done[(k, neg)] is not None:
+                entry[variant][str(k)] = done[(k, neg)].iou
+    return row
+
+
+def _assemble(rows: dict, names: list[str], ks: list[int], settings: dict) -> dict:
+    """results.json (module docstring) from the recorded rows, in file order."""
+    results: dict = {"envelopes": {}, "mean": {v: {} for v in VARIANTS}, "failed": {},
+                     "envelope_info": {}, "fits": [], "settings": settings}
+    for name in names:
+        row = rows.get(name)
+        if row is None:
+            continue
+        if row["failed"]:
+            results["failed"][name] = row["failed"]
+        if row["info"] is not None:
+            results["envelope_info"][name] = row["info"]
+            results["envelopes"][name] = row["iou"]
+        results["fits"].extend(row["fits"])
+    _update_means(results, ks)
+    return results
 
 
 def _fit_structure(target, k: int, neg: int, seed: int, settings, log: list, name: str,
@@ -235,17 +266,13 @@ def _update_means(results: dict, ks: list[int]) -> None:
                 results["mean"][variant][str(k)] = sum(vals) / len(vals)
 
 
-def _write_json(path: Path, data: dict) -> None:
-    """Write atomically, so a reader never sees half a file."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
-
-
 def _write_csv(path: Path, results: dict, ks: list[int]) -> None:
     import csv
+    import io
 
-    with path.open("w", newline="") as fh:
+    from ..results import atomic_write_text
+
+    with io.StringIO(newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["envelope", "variant", "per_pair", "negative_per_pair", "iou"])
         neg = results["settings"]["negative_per_pair"]
@@ -256,6 +283,7 @@ def _write_csv(path: Path, results: dict, ks: list[int]) -> None:
                     if str(k) in entry[variant]:
                         w.writerow([name, variant, k, neg[variant][str(k)],
                                     f"{entry[variant][str(k)]:.6f}"])
+        atomic_write_text(path, fh.getvalue())
 
 
 def _plot(path: Path, results: dict, ks: list[int]) -> None:
@@ -283,8 +311,14 @@ def _plot(path: Path, results: dict, ks: list[int]) -> None:
     ax.legend(loc="lower right")
     ax.set_title(f"Model capacity, {len(results['envelopes'])} learning-rom envelopes")
     fig.tight_layout()
-    fig.savefig(path, dpi=150)
+    import io
+
+    from ..results import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=150, format="png")
     plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _summary(results: dict, ks: list[int]) -> str:

@@ -1,0 +1,108 @@
+"""Interrupted runs (issue 11, item 6): a killed ``study capacity --quick`` leaves results
+marked partial, ``--resume`` finishes it without losing or duplicating rows, and the
+final results equal an uninterrupted run's; Ctrl-C ends with one line."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from reach_drake.cli import main
+
+# the two smallest recordings keep the three runs short
+FILES = ("ROM_Subject1_healthyL_Active.mat", "ROM_Subject1_impairedR_Active.mat")
+
+
+def _cli(*args) -> list[str]:
+    return [sys.executable, "-m", "reach_drake.cli", *map(str, args)]
+
+
+def _row_lines(out: Path) -> list[dict]:
+    path = out / "rows.jsonl"
+    if not path.exists():
+        return []
+    lines = []
+    for line in path.read_text().splitlines():
+        try:
+            lines.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return [x for x in lines if "key" in x]
+
+
+def _wait(proc, until, what: str, timeout: float = 240.0) -> None:
+    t0 = time.monotonic()
+    while not until():
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended (code {proc.returncode}) before {what}")
+        if time.monotonic() - t0 > timeout:
+            proc.kill()
+            pytest.fail(f"no {what} within {timeout} s")
+        time.sleep(0.05)
+
+
+def _comparable(results: dict) -> dict:
+    """Everything but wall times and progress counters."""
+    fits = [{k: v for k, v in f.items() if k != "wall_time_s"} for f in results["fits"]]
+    keep = ("envelopes", "mean", "failed", "envelope_info", "settings")
+    return {**{k: results[k] for k in keep}, "fits": fits}
+
+
+def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir, tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    for name in FILES:
+        shutil.copy(data_dir / name, data)
+    common = ["study", "capacity", "--quick", "--data-dir", data]
+    out = tmp_path / "killed"
+
+    # 1. SIGKILL right after the first envelope's row is written
+    proc = subprocess.Popen(_cli(*common, "--out", out), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    _wait(proc, lambda: len(_row_lines(out)) >= 1, "first row")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    partial = json.loads((out / "results.json").read_text())
+    assert partial["complete"] is False
+    assert partial["progress"]["done"] == 1 and partial["progress"]["total"] == 2
+    assert len(partial["envelopes"]) == 1
+
+    # 2. resume, and Ctrl-C it while it fits the second envelope: one line, exit 130
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err:
+        proc = subprocess.Popen(_cli(*common, "--out", out, "--resume"),
+                                stdout=subprocess.DEVNULL, stderr=err)
+        _wait(proc, lambda: "resuming: 1 of 2" in err_path.read_text()
+              and "k=0" in err_path.read_text(), "resume message and first fit")
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=60)
+    stderr = err_path.read_text()
+    # 130 from cli.main; CPython itself re-raises SIGINT at exit (-2) when the interrupt
+    # landed inside C++ code that runs Python through PyRun_String (pybind11 imports)
+    assert code in (130, -signal.SIGINT), stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    assert stderr.rstrip().splitlines()[-1] == "reach-drake study capacity: interrupted"
+    assert len(_row_lines(out)) == 1
+    assert json.loads((out / "results.json").read_text())["complete"] is False
+
+    # a resume with other settings is refused (rows of two configurations never mix)
+    assert main([*map(str, common), "--out", str(out), "--resume", "--seed", "1"]) == 2
+
+    # 3. resume to the end, then an uninterrupted run with the same seed
+    assert main([*map(str, common), "--out", str(out), "--resume"]) == 0
+    resumed = json.loads((out / "results.json").read_text())
+    assert resumed["complete"] is True and resumed["progress"]["done"] == 2
+    assert [r["key"] for r in _row_lines(out)] == [Path(f).stem for f in FILES]  # no duplicate
+    fresh_out = tmp_path / "fresh"
+    assert main([*map(str, common), "--out", str(fresh_out)]) == 0
+    fresh = json.loads((fresh_out / "results.json").read_text())
+    assert fresh["complete"] is True and fresh["progress"]["resumed"] == 0
+    assert resumed["progress"]["resumed"] == 1
+    assert _comparable(resumed) == _comparable(fresh)
+    assert (out / "capacity.csv").read_text() == (fresh_out / "capacity.csv").read_text()
