@@ -100,36 +100,59 @@ def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = T
     return out
 
 
-def save_references(refs: list[Reference], path) -> None:
-    """Write ``refs`` to an ``.npz`` (arrays stacked, names and metadata as JSON)."""
+def save_references(refs: list[Reference], path) -> Path:
+    """Write ``refs`` to the ``.npz`` file ``path`` exactly (arrays stacked, names and
+    metadata as JSON), atomically: a reader sees the old file or the new one. Returns
+    the path written."""
+    import io
+
+    from .results import atomic_write_bytes
+
     if not refs:
         raise ValueError("no references to save")
     stacked = FieldParams.stack([r.params for r in refs])
     meta = {"version": REFERENCES_VERSION, "alpha": stacked.alpha,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
             "fit_iou": [r.fit_iou for r in refs]}
-    np.savez(path, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
+    buf = io.BytesIO()
+    np.savez(buf, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
              **{k: getattr(stacked, k) for k in _ARRAYS})
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_references(path=None) -> list[Reference]:
-    """References from ``path`` (default: the shipped ``reach_drake/data/references.npz``)."""
+    """References from ``path`` (default: the shipped ``reach_drake/data/references.npz``).
+
+    Raises :class:`~reach_drake.results.MissingInputError` (a FileNotFoundError) for a
+    missing file and :class:`~reach_drake.results.InputFileError` (a ValueError) for one
+    that is not a references file of this version (not an .npz, pickled object arrays,
+    missing arrays, bad metadata or shapes); the message names the file. Never unpickles.
+    """
+    from .results import InputFileError, MissingInputError
+
     path = Path(path) if path is not None else DEFAULT_REFERENCES
     if not path.is_file():
-        raise FileNotFoundError(f"references file not found: {path}")
-    with np.load(path) as z:
-        try:
+        raise MissingInputError(f"references file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in _ARRAYS}
             signs, pairs = z["signs"], z["pairs"]
-        except KeyError as e:
-            raise ValueError(f"{path}: not a references file (missing {e})") from None
-    if meta.get("version") != REFERENCES_VERSION:
-        raise ValueError(f"{path}: references version {meta.get('version')!r}, expected "
-                         f"{REFERENCES_VERSION!r}")
-    batch = FieldParams(signs=signs, pairs=pairs, alpha=meta["alpha"], **arrays)
-    return [Reference(n, s, batch[i], float(iou))
-            for i, (n, s, iou) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"]))]
+    except KeyError as e:
+        raise InputFileError(f"{path}: not a references file (missing {e})") from None
+    except Exception as e:  # not a zip, object arrays (pickle refused), truncated, bad JSON
+        raise InputFileError(f"{path}: not a readable references file "
+                             f"({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict) or meta.get("version") != REFERENCES_VERSION:
+        version = meta.get("version") if isinstance(meta, dict) else None
+        raise InputFileError(f"{path}: references version {version!r}, expected "
+                             f"{REFERENCES_VERSION!r}")
+    try:
+        batch = FieldParams(signs=signs, pairs=pairs, alpha=meta["alpha"], **arrays)
+        return [Reference(n, s, batch[i], float(iou))
+                for i, (n, s, iou) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"]))]
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise InputFileError(f"{path}: bad references file ({type(e).__name__}: {e})") from None
 
 
 def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
@@ -236,27 +259,40 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
                         metavar="DIR", help="folder of learning-rom .mat files (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_REFERENCES, metavar="FILE",
-                        help="output .npz (default: the shipped %(default)s)")
+                        help="output .npz file, written exactly there (an existing folder gets "
+                             "FOLDER/references.npz; a name not ending in .npz is refused); "
+                             "checked writable before fitting (default: the shipped %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
 
 
-def run(args) -> int:
-    import sys
+def output_file(out) -> Path:
+    """Where ``references --out OUT`` writes: OUT itself when it names an ``.npz`` file,
+    ``OUT/references.npz`` when OUT is an existing folder. Any other name is refused (numpy
+    would silently append ``.npz``), as is a path that cannot be written -- before the
+    fitting starts. Raises :class:`~reach_drake.results.UserError`."""
+    from .results import UserError, check_writable_file
 
-    if not args.data_dir.is_dir():
-        print(f"reach-drake references: error: --data-dir {args.data_dir} is not a folder",
-              file=sys.stderr)
-        return 2
-    try:
-        refs = fit_references(args.data_dir, seed=args.seed)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"reach-drake references: error: {e}", file=sys.stderr)
-        return 2
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    save_references(refs, args.out)
+    out = Path(out)
+    if out.is_dir():
+        out = out / "references.npz"
+    elif out.suffix != ".npz":
+        raise UserError(f"--out {out}: give a file name ending in .npz (or an existing folder)")
+    return check_writable_file(out)
+
+
+def run(args) -> int:
+    """Fit every recording of ``--data-dir`` and write the references file. Inputs and the
+    output are checked before the fitting (about 30 s per recording); the file is written
+    once, atomically, at the end, so an interrupted run leaves any earlier file intact."""
+    from .envelopes import check_data_dir
+
+    check_data_dir(args.data_dir, validate=True)
+    out = output_file(args.out)
+    refs = fit_references(args.data_dir, seed=args.seed)
+    save_references(refs, out)
     for r in refs:
         print(f"{r.name:<36} subject {r.subject:<10} fit IoU {r.fit_iou:.3f}")
-    print(f"wrote {args.out}")
+    print(f"wrote {out} ({len(refs)} references)")
     return 0
 
 

@@ -75,6 +75,7 @@ def check_results_shape(results: dict, path):
         assert t["status"] in ("reached", "missed", "not_presented", "present_timeout")
         assert t["outcome"] == int(t["status"] == "reached")
     assert on_disk["real_time_factor"] > 0 and on_disk["done"]
+    assert on_disk["complete"] is True and on_disk["progress"]["done"] == on_disk["observed"]
     return on_disk
 
 
@@ -144,8 +145,7 @@ def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypat
                      "--queries", "2", "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["observed"] == 2 and results["participant"]["source"] == "ood"
-    with pytest.raises(SystemExit):
-        cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)])
+    assert cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)]) == 2  # one-line error
 
 
 @pytest.mark.slow

@@ -2,8 +2,8 @@
 
 The study Diagram of :func:`reach_drake.scenario.build_diagram` runs a session of T
 queries (QueryPlanner -> Panda presents -> participant attempts -> PoseSensor ->
-StudyCoordinator judges -> BeliefSystem updates). ``OUT/results.json`` is rewritten after
-every trial::
+StudyCoordinator judges -> BeliefSystem updates). ``OUT/results.json`` is rewritten
+atomically after every trial::
 
     {"trials": [{"query": [4 rad], "outcome": 0|1, "entropy": H, ...}, ...],
      "iou": [before the first trial, then after each trial],
@@ -14,6 +14,13 @@ not present is a failed trial with outcome 0 that the belief never sees), the ta
 position, the judged error and its times; ``entropy`` is H(p_bar) at the query when it
 was chosen (Eq. 12, nats) and ``posterior_entropy`` the entropy of the categorical
 posterior after the trial.
+
+Partial results. ``"complete"`` is false, and ``"progress"`` counts the observed outcomes
+(``{"done": observed, "total": num_queries}``), until the session, the recording and the
+overhead measurement are all finished; ``"done"`` is whether the session ended (and is
+false again, with ``"error"``, when saving the recording failed). The output folder and a
+``--record`` file are checked writable before the Diagram is built. A session is not
+resumed: rerun it (same scenario and seed, same trials).
 
 IoU. The participant's ground truth is
 ``systems.human.reachable_ground_truth(profile, SPACE.grid(16))`` (envelope and static
@@ -34,7 +41,6 @@ handler) with the library's own ``Belief.update`` on the same observations.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -262,12 +268,14 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     from ..systems.human import reachable_ground_truth
     from ..systems.visualization import save_recording
 
+    from ..results import UserError, atomic_write_json, check_writable_file, prepare_out_dir
+
     wall_start = time.perf_counter()
+    out = prepare_out_dir(out)  # before any work: a bad --out loses nothing
     if record is not None:
+        record = check_writable_file(record, option="--record")
         scenario = dataclasses.replace(
             scenario, visualization=dataclasses.replace(scenario.visualization, record=True))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.json"
 
     if model is None and occupancy_cache is None:
@@ -318,13 +326,14 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         "done": False,
         "recording": None,
         "scenario_yaml": yaml_dump_typed(scenario),
+        "complete": False,
+        "progress": {"done": 0, "total": session.num_queries},
     }
 
     def write():
         results["wall_time_s"] = time.perf_counter() - wall_start
-        tmp = results_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(results, indent=2) + "\n")
-        tmp.replace(results_path)
+        results["progress"] = {"done": results["observed"], "total": session.num_queries}
+        atomic_write_json(results_path, results)
 
     write()
     # Simulate in chunks shorter than any trial that ends with an observation (the
@@ -383,7 +392,13 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     bar.close()
 
     if record is not None:
-        path = save_recording(built.meshcat_visualizer, built.meshcat, record)
+        try:
+            path = save_recording(built.meshcat_visualizer, built.meshcat, record)
+        except OSError as e:  # e.g. the disk filled up since the check
+            results["done"] = False
+            results["error"] = f"--record {record} could not be written: {e.strerror or e}"
+            write()
+            raise UserError(f"{results['error']} (the session's results are in {results_path})") from None
         results["recording"] = str(path)
         log(f"recording: {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
@@ -398,6 +413,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     results["iou_wall_time_s"] = estimator.seconds + truth_seconds
     results["occupancy_cache"] = None if estimator.cache_file is None else str(estimator.cache_file)
     results["build_time_s"] = build_seconds
+    results["complete"] = bool(results["done"])
     write()
 
     rtf = results["real_time_factor"]
@@ -414,7 +430,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
             f"library Belief.update: {overhead['library_update_ms']:.3f} ms; "
             f"same posterior: {overhead['same_posterior']}")
         log(f"QueryPlanner selection: {overhead['planner_select_ms']:.1f} ms per query")
-    log(f"results: {results_path}")
+    log(f"results: {results_path}" + ("" if record is None else f"; recording: {record}"))
     return results
 
 
@@ -423,8 +439,14 @@ def run(args) -> int:
 
     from ..latent import load_model
     from ..latent.model import DEFAULT_CHECKPOINT
+    from ..results import UserError, check_writable_file, prepare_out_dir
     from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
 
+    # outputs first: nothing is loaded or simulated for an --out or --record that cannot
+    # be written
+    prepare_out_dir(args.out)
+    if args.record is not None:
+        check_writable_file(args.record, option="--record")
     try:
         if args.scenario is not None:
             scenario = load_scenario(filename=args.scenario)
@@ -444,12 +466,16 @@ def run(args) -> int:
             scenario.references = dataclasses.replace(scenario.references, enabled=True)
         scenario.validate()
         model = load_model(scenario.model)
+    except UserError:
+        raise
     except (ValueError, FileNotFoundError) as e:
-        raise SystemExit(f"reach-drake calibrate: {e}") from None
+        raise UserError(str(e)) from None
     cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
     try:
         run_session(scenario, out=args.out, model=model, record=args.record,
                     progress=not args.no_progress, occupancy_cache=cache)
+    except UserError:
+        raise
     except (ValueError, FileNotFoundError) as e:  # e.g. a bad references file
-        raise SystemExit(f"reach-drake calibrate: {e}") from None
+        raise UserError(str(e)) from None
     return 0
