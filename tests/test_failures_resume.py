@@ -106,3 +106,37 @@ def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir
     assert resumed["progress"]["resumed"] == 1
     assert _comparable(resumed) == _comparable(fresh)
     assert (out / "capacity.csv").read_text() == (fresh_out / "capacity.csv").read_text()
+
+
+def test_interrupted_representation_study_resumes_to_the_same_results(tmp_path, monkeypatch):
+    from reach_drake.studies import representation as rep
+
+    args = ["study", "representation", "--quick", "--no-progress", "--users", "20",
+            "--held-out", "6", "--epochs", "1", "--pairs", "10", "--train-eval", "5",
+            "--methods", "no_reg,ours"]
+    out = tmp_path / "interrupted"
+    real = rep._parametric
+
+    def interrupt_ours(geometric, *a, **k):
+        if geometric:  # Ours: Ctrl-C while it trains
+            raise KeyboardInterrupt
+        return real(geometric, *a, **k)
+
+    monkeypatch.setattr(rep, "_parametric", interrupt_ours)
+    assert main([*args, "--out", str(out)]) == 130
+    partial = json.loads((out / "results.json").read_text())
+    assert partial["complete"] is False and partial["status"] == "running"
+    assert partial["progress"] == {"done": 1, "total": 2, "unit": "methods", "resumed": 0}
+    assert "no_reg" in partial and "ours" not in partial
+    monkeypatch.setattr(rep, "_parametric", real)
+    assert main([*args, "--out", str(out), "--resume"]) == 0
+    # uninterrupted Ours in a fresh process state: same numbers (each method seeds itself)
+    fresh_out = tmp_path / "fresh"
+    assert main([*args[:-1], "ours", "--out", str(fresh_out)]) == 0
+    resumed, fresh = (json.loads((o / "results.json").read_text()) for o in (out, fresh_out))
+    assert resumed["complete"] is True and resumed["progress"]["resumed"] == 1
+    assert [r["key"] for r in _row_lines(out)] == ["no_reg", "ours"]
+    assert resumed["no_reg"] == partial["no_reg"]
+    for key in ("ours",):
+        for metric in ("iou", "islands", "rho", "train_rho", "train_iou"):
+            assert resumed[key][metric] == fresh[key][metric], (key, metric)

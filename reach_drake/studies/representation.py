@@ -24,17 +24,21 @@ all on the held-out users and the 16^4 grid of :data:`reach_drake.space.SPACE`:
   Hamming distances of the TRUE occupancies, over the same random pairs (at most
   ``--pairs``) for every method; ``train_rho`` is the same on the training codes.
 
-Outputs (rewritten after each method, so a crash or Ctrl-C keeps what finished):
-``OUT/results.json`` shaped ``{"ours": {"iou", "islands", "rho", ...}, "no_reg": {...},
-"implicit": {...}, "settings": {...}, ...}`` and ``OUT/representation.csv``. A method
-that raises is recorded with ``"error"`` (metrics null) and the study goes on; the exit
-code is then 1.
+Outputs (rewritten atomically after each method, so a crash or Ctrl-C keeps what
+finished): ``OUT/results.json`` shaped ``{"ours": {"iou", "islands", "rho", ...},
+"no_reg": {...}, "implicit": {...}, "settings": {...}, "status": "running"|"complete",
+"complete": bool, "progress": {"done": methods, "total": methods}, ...}``,
+``OUT/representation.csv`` and ``OUT/rows.jsonl`` (one row per finished method,
+:class:`reach_drake.results.ResultsRun`). ``--resume`` keeps the methods recorded there
+and runs the others (the population is drawn again from the seed, so the same seed gives
+the same final results as an uninterrupted run); a resume with other settings is
+refused. A method that raises is recorded with ``"error"`` (metrics null) and the study
+goes on; the exit code is then 1.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 import traceback
@@ -166,20 +170,25 @@ def _clean(x):
     return x
 
 
-def write_outputs(out: Path, results: dict) -> None:
+def write_outputs(run, results: dict, *, methods) -> None:
+    """results.json through ``run`` (a ResultsRun: atomic, with the complete/progress
+    markers) and representation.csv (atomic too)."""
     import csv
+    import io
 
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(_clean(results), indent=2) + "\n")
-    tmp.replace(out / "results.json")
-    with open(out / "representation.csv", "w", newline="") as f:
+    from ..results import atomic_write_text
+
+    complete = results.get("status") == "complete"
+    run.write(_clean(results), complete=complete, done=sum(m in results for m in methods),
+              total=len(methods), unit="methods", resumed=run.resumed)
+    with io.StringIO(newline="") as f:
         w = csv.DictWriter(f, fieldnames=CSV_COLUMNS, extrasaction="ignore")
         w.writeheader()
         for key in METHODS:
             if key in results:
                 row = _clean(results[key])
                 w.writerow({"method": key, **{c: row.get(c) for c in CSV_COLUMNS if c != "method"}})
+        atomic_write_text(run.out / "representation.csv", f.getvalue())
 
 
 def format_table(results: dict) -> str:
@@ -204,29 +213,46 @@ def format_table(results: dict) -> str:
 
 
 # ---------------------------------------------------------------------- study
-def run_study(out: Path, settings: dict, *, progress: bool = True, methods=tuple(METHODS)) -> dict:
-    """Run the study with resolved ``settings`` (see :func:`resolve_settings`)."""
+def run_study(out: Path, settings: dict, *, progress: bool = True, methods=tuple(METHODS),
+              resume: bool = False) -> dict:
+    """Run the study with resolved ``settings`` (see :func:`resolve_settings`); with
+    ``resume``, methods already recorded in ``out`` are kept (module docstring)."""
     import torch
     from tqdm.auto import tqdm
 
     from ..envelopes import count_islands_batch
     from ..field import occupancy_grid
     from ..population import generate
+    from ..results import ResultsRun
 
     t0 = time.time()
+    methods = list(methods)
+    settings = dict(settings)
+    settings["train_eval"] = min(settings["train_eval"], settings["users"])
+    run = ResultsRun(out, command="study representation", config=settings,
+                     resume="always" if resume else "never")
     torch.set_num_threads(settings["threads"])
-    out = Path(out)
     n, h, seed = settings["users"], settings["held_out"], settings["seed"]
     results: dict = {"settings": settings, "paper_table_i": PAPER_TABLE_I, "status": "running"}
-    write_outputs(out, results)
+    for key in methods:
+        if run.done(key):
+            results[key] = run.get(key)
+    if run.resumed and progress:
+        tqdm.write(f"resuming: {', '.join(k for k in methods if run.done(k)) or 'none'} of "
+                   f"{', '.join(methods)} already in {run.rows_path}")
+
+    def save():
+        write_outputs(run, results, methods=methods)
+
+    save()
+    todo = [k for k in methods if not run.done(k)]
 
     tqdm.write(f"generating {n} + {h} users (seed {seed}) ...") if progress else None
     pop = generate(n + h, seed=seed)
     train_pop = _subset(pop, np.arange(n), "train")
     held = pop.params[np.arange(n, n + h)]
     occ_held = occupancy_grid(held)
-    k = min(settings["train_eval"], n)
-    settings["train_eval"] = k
+    k = settings["train_eval"]
     occ_train = occupancy_grid(train_pop.params)
     rng = np.random.default_rng(seed)
     pairs_held = sample_pairs(h, settings["pairs"], rng)
@@ -236,14 +262,14 @@ def run_study(out: Path, settings: dict, *, progress: bool = True, methods=tuple
                              "held_out_volume_fraction": float(occ_held.mean()),
                              "held_pairs": int(len(pairs_held)), "train_pairs": int(len(pairs_train))}
     results["setup_time_s"] = time.time() - t0
-    write_outputs(out, results)
+    save()
 
     runners = {
         "ours": lambda: _parametric(True, train_pop, held, settings, progress),
         "no_reg": lambda: _parametric(False, train_pop, held, settings, progress),
         "implicit": lambda: _implicit(train_pop, held, settings, progress),
     }
-    bar = tqdm(list(methods), desc="methods", unit="method", disable=not progress)
+    bar = tqdm(todo, desc="methods", unit="method", disable=not progress)
     for key in bar:
         bar.set_postfix_str(METHODS[key])
         tm = time.time()
@@ -262,15 +288,17 @@ def run_study(out: Path, settings: dict, *, progress: bool = True, methods=tuple
                           "traceback": traceback.format_exc(limit=6)})
             tqdm.write(f"{METHODS[key]} failed: {type(e).__name__}: {e}")
         entry["wall_time_s"] = time.time() - tm
+        entry = _clean(entry)
+        run.add(key, entry)
         results[key] = entry
         results["wall_time_s"] = time.time() - t0
-        write_outputs(out, results)
+        save()
         if progress and "error" not in entry:
             tqdm.write(f"{METHODS[key]}: IoU {entry['iou']:.3f}, islands {entry['islands']:.2f}, "
                        f"rho {entry['rho']:.3f} ({entry['wall_time_s']:.0f} s)")
     results["status"] = "complete"
     results["wall_time_s"] = time.time() - t0
-    write_outputs(out, results)
+    save()
     return results
 
 
@@ -283,6 +311,8 @@ def _subset(pop, idx, kind: str):
 
 
 def resolve_settings(args) -> dict:
+    from ..results import UserError
+
     base = QUICK if args.quick else FULL
     s = {"quick": bool(args.quick), "seed": int(args.seed), "pairs": int(args.pairs),
          "train_eval": int(args.train_eval), "threads": int(args.threads)}
@@ -294,11 +324,11 @@ def resolve_settings(args) -> dict:
         s["implicit_overrides"] = {"hidden": 64, "film_hidden": 64, "infer_steps": 60}
     for key, lo in (("users", 2), ("held_out", 2), ("epochs", 1), ("implicit_epochs", 1), ("pairs", 10)):
         if s[key] < lo:
-            raise SystemExit(f"--{key.replace('_', '-')} must be >= {lo}; got {s[key]}")
+            raise UserError(f"--{key.replace('_', '-')} must be >= {lo}; got {s[key]}")
     if s["threads"] not in (1, 2):
-        raise SystemExit(f"--threads must be 1 or 2 (a shared 2-core machine); got {s['threads']}")
+        raise UserError(f"--threads must be 1 or 2 (a shared 2-core machine); got {s['threads']}")
     if s["train_eval"] < 0:
-        raise SystemExit(f"--train-eval must be >= 0; got {s['train_eval']}")
+        raise UserError(f"--train-eval must be >= 0; got {s['train_eval']}")
     return s
 
 
@@ -327,15 +357,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="torch threads for every method (default: %(default)s; on a busy 2-core "
                         "machine 1 thread trained 5x faster than 2, which wait for each other)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the methods already recorded in OUT (rows.jsonl) and run the "
+                        "others; refused when OUT holds a run of other settings")
 
 
 def run(args) -> int:
+    from ..results import UserError
+
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
-        raise SystemExit(f"--methods: unknown {bad}; choose from {list(METHODS)}")
+        raise UserError(f"--methods: unknown {bad}; choose from {list(METHODS)}")
     settings = resolve_settings(args)
-    results = run_study(args.out, settings, progress=not args.no_progress, methods=methods)
+    results = run_study(args.out, settings, progress=not args.no_progress, methods=methods,
+                        resume=args.resume)
     print(format_table(results))
-    print(f"wall time {results['wall_time_s']:.1f} s; results in {Path(args.out) / 'results.json'}")
+    out = Path(args.out)
+    print(f"wall time {results['wall_time_s']:.1f} s; wrote {out / 'results.json'}, "
+          f"{out / 'representation.csv'}; rows log {out / 'rows.jsonl'}")
     return 1 if any(results.get(m, {}).get("error") for m in methods) else 0
