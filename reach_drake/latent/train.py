@@ -305,8 +305,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
+def save_checkpoint(model, out: Path) -> Path:
+    """``model.save`` to ``out`` (and its ``.json`` beside it) atomically: both are written
+    under temporary names in the same folder and then renamed, so an interrupted save
+    leaves the earlier checkpoint intact."""
+    import os
+
+    out = Path(out)
+    tmp = out.with_name(f".{out.stem}.tmp-{os.getpid()}{out.suffix or '.pt'}")
+    try:
+        model.save(tmp)
+        os.replace(tmp.with_suffix(".json"), out.with_suffix(".json"))
+        os.replace(tmp, out)
+    finally:
+        for leftover in (tmp, tmp.with_suffix(".json")):
+            if leftover.exists():
+                leftover.unlink()
+    return out
+
+
 def run(args) -> int:
+    """Train and write the checkpoint. The checkpoint and its .json are checked writable
+    before the population is generated; they are written once, atomically, at the end
+    (an interrupted run writes nothing; rerunning with the same seeds gives the same
+    model)."""
     from ..population import generate
+    from ..results import UserError, check_writable_file
 
     cfg = TrainConfig(population_size=args.population_size, population_seed=args.population_seed,
                       seed=args.seed, epochs=args.epochs)
@@ -314,7 +338,9 @@ def run(args) -> int:
         cfg.population_size, cfg.epochs, cfg.hidden, cfg.geo_cells = 600, 5, 128, 2048
     for name in ("population_size", "epochs"):
         if getattr(cfg, name) < 1:
-            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1; got {getattr(cfg, name)}")
+            raise UserError(f"--{name.replace('_', '-')} must be >= 1; got {getattr(cfg, name)}")
+    out = check_writable_file(args.out)
+    check_writable_file(out.with_suffix(".json"))
     t0 = time.time()
     print(f"generating {cfg.population_size} users (seed {cfg.population_seed}) ...", flush=True)
     pop = generate(cfg.population_size, seed=cfg.population_seed)
@@ -322,10 +348,11 @@ def run(args) -> int:
     metrics = evaluate_model(res.model, pop, sample=min(500, len(pop)))
     res.model.metadata["metrics"] = metrics
     res.model.metadata["wall_time_s"] = time.time() - t0
-    path = res.model.save(args.out)
+    path = save_checkpoint(res.model, out)
     final = res.model.metadata["final_losses"]
     print("final losses: " + ", ".join(f"{k}={v:.4f}" for k, v in sorted(final.items())))
     print(f"train IoU {metrics['train_iou']:.3f}, islands {metrics['train_islands']:.2f} "
           f"on {metrics['evaluated_users']} users")
-    print(f"wall time {time.time() - t0:.1f} s; checkpoint {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    print(f"wall time {time.time() - t0:.1f} s; wrote checkpoint {path} "
+          f"({path.stat().st_size / 1e6:.1f} MB) and {path.with_suffix('.json')}")
     return 0

@@ -5,13 +5,14 @@ Times one field on the n^4 grid (target <= 5 ms) and a batch of 1,000 fields (ta
 belief's precomputation: every training embedding of the latent model decoded and
 evaluated on a candidate pool (:meth:`~reach_drake.latent.model.LatentModel.field_values`;
 10,000 x 4,096 for the shipped model, target <= 10 s; ``--no-bank`` skips it). Prints the
-numbers; ``--out`` also writes them as JSON.
+numbers; ``--out`` also writes them as JSON (``OUT/results.json``, checked writable before
+the timings, written once and atomically at the end with ``"complete": true``; an
+interrupted run writes nothing -- rerun it).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 
@@ -36,10 +37,14 @@ def run(args) -> int:
 
     from ..field import evaluate_grid, occupancy_grid
     from ..population import generate
+    from ..results import UserError, atomic_write_json, prepare_out_dir
 
     if args.n < 2 or args.batch < 1 or args.repeats < 1 or args.pool < 1 or args.threads < 1:
-        raise SystemExit(f"--n >= 2, --batch, --repeats, --pool, --threads >= 1 required; got "
-                         f"{args.n}, {args.batch}, {args.repeats}, {args.pool}, {args.threads}")
+        raise UserError(f"--n >= 2, --batch, --repeats, --pool, --threads >= 1 required; got "
+                        f"{args.n}, {args.batch}, {args.repeats}, {args.pool}, {args.threads}")
+    if args.out is not None:
+        prepare_out_dir(args.out)
+    model = None if args.no_bank else _load_bank_model(args)
     pop = generate(args.batch, seed=0)
     one = pop.params[0]
     evaluate_grid(one, args.n)  # warm up
@@ -61,29 +66,36 @@ def run(args) -> int:
     print(f"one field on {args.n}^4 = {args.n**4} points: {single_ms:.2f} ms (median of {args.repeats}; target <= 5 ms)")
     print(f"{args.batch} fields on {args.n}^4: values {batch_s:.2f} s, occupancy {batch_occ_s:.2f} s (target <= 10 s)")
     if not args.no_bank:
-        res.update(_bank_timing(args))
+        res.update(_bank_timing(args, model))
         print(f"bank precomputation: {res['bank_embeddings']} embeddings decoded and evaluated "
               f"on {res['bank_pool']} configurations in {res['bank_s']:.2f} s "
               f"({args.threads} torch threads; target <= 10 s)")
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+        res["complete"] = True
+        path = atomic_write_json(args.out / "results.json", res)
+        print(f"wrote {path}")
     return 0
 
 
-def _bank_timing(args) -> dict:
+def _load_bank_model(args):
+    """The checkpoint of the bank timing, loaded before any timing (errors name it)."""
+    from ..latent import load_model
+    from ..results import UserError
+
+    try:
+        return load_model(args.model)
+    except (FileNotFoundError, ValueError) as e:
+        raise UserError(f"--model: {e}") from None
+
+
+def _bank_timing(args, model) -> dict:
     """Time LatentModel.field_values over all training embeddings on a sampled pool."""
     import time
 
     import torch
 
     from ..belief import CandidatePool
-    from ..latent import load_model
 
-    try:
-        model = load_model(args.model)
-    except (FileNotFoundError, ValueError) as e:
-        raise SystemExit(f"--model: {e}") from None
     q = CandidatePool.sample_configs(args.pool, seed=0)
     old = torch.get_num_threads()
     torch.set_num_threads(args.threads)
