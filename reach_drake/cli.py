@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(mod.run(args) or 0)
     except UserError as e:  # bad input: one line naming it, no traceback
-        print(f"{parser.prog} {name}: error: {e}", file=sys.stderr)
+        message = " ".join(x.strip() for x in str(e).splitlines() if x.strip())  # one line
+        print(f"{parser.prog} {name}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C: results written so far stay (see README)
         print(f"\n{parser.prog} {name}: interrupted", file=sys.stderr)

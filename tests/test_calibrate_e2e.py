@@ -156,3 +156,28 @@ def test_twenty_query_session_with_the_shipped_model(tmp_path):
     check_results_shape(results, tmp_path / "results.json")
     assert results["observed"] == 20
     assert results["final_iou"] > results["iou"][0]
+
+
+def test_a_failed_recording_is_never_marked_done(bank_model, tmp_path, monkeypatch):
+    import reach_drake.systems.visualization as vis
+    from reach_drake.results import UserError
+
+    scenario = load_scenario(data="session: {num_queries: 2}\nparticipant: {index: 0}")
+    # an unwritable --record is refused before anything is built or simulated
+    with pytest.raises(UserError, match="--record /proc/"):
+        run_session(scenario, out=tmp_path / "ro", model=bank_model,
+                    record="/proc/reach_drake_test/session.html", progress=False, log=quiet)
+    assert not (tmp_path / "ro" / "results.json").exists()
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(vis, "save_recording", disk_full)
+    out = tmp_path / "full"
+    with pytest.raises(UserError, match="No space left on device"):
+        run_session(scenario, out=out, model=bank_model, record=tmp_path / "s.html",
+                    progress=False, log=quiet)
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["done"] is False and on_disk["complete"] is False
+    assert on_disk["recording"] is None and "No space left" in on_disk["error"]
+    assert on_disk["observed"] == 2  # the session's trials are kept

@@ -120,7 +120,9 @@ class LatentModel:
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # corrupt, truncated, or not a torch file
-            raise ValueError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from None
+            first = (str(e).strip().splitlines() or [""])[0][:160]  # torch's are paragraphs
+            raise ValueError(f"cannot read checkpoint {path}: not a torch checkpoint loadable "
+                             f"with weights_only=True ({type(e).__name__}: {first})") from None
         if not isinstance(payload, dict) or not {"state_dict", "codes", "metadata_json"} <= set(payload):
             raise ValueError(f"checkpoint {path} is not a reach_drake latent model "
                              "(expected keys state_dict, codes, metadata_json)")

@@ -437,16 +437,17 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
 def run(args) -> int:
     import dataclasses
 
-    from ..latent import load_model
-    from ..latent.model import DEFAULT_CHECKPOINT
     from ..results import UserError, check_writable_file, prepare_out_dir
-    from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
 
     # outputs first: nothing is loaded or simulated for an --out or --record that cannot
     # be written
     prepare_out_dir(args.out)
     if args.record is not None:
         check_writable_file(args.record, option="--record")
+
+    from ..latent import load_model
+    from ..latent.model import DEFAULT_CHECKPOINT
+    from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
     try:
         if args.scenario is not None:
             scenario = load_scenario(filename=args.scenario)
