@@ -78,11 +78,14 @@ class Reference:
 _ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "amplitudes")
 
 
-def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True) -> list[Reference]:
+def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True,
+                   log=None) -> list[Reference]:
     """Fit every learning-rom recording in ``data_dir`` (about 25 s per recording).
 
     ``settings``: :class:`~reach_drake.fit.FitSettings`; default: the fit's defaults with
-    ``distance_weight = REFERENCE_DISTANCE_WEIGHT``.
+    ``distance_weight = REFERENCE_DISTANCE_WEIGHT``. ``log``: a
+    :class:`~reach_drake.results.ResultsRun` that records each arm's fit as it finishes
+    (key: the recording name); arms it already holds are taken from it, not refitted.
     """
     from tqdm import tqdm
 
@@ -94,10 +97,32 @@ def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = T
     recs = load_learning_rom_dir(data_dir)
     out = []
     for rec in tqdm(recs, desc="references", unit="arm", disable=not progress):
+        if log is not None and log.done(rec.name):
+            row = log.get(rec.name)
+            out.append(Reference(rec.name, rec.subject, _params_from_row(row["params"]),
+                                 float(row["fit_iou"])))
+            continue
         env = fit_envelope(rec.q, seed=seed, name=rec.name)
         fr = fit_occupancy(env.occupancy(16), 5, 3, seed=seed, settings=settings)
         out.append(Reference(rec.name, rec.subject, fr.params, float(fr.iou)))
+        if log is not None:
+            log.add(rec.name, {"subject": rec.subject, "fit_iou": float(fr.iou),
+                               "params": _params_row(fr.params)})
+            log.write({"fitted": [r.name for r in out]}, complete=False, total=len(recs),
+                      unit="arms", resumed=log.resumed)
     return out
+
+
+def _params_row(params: FieldParams) -> dict:
+    """A single field as JSON-able lists (floats round-trip exactly through JSON)."""
+    row = {k: np.asarray(getattr(params, k)).tolist() for k in _ARRAYS + ("signs", "pairs")}
+    row["alpha"] = float(params.alpha)
+    return row
+
+
+def _params_from_row(row: dict) -> FieldParams:
+    return FieldParams(**{k: np.asarray(row[k], dtype=float) for k in _ARRAYS + ("signs",)},
+                       pairs=np.asarray(row["pairs"], dtype=np.int64), alpha=row["alpha"])
 
 
 def save_references(refs: list[Reference], path) -> Path:
@@ -263,6 +288,10 @@ def add_arguments(parser) -> None:
                              "FOLDER/references.npz; a name not ending in .npz is refused); "
                              "checked writable before fitting (default: the shipped %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted run: arms already fitted in FILE.parts/ "
+                             "(kept while the run goes on) are not fitted again; refused when "
+                             "it holds a run of other settings")
 
 
 def output_file(out) -> Path:
@@ -283,17 +312,37 @@ def output_file(out) -> Path:
 def run(args) -> int:
     """Fit every recording of ``--data-dir`` and write the references file. Inputs and the
     output are checked before the fitting (about 30 s per recording); the file is written
-    once, atomically, at the end, so an interrupted run leaves any earlier file intact."""
-    from .envelopes import check_data_dir
+    once, atomically, at the end, so an interrupted run leaves any earlier file intact,
+    and its fitted arms in :func:`parts_folder` for ``--resume``."""
+    import shutil
 
-    check_data_dir(args.data_dir, validate=True)
+    from .envelopes import check_data_dir
+    from .results import ResultsRun
+
+    files = check_data_dir(args.data_dir, validate=True)
     out = output_file(args.out)
-    refs = fit_references(args.data_dir, seed=args.seed)
+    parts = parts_folder(out)
+    config = {"version": REFERENCES_VERSION, "seed": args.seed,
+              "data_dir": str(Path(args.data_dir).resolve()), "files": [f.name for f in files],
+              "distance_weight": REFERENCE_DISTANCE_WEIGHT}
+    log = ResultsRun(parts, command="references", config=config,
+                     resume="always" if args.resume else "never")
+    if log.resumed:
+        print(f"resuming: {log.resumed} of {len(files)} arms already fitted in {parts}")
+    refs = fit_references(args.data_dir, seed=args.seed, log=log)
     save_references(refs, out)
+    shutil.rmtree(parts, ignore_errors=True)  # the file holds everything now
     for r in refs:
         print(f"{r.name:<36} subject {r.subject:<10} fit IoU {r.fit_iou:.3f}")
     print(f"wrote {out} ({len(refs)} references)")
     return 0
+
+
+def parts_folder(out: Path) -> Path:
+    """Where ``references --out FILE`` logs each fitted arm while it runs
+    (``FILE.parts/``: rows.jsonl and a results.json marked incomplete); removed once FILE
+    is written, kept by an interrupted run for ``--resume``."""
+    return Path(out).with_name(Path(out).name + ".parts")
 
 
 # ------------------------------------------------------------- the belief's bank

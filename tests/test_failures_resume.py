@@ -140,3 +140,50 @@ def test_interrupted_representation_study_resumes_to_the_same_results(tmp_path, 
     for key in ("ours",):
         for metric in ("iou", "islands", "rho", "train_rho", "train_iou"):
             assert resumed[key][metric] == fresh[key][metric], (key, metric)
+
+
+def test_interrupted_references_run_resumes_without_refitting(data_dir, tmp_path, monkeypatch):
+    """The bookkeeping of ``references --resume`` (the real fits take ~30 s an arm, so
+    the SVM and the compositional fit are replaced by cheap deterministic stand-ins)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import reach_drake.envelopes as envelopes
+    import reach_drake.fit as fit
+    from reach_drake.population import generate
+    from reach_drake.references import load_references, parts_folder
+
+    bank = generate(4, seed=0).params
+    calls = []
+
+    def fake_envelope(q, seed=0, name=""):
+        return SimpleNamespace(occupancy=lambda n: q)
+
+    def fake_fit(q, k, neg, seed=0, settings=None):
+        calls.append(q.shape[0])
+        if interrupt_at is not None and len(calls) == interrupt_at:
+            raise KeyboardInterrupt
+        return SimpleNamespace(params=bank[q.shape[0] % 4], iou=float(np.abs(q).mean()))
+
+    monkeypatch.setattr(envelopes, "fit_envelope", fake_envelope)
+    monkeypatch.setattr(fit, "fit_occupancy", fake_fit)
+    out = tmp_path / "refs.npz"
+    interrupt_at = 3
+    assert main(["references", "--data-dir", str(data_dir), "--out", str(out)]) == 130
+    assert not out.exists()
+    partial = json.loads((parts_folder(out) / "results.json").read_text())
+    assert partial["complete"] is False and partial["progress"]["done"] == 2
+    assert partial["progress"]["total"] == 4
+    interrupt_at, calls[:] = None, []
+    assert main(["references", "--data-dir", str(data_dir), "--out", str(out), "--resume"]) == 0
+    assert len(calls) == 2  # only the two arms not fitted before
+    assert not parts_folder(out).exists()
+    fresh = tmp_path / "fresh.npz"
+    assert main(["references", "--data-dir", str(data_dir), "--out", str(fresh)]) == 0
+    a, b = load_references(out), load_references(fresh)
+    assert [r.name for r in a] == [r.name for r in b] == sorted(p.stem for p in data_dir.glob("*.mat"))
+    assert [r.fit_iou for r in a] == [r.fit_iou for r in b]
+    for ra, rb in zip(a, b):
+        for key in ("lower", "upper", "centers", "scales", "rotations", "amplitudes", "pairs"):
+            np.testing.assert_array_equal(getattr(ra.params, key), getattr(rb.params, key))
