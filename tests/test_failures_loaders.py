@@ -51,3 +51,28 @@ def test_bad_mat_files_are_user_errors_naming_the_file(tmp_path, kind):
     assert len(check_data_dir(tmp_path)) == 2
     with pytest.raises(InputFileError, match=str(bad)):
         check_data_dir(tmp_path, validate=True)
+
+
+def test_train_checkpoint_save_is_atomic(tmp_path):
+    from pathlib import Path
+
+    from reach_drake.latent.train import save_checkpoint
+
+    class Model:
+        def __init__(self, text, fail=False):
+            self.text, self.fail = text, fail
+
+        def save(self, path):
+            path = Path(path)
+            path.write_text(self.text)
+            if self.fail:  # e.g. the disk filled up before the .json
+                raise OSError(28, "No space left on device")
+            path.with_suffix(".json").write_text(self.text)
+            return path
+
+    out = tmp_path / "model.pt"
+    assert save_checkpoint(Model("one"), out) == out
+    with pytest.raises(OSError):
+        save_checkpoint(Model("two", fail=True), out)
+    assert out.read_text() == "one" and out.with_suffix(".json").read_text() == "one"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.json", "model.pt"]

@@ -263,12 +263,11 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     from tqdm.auto import tqdm
 
     from ..envelopes import iou, volume_fraction
+    from ..results import UserError, atomic_write_json, check_writable_file, prepare_out_dir
     from ..scenario import build_diagram, make_simulator
     from ..space import SPACE
     from ..systems.human import reachable_ground_truth
     from ..systems.visualization import save_recording
-
-    from ..results import UserError, atomic_write_json, check_writable_file, prepare_out_dir
 
     wall_start = time.perf_counter()
     out = prepare_out_dir(out)  # before any work: a bad --out loses nothing
@@ -448,6 +447,7 @@ def run(args) -> int:
     from ..latent import load_model
     from ..latent.model import DEFAULT_CHECKPOINT
     from ..scenario import DEFAULT_SCENARIO_FILE, Scenario, load_scenario
+
     try:
         if args.scenario is not None:
             scenario = load_scenario(filename=args.scenario)
