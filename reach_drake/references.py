@@ -78,11 +78,14 @@ class Reference:
 _ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "amplitudes")
 
 
-def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True) -> list[Reference]:
+def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True,
+                   log=None) -> list[Reference]:
     """Fit every learning-rom recording in ``data_dir`` (about 25 s per recording).
 
     ``settings``: :class:`~reach_drake.fit.FitSettings`; default: the fit's defaults with
-    ``distance_weight = REFERENCE_DISTANCE_WEIGHT``.
+    ``distance_weight = REFERENCE_DISTANCE_WEIGHT``. ``log``: a
+    :class:`~reach_drake.results.ResultsRun` that records each arm's fit as it finishes
+    (key: the recording name); arms it already holds are taken from it, not refitted.
     """
     from tqdm import tqdm
 
@@ -94,42 +97,87 @@ def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = T
     recs = load_learning_rom_dir(data_dir)
     out = []
     for rec in tqdm(recs, desc="references", unit="arm", disable=not progress):
+        if log is not None and log.done(rec.name):
+            row = log.get(rec.name)
+            out.append(Reference(rec.name, rec.subject, _params_from_row(row["params"]),
+                                 float(row["fit_iou"])))
+            continue
         env = fit_envelope(rec.q, seed=seed, name=rec.name)
         fr = fit_occupancy(env.occupancy(16), 5, 3, seed=seed, settings=settings)
         out.append(Reference(rec.name, rec.subject, fr.params, float(fr.iou)))
+        if log is not None:
+            log.add(rec.name, {"subject": rec.subject, "fit_iou": float(fr.iou),
+                               "params": _params_row(fr.params)})
+            log.write({"fitted": [r.name for r in out]}, complete=False, total=len(recs),
+                      unit="arms", resumed=log.resumed)
     return out
 
 
-def save_references(refs: list[Reference], path) -> None:
-    """Write ``refs`` to an ``.npz`` (arrays stacked, names and metadata as JSON)."""
+def _params_row(params: FieldParams) -> dict:
+    """A single field as JSON-able lists (floats round-trip exactly through JSON)."""
+    row = {k: np.asarray(getattr(params, k)).tolist() for k in _ARRAYS + ("signs", "pairs")}
+    row["alpha"] = float(params.alpha)
+    return row
+
+
+def _params_from_row(row: dict) -> FieldParams:
+    return FieldParams(**{k: np.asarray(row[k], dtype=float) for k in _ARRAYS + ("signs",)},
+                       pairs=np.asarray(row["pairs"], dtype=np.int64), alpha=row["alpha"])
+
+
+def save_references(refs: list[Reference], path) -> Path:
+    """Write ``refs`` to the ``.npz`` file ``path`` exactly (arrays stacked, names and
+    metadata as JSON), atomically: a reader sees the old file or the new one. Returns
+    the path written."""
+    import io
+
+    from .results import atomic_write_bytes
+
     if not refs:
         raise ValueError("no references to save")
     stacked = FieldParams.stack([r.params for r in refs])
     meta = {"version": REFERENCES_VERSION, "alpha": stacked.alpha,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
             "fit_iou": [r.fit_iou for r in refs]}
-    np.savez(path, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
+    buf = io.BytesIO()
+    np.savez(buf, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
              **{k: getattr(stacked, k) for k in _ARRAYS})
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_references(path=None) -> list[Reference]:
-    """References from ``path`` (default: the shipped ``reach_drake/data/references.npz``)."""
+    """References from ``path`` (default: the shipped ``reach_drake/data/references.npz``).
+
+    Raises :class:`~reach_drake.results.MissingInputError` (a FileNotFoundError) for a
+    missing file and :class:`~reach_drake.results.InputFileError` (a ValueError) for one
+    that is not a references file of this version (not an .npz, pickled object arrays,
+    missing arrays, bad metadata or shapes); the message names the file. Never unpickles.
+    """
+    from .results import InputFileError, MissingInputError
+
     path = Path(path) if path is not None else DEFAULT_REFERENCES
     if not path.is_file():
-        raise FileNotFoundError(f"references file not found: {path}")
-    with np.load(path) as z:
-        try:
+        raise MissingInputError(f"references file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in _ARRAYS}
             signs, pairs = z["signs"], z["pairs"]
-        except KeyError as e:
-            raise ValueError(f"{path}: not a references file (missing {e})") from None
-    if meta.get("version") != REFERENCES_VERSION:
-        raise ValueError(f"{path}: references version {meta.get('version')!r}, expected "
-                         f"{REFERENCES_VERSION!r}")
-    batch = FieldParams(signs=signs, pairs=pairs, alpha=meta["alpha"], **arrays)
-    return [Reference(n, s, batch[i], float(iou))
-            for i, (n, s, iou) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"]))]
+    except KeyError as e:
+        raise InputFileError(f"{path}: not a references file (missing {e})") from None
+    except Exception as e:  # not a zip, object arrays (pickle refused), truncated, bad JSON
+        raise InputFileError(f"{path}: not a readable references file "
+                             f"({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict) or meta.get("version") != REFERENCES_VERSION:
+        version = meta.get("version") if isinstance(meta, dict) else None
+        raise InputFileError(f"{path}: references version {version!r}, expected "
+                             f"{REFERENCES_VERSION!r}")
+    try:
+        batch = FieldParams(signs=signs, pairs=pairs, alpha=meta["alpha"], **arrays)
+        return [Reference(n, s, batch[i], float(iou))
+                for i, (n, s, iou) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"]))]
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise InputFileError(f"{path}: bad references file ({type(e).__name__}: {e})") from None
 
 
 def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
@@ -236,28 +284,65 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
                         metavar="DIR", help="folder of learning-rom .mat files (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_REFERENCES, metavar="FILE",
-                        help="output .npz (default: the shipped %(default)s)")
+                        help="output .npz file, written exactly there (an existing folder gets "
+                             "FOLDER/references.npz; a name not ending in .npz is refused); "
+                             "checked writable before fitting (default: the shipped %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted run: arms already fitted in FILE.parts/ "
+                             "(kept while the run goes on) are not fitted again; refused when "
+                             "it holds a run of other settings")
+
+
+def output_file(out) -> Path:
+    """Where ``references --out OUT`` writes: OUT itself when it names an ``.npz`` file,
+    ``OUT/references.npz`` when OUT is an existing folder. Any other name is refused (numpy
+    would silently append ``.npz``), as is a path that cannot be written -- before the
+    fitting starts. Raises :class:`~reach_drake.results.UserError`."""
+    from .results import UserError, check_writable_file
+
+    out = Path(out)
+    if out.is_dir():
+        out = out / "references.npz"
+    elif out.suffix != ".npz":
+        raise UserError(f"--out {out}: give a file name ending in .npz (or an existing folder)")
+    return check_writable_file(out)
 
 
 def run(args) -> int:
-    import sys
+    """Fit every recording of ``--data-dir`` and write the references file. Inputs and the
+    output are checked before the fitting (about 30 s per recording); the file is written
+    once, atomically, at the end, so an interrupted run leaves any earlier file intact,
+    and its fitted arms in :func:`parts_folder` for ``--resume``."""
+    import shutil
 
-    if not args.data_dir.is_dir():
-        print(f"reach-drake references: error: --data-dir {args.data_dir} is not a folder",
-              file=sys.stderr)
-        return 2
-    try:
-        refs = fit_references(args.data_dir, seed=args.seed)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"reach-drake references: error: {e}", file=sys.stderr)
-        return 2
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    save_references(refs, args.out)
+    from .envelopes import check_data_dir
+    from .results import ResultsRun
+
+    files = check_data_dir(args.data_dir, validate=True)
+    out = output_file(args.out)
+    parts = parts_folder(out)
+    config = {"version": REFERENCES_VERSION, "seed": args.seed,
+              "data_dir": str(Path(args.data_dir).resolve()), "files": [f.name for f in files],
+              "distance_weight": REFERENCE_DISTANCE_WEIGHT}
+    log = ResultsRun(parts, command="references", config=config,
+                     resume="always" if args.resume else "never")
+    if log.resumed:
+        print(f"resuming: {log.resumed} of {len(files)} arms already fitted in {parts}")
+    refs = fit_references(args.data_dir, seed=args.seed, log=log)
+    save_references(refs, out)
+    shutil.rmtree(parts, ignore_errors=True)  # the file holds everything now
     for r in refs:
         print(f"{r.name:<36} subject {r.subject:<10} fit IoU {r.fit_iou:.3f}")
-    print(f"wrote {args.out}")
+    print(f"wrote {out} ({len(refs)} references)")
     return 0
+
+
+def parts_folder(out: Path) -> Path:
+    """Where ``references --out FILE`` logs each fitted arm while it runs
+    (``FILE.parts/``: rows.jsonl and a results.json marked incomplete); removed once FILE
+    is written, kept by an interrupted run for ``--resume``."""
+    return Path(out).with_name(Path(out).name + ".parts")
 
 
 # ------------------------------------------------------------- the belief's bank

@@ -75,6 +75,7 @@ def check_results_shape(results: dict, path):
         assert t["status"] in ("reached", "missed", "not_presented", "present_timeout")
         assert t["outcome"] == int(t["status"] == "reached")
     assert on_disk["real_time_factor"] > 0 and on_disk["done"]
+    assert on_disk["complete"] is True and on_disk["progress"]["done"] == on_disk["observed"]
     return on_disk
 
 
@@ -144,8 +145,7 @@ def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypat
                      "--queries", "2", "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["observed"] == 2 and results["participant"]["source"] == "ood"
-    with pytest.raises(SystemExit):
-        cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)])
+    assert cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)]) == 2  # one-line error
 
 
 @pytest.mark.slow
@@ -156,3 +156,28 @@ def test_twenty_query_session_with_the_shipped_model(tmp_path):
     check_results_shape(results, tmp_path / "results.json")
     assert results["observed"] == 20
     assert results["final_iou"] > results["iou"][0]
+
+
+def test_a_failed_recording_is_never_marked_done(bank_model, tmp_path, monkeypatch):
+    import reach_drake.systems.visualization as vis
+    from reach_drake.results import UserError
+
+    scenario = load_scenario(data="session: {num_queries: 2}\nparticipant: {index: 0}")
+    # an unwritable --record is refused before anything is built or simulated
+    with pytest.raises(UserError, match="--record /proc/"):
+        run_session(scenario, out=tmp_path / "ro", model=bank_model,
+                    record="/proc/reach_drake_test/session.html", progress=False, log=quiet)
+    assert not (tmp_path / "ro" / "results.json").exists()
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(vis, "save_recording", disk_full)
+    out = tmp_path / "full"
+    with pytest.raises(UserError, match="No space left on device"):
+        run_session(scenario, out=out, model=bank_model, record=tmp_path / "s.html",
+                    progress=False, log=quiet)
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["done"] is False and on_disk["complete"] is False
+    assert on_disk["recording"] is None and "No space left" in on_disk["error"]
+    assert on_disk["observed"] == 2  # the session's trials are kept
