@@ -433,12 +433,13 @@ def make_participant(config: ParticipantConfig) -> tuple[ParticipantProfile, dic
                  "condition": users.conditions[config.index],
                  "severity": float(users.severity[config.index])}
     elif config.source == "real":
+        from .body import SignedDistanceEnvelope
         from .envelopes import fit_envelope, load_learning_rom
 
         path = Path(config.data_dir) / f"{config.envelope}.mat"
         recording = load_learning_rom(path)
         envelope = fit_envelope(recording.q, name=recording.name)
-        profile = ParticipantProfile(f_true=envelope.decision, strength=strength, band=band,
+        profile = ParticipantProfile(f_true=SignedDistanceEnvelope(envelope), strength=strength, band=band,
                                      name=_system_name(recording.name))
         about = {"source": "real", "envelope": recording.name, "file": str(path),
                  "subject": recording.subject, "condition": recording.condition,

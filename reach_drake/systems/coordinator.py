@@ -19,7 +19,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..space import NUM_JOINTS, SPACE, JointSpace
 from .belief_system import OBSERVATION_SIZE
-from .human import DEFAULT_BODY, HumanBody, hand_positions_np
+from ..body import DEFAULT_BODY, MIN_JERK_PEAK_VELOCITY, HumanBody, hand_positions_np
 from .visualization import ReachOutcomes
 
 
@@ -379,7 +379,7 @@ class StudyCoordinator(LeafSystem):
         m = s.m
         cfg = self.config
         q = m[_Q]
-        duration = max(cfg.min_duration, 1.875 * np.max(np.abs(q - measured)) / cfg.peak_speed)
+        duration = max(cfg.min_duration, MIN_JERK_PEAK_VELOCITY * np.max(np.abs(q - measured)) / cfg.peak_speed)
         m[_PHASE], m[_T_PHASE], m[_T_ATTEMPT] = ATTEMPT, t, t
         if not np.isfinite(m[_T_PRESENT]):
             m[_T_PRESENT] = t

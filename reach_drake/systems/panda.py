@@ -47,6 +47,8 @@ from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain, Saturation
 
+from ..body import MIN_JERK_PEAK_ACCELERATION, MIN_JERK_PEAK_VELOCITY, TABLE_TOP_Z
+
 _log = logging.getLogger(__name__)
 
 PANDA_PACKAGE_NAME = "reach_drake_panda"
@@ -74,7 +76,7 @@ Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi 
 Q_REACH = np.array([0.0, 0.1, 0.0, -2.26, 0.0, 3.09, np.pi / 4])
 
 #: The scene's Panda base pose: on the table, facing the person (yaw = pi).
-X_W_PANDA_BASE_DEFAULT = RigidTransform(RollPitchYaw(0.0, 0.0, np.pi), [1.10, -0.20, 0.72])
+X_W_PANDA_BASE_DEFAULT = RigidTransform(RollPitchYaw(0.0, 0.0, np.pi), [1.10, -0.20, TABLE_TOP_Z])
 
 #: Robot points kept clear of the person and the table: (frame, p_FP) pairs.
 _CLEARANCE_POINTS: tuple[tuple[str, tuple[float, float, float]], ...] = (
@@ -85,11 +87,6 @@ _CLEARANCE_POINTS: tuple[tuple[str, tuple[float, float, float]], ...] = (
     ("panda_link7", (0.0, 0.0, 0.0)),  # joint 7
     ("panda_hand", (0.0, 0.0, 0.0)),  # flange / hand
 )
-
-# Peak speed and acceleration of a rest-to-rest quintic (minimum-jerk) over unit time
-# and unit distance: 15/8 and 10/sqrt(3).
-_MINJERK_PEAK_VELOCITY = 1.875
-_MINJERK_PEAK_ACCELERATION = 10.0 / np.sqrt(3.0)
 
 
 def add_panda(
@@ -186,7 +183,7 @@ class PandaControllerConfig:
     # 0.06 plus margin).
     link_clearance: float = 0.10
     # Table top height [m] and the height [m] robot key points keep above it.
-    table_top_z: float = 0.72
+    table_top_z: float = TABLE_TOP_Z
     table_clearance: float = 0.08
     # Samples per trajectory segment checked against the clearance constraints.
     num_path_checks: int = 20
@@ -516,8 +513,8 @@ class PandaPlanner(LeafSystem):
 
     def _segment_duration(self, delta: np.ndarray) -> float:
         d = np.abs(delta)
-        t_v = np.max(_MINJERK_PEAK_VELOCITY * d / self._v_max)
-        t_a = np.max(np.sqrt(_MINJERK_PEAK_ACCELERATION * d / self._a_max))
+        t_v = np.max(MIN_JERK_PEAK_VELOCITY * d / self._v_max)
+        t_a = np.max(np.sqrt(MIN_JERK_PEAK_ACCELERATION * d / self._a_max))
         return max(self._config.min_duration, t_v, t_a)
 
     def _quintic_plan(self, t0, q0, v0, a0, waypoints) -> _JointPlan:

@@ -1,0 +1,133 @@
+"""Tests of the pure body model reach_drake.body (no pydrake)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from reach_drake import body
+from reach_drake.body import (
+    DEFAULT_BODY,
+    MIN_JERK_PEAK_ACCELERATION,
+    MIN_JERK_PEAK_VELOCITY,
+    P_WSHOULDER,
+    ParticipantProfile,
+    SignedDistanceEnvelope,
+    gravity_torques_np,
+    hand_positions_np,
+    min_jerk,
+    reachable_ground_truth,
+)
+from reach_drake.field import FieldParams
+
+deg = np.deg2rad
+
+
+def box_field(lower_deg, upper_deg) -> FieldParams:
+    """A box envelope with no coupling terms: f = distance inside the box [rad]."""
+    return FieldParams(
+        lower=deg(lower_deg),
+        upper=deg(upper_deg),
+        weights=np.ones(4),
+        centers=np.zeros((2, 2)),
+        scales=np.ones((2, 2)),
+        rotations=np.zeros(2),
+        amplitudes=np.zeros(2),
+        signs=-np.ones(2),
+        pairs=np.array([[1, 3], [0, 2]]),
+    )
+
+
+def test_importing_the_body_model_does_not_import_pydrake():
+    code = (
+        "import sys, reach_drake.body, reach_drake.field, reach_drake.space\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'pydrake')\n"
+        "print(len(bad)); print(bad[:5])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.splitlines()[0] == "0", out.stdout
+
+
+def test_systems_human_re_exports_the_same_objects():
+    pytest.importorskip("pydrake")
+    from reach_drake.systems import human
+
+    for name in ("HumanBody", "DEFAULT_BODY", "P_WSHOULDER", "P_WTABLE", "TABLE_TOP_Z", "GRAVITY_W",
+                 "hand_positions_np", "gravity_torques_np", "Strength", "Band", "FieldEnvelope",
+                 "ParticipantProfile", "holding_torques", "reachable_ground_truth",
+                 "feasible_setpoint", "min_jerk"):
+        assert getattr(human, name) is getattr(body, name), name
+
+
+def test_one_home_for_the_table_height_and_min_jerk_peak():
+    pytest.importorskip("pydrake")
+    from reach_drake.systems import panda
+
+    assert panda.X_W_PANDA_BASE_DEFAULT.translation()[2] == body.TABLE_TOP_Z
+    assert panda.PandaControllerConfig().table_top_z == body.TABLE_TOP_Z
+
+
+def test_min_jerk_peaks_match_the_constants():
+    tau = np.linspace(0.0, 1.0, 20001)
+    prof = np.array([min_jerk(t) for t in tau])
+    assert prof[0, 0] == 0.0 and prof[-1, 0] == pytest.approx(1.0)
+    assert prof[:, 1].max() == pytest.approx(MIN_JERK_PEAK_VELOCITY, rel=1e-6)
+    assert np.abs(prof[:, 2]).max() == pytest.approx(MIN_JERK_PEAK_ACCELERATION, rel=1e-6)
+    # the velocity is the derivative of the position
+    np.testing.assert_allclose(np.gradient(prof[:, 0], tau), prof[:, 1], atol=1e-4)
+
+
+def test_hand_positions_in_known_postures():
+    reach = DEFAULT_BODY.upper_arm_length + DEFAULT_BODY.forearm_length + DEFAULT_BODY.p_WristHand
+    q = np.array([[0, 0, 0, 0], [0, deg(90), 0, 0], [deg(90), 0, 0, 0], [0, 0, 0, deg(90)]], dtype=float)
+    p = hand_positions_np(q)
+    np.testing.assert_allclose(p[0], P_WSHOULDER + [0, 0, -reach], atol=1e-12)  # hanging
+    np.testing.assert_allclose(p[1], P_WSHOULDER + [reach, 0, 0], atol=1e-12)  # forward
+    np.testing.assert_allclose(p[2], P_WSHOULDER + [0, -reach, 0], atol=1e-12)  # sideways right
+    lu, lf = DEFAULT_BODY.upper_arm_length, DEFAULT_BODY.forearm_length + DEFAULT_BODY.p_WristHand
+    np.testing.assert_allclose(p[3], P_WSHOULDER + [lf, 0, -lu], atol=1e-12)  # elbow bent 90
+
+
+def test_gravity_torque_of_the_horizontal_arm_is_its_weight_moment():
+    b = DEFAULT_BODY
+    tau = gravity_torques_np(np.array([[0.0, deg(90), 0.0, 0.0]]))[0]
+    moment = 9.81 * (
+        b.mass("upper_arm") * b.com_distance("upper_arm")
+        + b.mass("forearm") * (b.upper_arm_length + b.com_distance("forearm"))
+        + b.mass("hand") * (b.upper_arm_length + b.forearm_length + b.com_distance("hand"))
+    )
+    # gravity pulls a forward-raised arm down: toward - flexion
+    assert tau[1] == pytest.approx(-moment)
+    assert tau[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_ground_truth_is_envelope_and_strength():
+    profile = ParticipantProfile.from_field(box_field([-20, -40, -70, 0], [120, 140, 70, 140]))
+    q = deg(np.array([[10.0, 10.0, 0.0, 95.0], [10.0, 150.0, 0.0, 95.0]]))
+    np.testing.assert_array_equal(reachable_ground_truth(profile, q), [True, False])
+    weak = ParticipantProfile.from_field(
+        box_field([-20, -40, -70, 0], [120, 140, 70, 140]), strength=body.Strength(scale=0.01)
+    )
+    assert not reachable_ground_truth(weak, deg(np.array([[0.0, 90.0, 0.0, 0.0]])))[0]
+
+
+class _Linear:
+    """decision(q) = a . q + c: its signed distance is exactly (a . q + c) / |a|."""
+
+    def __init__(self, a, c):
+        self.a, self.c = np.asarray(a, dtype=float), float(c)
+
+    def decision(self, q):
+        return q @ self.a + self.c
+
+
+def test_signed_distance_envelope_normalises_the_decision():
+    env = _Linear([3.0, 0.0, 4.0, 0.0], -1.0)
+    truth = SignedDistanceEnvelope(env)
+    q = np.random.default_rng(0).uniform(-1, 1, size=(50, 4))
+    np.testing.assert_allclose(truth(q), env.decision(q) / 5.0, atol=1e-9)
+    np.testing.assert_array_equal(truth(q) >= 0, env.decision(q) >= 0)
+    np.testing.assert_allclose(truth.f(q), truth(q))
+    with pytest.raises(TypeError, match="decision"):
+        SignedDistanceEnvelope(object())
