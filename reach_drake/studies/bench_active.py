@@ -106,22 +106,7 @@ def posterior_occupancy(w: np.ndarray, bits: np.ndarray, n_cells: int, mass: flo
     return weighted_vote(w[top], bits[top], n_cells)
 
 
-class RealTruth:
-    """A real user's envelope: SVM occupancy and its first-order signed distance."""
-
-    def __init__(self, envelope, h: float = 1e-3):
-        self.env = envelope
-        self.h = h
-
-    def f(self, q: np.ndarray) -> np.ndarray:
-        q = np.atleast_2d(q)
-        d = self.env.decision(q)
-        grads = np.empty_like(q)
-        for j in range(q.shape[1]):
-            e = np.zeros(q.shape[1])
-            e[j] = self.h
-            grads[:, j] = (self.env.decision(q + e) - self.env.decision(q - e)) / (2 * self.h)
-        return d / np.maximum(np.linalg.norm(grads, axis=1), 1e-9)
+from ..body import SignedDistanceEnvelope as RealTruth  # noqa: E402  (one truth with the Diagram's)
 
 
 def _users(setting, n_users, seed, real_envs):
