@@ -537,3 +537,251 @@ def min_jerk(tau: float) -> tuple[float, float, float]:
         30 * t**2 * (1 - t) ** 2,
         60 * t * (1 - t) * (1 - 2 * t),
     )
+
+
+# ---------------------------------------------------------- task-space goals
+DEFAULT_N_SWIVEL = 72
+"""Swivel samples of :func:`hand_ik` (every 5 deg)."""
+
+
+def _wrap_into(angle: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """The representative of ``angle`` (mod 2 pi) in [lo, hi] and whether one exists."""
+    a = lo + np.mod(angle - lo, 2 * np.pi)
+    a = np.where(np.isclose(a, lo + 2 * np.pi, atol=1e-12), lo, a)
+    return a, a <= hi + 1e-12
+
+
+def _rotation_to_angles(R: np.ndarray, cos_flexion_sign: float) -> np.ndarray:
+    """(q0, q1, q2) of R_WU = Rx(-q0) Ry(-q1) Rz(q2) for one of the two Euler branches.
+
+    With beta = -q1: R[0, 2] = sin beta, R[1, 2] = -sin a cos beta, R[2, 2] = cos a cos beta,
+    R[0, 0] = cos beta cos g, R[0, 1] = -cos beta sin g (a = -q0, g = q2); the branch is the
+    sign of cos beta.
+    """
+    cb = cos_flexion_sign * np.sqrt(np.clip(1.0 - R[:, 0, 2] ** 2, 0.0, 1.0))
+    beta = np.arctan2(R[:, 0, 2], cb)
+    s = np.where(cb >= 0, 1.0, -1.0)
+    alpha = np.arctan2(-s * R[:, 1, 2], s * R[:, 2, 2])
+    gamma = np.arctan2(-s * R[:, 0, 1], s * R[:, 0, 0])
+    return np.stack([-alpha, -beta, gamma], axis=1)
+
+
+def hand_ik(p_W, *, body: HumanBody = DEFAULT_BODY, swivel=None, n_swivel: int = DEFAULT_N_SWIVEL,
+            space=SPACE, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Every arm configuration with the hand (palm centre, as :func:`hand_positions_np`)
+    at the world point ``p_W`` (3,), swept along the arm's one redundant DoF.
+
+    Closed form. The hand sits on the forearm's axis (fixed wrist), so the distance
+    |p_W - p_WShoulder| fixes the elbow angle (law of cosines with the upper arm l_u and
+    the elbow-to-hand length l_f + p_WristHand); the elbow then lies on a circle about
+    the shoulder-hand line, and the *swivel* angle phi picks the point on it: phi = 0 puts
+    the elbow lowest (the natural posture; when the hand is straight above or below the
+    shoulder, phi = 0 puts it toward +x), phi > 0 turns it about the shoulder-to-hand
+    direction n by the right-hand rule. Each elbow position gives the upper arm's rotation
+    R_WU (upper arm along shoulder -> elbow, forearm in the plane of the triangle), which
+    decomposes into (abduction, flexion, rotation) in two Euler branches (cos flexion
+    >= 0 or <= 0); a slightly hyper-extended elbow (|q3| within the space's negative
+    limit) adds the mirrored solution with q3 < 0. Angles are wrapped by 2 pi into the
+    joint space.
+
+    Args:
+        p_W: (3,) hand target in W [m].
+        body: anthropometrics (default :data:`DEFAULT_BODY`).
+        swivel: (S,) swivel angles [rad]; default ``n_swivel`` angles evenly over
+            [-pi, pi).
+        space: the joint space the solutions must lie in.
+        tol: a row is valid only if its forward kinematics puts the hand within ``tol``
+            [m] of ``p_W`` (this drops rows lost to the shoulder's representation
+            singularity at flexion = +-90 deg).
+    Returns:
+        ``(q, valid)``: q (4 S, 4) [rad, space order] -- rows ``k * S + i`` are swivel i in
+        branch k (k = 2 e + b: elbow sign e in {+, -}, Euler branch b) -- and valid (4 S,)
+        bool: inside ``space`` and on target. Invalid rows hold finite but meaningless
+        angles. All rows are invalid when p_W is out of the arm's length range.
+        Cost: vectorised numpy, ~3 ms for 72 swivels (4 x 72 rows; measured on the
+        shared 2-core machine under load).
+    """
+    p_W = np.asarray(p_W, dtype=float).reshape(-1)
+    if p_W.shape != (3,) or not np.all(np.isfinite(p_W)):
+        raise ValueError(f"p_W must be a finite 3-vector [m]; got {p_W.tolist()}")
+    if swivel is None:
+        if int(n_swivel) < 1:
+            raise ValueError(f"n_swivel must be >= 1; got {n_swivel!r}")
+        swivel = np.linspace(-np.pi, np.pi, int(n_swivel), endpoint=False)
+    phi = np.asarray(swivel, dtype=float).reshape(-1)
+    S = phi.size
+    lu, lf = body.upper_arm_length, body.forearm_length + body.p_WristHand
+    r = p_W - P_WSHOULDER
+    dist = float(np.linalg.norm(r))
+    lo, hi = space.lower, space.upper
+    q = np.zeros((4 * S, NUM_JOINTS))
+    valid = np.zeros(4 * S, dtype=bool)
+    cos_elbow = (dist**2 - lu**2 - lf**2) / (2 * lu * lf)
+    if dist < 1e-9 or abs(cos_elbow) > 1.0 + 1e-12:
+        return q, valid
+    elbow = float(np.arccos(np.clip(cos_elbow, -1.0, 1.0)))  # >= 0
+    n = r / dist
+    down = np.array([0.0, 0.0, -1.0])
+    a = down - (down @ n) * n
+    if np.linalg.norm(a) < 1e-6:
+        x = np.array([1.0, 0.0, 0.0])
+        a = x - (x @ n) * n
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    w = np.cos(phi)[:, None] * a + np.sin(phi)[:, None] * b  # (S, 3) elbow offset direction
+    cos_beta = np.clip((lu**2 + dist**2 - lf**2) / (2 * lu * dist), -1.0, 1.0)
+    sin_beta = np.sqrt(1.0 - cos_beta**2)
+    d_u = cos_beta * n + sin_beta * w  # upper arm direction, shoulder -> elbow
+    z_col = -d_u
+    for e, sign in enumerate((1.0, -1.0)):
+        q3 = sign * elbow
+        x_col = sign * (sin_beta * n - cos_beta * w)
+        y_col = np.cross(z_col, x_col)
+        R = np.stack([x_col, y_col, z_col], axis=2)  # columns
+        for br, cb_sign in enumerate((1.0, -1.0)):
+            rows = slice((2 * e + br) * S, (2 * e + br + 1) * S)
+            angles = _rotation_to_angles(R, cb_sign)
+            ok = np.ones(S, dtype=bool)
+            for j in range(3):
+                angles[:, j], inside = _wrap_into(angles[:, j], lo[j], hi[j])
+                ok &= inside
+            q[rows, :3] = angles
+            q[rows, 3] = q3
+            ok &= (lo[3] - 1e-12 <= q3 <= hi[3] + 1e-12)
+            valid[rows] = ok
+    if valid.any():
+        err = np.linalg.norm(hand_positions_np(q, body=body) - p_W, axis=1)
+        valid &= err <= tol
+    return q, valid
+
+
+class PostureChoice(NamedTuple):
+    """What :func:`choose_posture` picked.
+
+    Attributes:
+        q: (4,) the posture [rad, space order].
+        reachable: whether it puts the hand at the goal within the person's true
+            capability (:func:`reachable_ground_truth`).
+        hand_error_m: distance from the hand at ``q`` to the goal [m] (about 0 when
+            reachable; how far the person falls short otherwise).
+    """
+
+    q: np.ndarray
+    reachable: bool
+    hand_error_m: float
+
+
+def _best_comfort(profile, q, ok, q_from, tension) -> int:
+    """Index into q of the preferred posture among rows ``ok`` (see choose_posture)."""
+    idx = np.flatnonzero(ok)
+    margin = profile.envelope(q[idx])
+    if q_from is None:
+        return int(idx[np.argmax(margin)])
+    change = np.max(np.abs(q[idx] - q_from), axis=1)
+    best = np.flatnonzero(change <= change.min() + 1e-9)
+    return int(idx[best[np.argmax(margin[best])]])
+
+
+def choose_posture(profile: ParticipantProfile, p_W, *, q_from=None, tension: float | None = None,
+                   n_swivel: int = DEFAULT_N_SWIVEL, n_fallback: int = 4096,
+                   seed: int = 0) -> PostureChoice:
+    """The posture a participant picks to put the hand at ``p_W``, within their TRUE
+    capability (:func:`reachable_ground_truth`: envelope and static strength against
+    gravity and the band at ``tension``).
+
+    Reachable goal: among the :func:`hand_ik` solutions (``n_swivel`` swivel samples)
+    that are truly reachable, the person takes the most comfortable one: without
+    ``q_from``, the largest envelope margin f_true(q) (deepest inside their own range);
+    with ``q_from`` (the current posture), the smallest largest-joint change
+    max_j |q_j - q_from_j| -- the quickest minimum-jerk reach, whose duration is
+    proportional to it -- ties broken by the margin.
+
+    Unreachable goal (no IK solution is truly reachable): the person reaches as far as
+    they can and fails. The posture is the truly reachable one whose hand comes closest
+    to ``p_W``, searched over (a) hand_ik solutions at points on the straight line from
+    ``p_W`` to the hand at the band's rest posture (the first reachable point, by a
+    20-step sweep then 20 bisections), (b) ``n_fallback`` Sobol samples of the joint
+    space that are truly reachable, and (c) a local random search (``seed``) from the
+    four closest of those, accepting joint steps (8 -> 0.25 deg) that stay truly
+    reachable and bring the hand closer. The closest wins; among postures equally close,
+    the rule above.
+
+    Cost (measured on the shared 2-core machine, under load, a compositional-field
+    profile): ~10 ms for a reachable goal, ~0.15 s for an unreachable one. If nothing is reachable (e.g. the rest
+    posture itself is not), the person stays at ``q_from`` (or the rest posture).
+
+    Returns:
+        :class:`PostureChoice`.
+    """
+    if not isinstance(profile, ParticipantProfile):
+        raise TypeError(f"profile must be a ParticipantProfile; got {type(profile).__name__}")
+    body = profile.body
+    goal = np.asarray(p_W, dtype=float).reshape(-1)
+    if q_from is not None:
+        q_from = SPACE.validate(np.asarray(q_from, dtype=float).reshape(-1), what="q_from")
+
+    def reachable_ik(p):
+        q, valid = hand_ik(p, body=body, n_swivel=n_swivel)
+        ok = valid.copy()
+        if ok.any():
+            ok[ok] = reachable_ground_truth(profile, q[ok], tension=tension)
+        return q, ok
+
+    q, ok = reachable_ik(goal)
+    if ok.any():
+        k = _best_comfort(profile, q, ok, q_from, tension)
+        err = float(np.linalg.norm(hand_positions_np(q[k][None], body=body)[0] - goal))
+        return PostureChoice(q[k].copy(), True, err)
+
+    candidates = []
+    # (a) along the line to the hand at the band's rest posture
+    p_rest = hand_positions_np(profile.band.rest[None], body=body)[0]
+    t_grid = np.linspace(0.0, 1.0, 21)[1:]
+    found = None
+    for t in t_grid:
+        qt, okt = reachable_ik(goal + t * (p_rest - goal))
+        if okt.any():
+            found = t
+            break
+    if found is not None:
+        lo_t, hi_t = found - t_grid[0], found
+        for _ in range(20):
+            mid = 0.5 * (lo_t + hi_t)
+            if reachable_ik(goal + mid * (p_rest - goal))[1].any():
+                hi_t = mid
+            else:
+                lo_t = mid
+        qt, okt = reachable_ik(goal + hi_t * (p_rest - goal))
+        candidates.append(qt[okt])
+    # (b) joint-space samples
+    if n_fallback > 0:
+        qs = SPACE.sample_sobol(int(n_fallback), seed=seed)
+        candidates.append(qs[reachable_ground_truth(profile, qs, tension=tension)])
+    if reachable_ground_truth(profile, profile.band.rest[None], tension=tension)[0]:
+        candidates.append(profile.band.rest[None])
+    qc = np.concatenate(candidates) if candidates else np.zeros((0, NUM_JOINTS))
+    if qc.shape[0] == 0:
+        q_stay = profile.band.rest if q_from is None else q_from
+        err = float(np.linalg.norm(hand_positions_np(q_stay[None], body=body)[0] - goal))
+        return PostureChoice(np.array(q_stay, dtype=float), False, err)
+    err = np.linalg.norm(hand_positions_np(qc, body=body) - goal, axis=1)
+    # (c) local refinement of the closest few: accept random joint steps that stay truly
+    # reachable and bring the hand closer, with the step shrinking from 8 to 0.25 deg
+    rng = np.random.default_rng(seed)
+    order = np.argsort(err)[: min(4, err.size)]
+    refined = []
+    for k in order:
+        q_best, e_best = qc[k].copy(), err[k]
+        for step in np.deg2rad(np.geomspace(8.0, 0.25, 24)):
+            trial = np.clip(q_best + step * rng.standard_normal((32, NUM_JOINTS)), SPACE.lower, SPACE.upper)
+            ok = reachable_ground_truth(profile, trial, tension=tension)
+            if ok.any():
+                e = np.linalg.norm(hand_positions_np(trial[ok], body=body) - goal, axis=1)
+                if e.min() < e_best:
+                    q_best, e_best = trial[ok][np.argmin(e)], e.min()
+        refined.append(q_best)
+    qc = np.concatenate([qc, np.array(refined)])
+    err = np.linalg.norm(hand_positions_np(qc, body=body) - goal, axis=1)
+    close = err <= err.min() + 1e-6
+    k = _best_comfort(profile, qc, close, q_from, tension)
+    return PostureChoice(qc[k].copy(), False, float(err[k]))

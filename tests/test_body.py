@@ -131,3 +131,78 @@ def test_signed_distance_envelope_normalises_the_decision():
     np.testing.assert_allclose(truth.f(q), truth(q))
     with pytest.raises(TypeError, match="decision"):
         SignedDistanceEnvelope(object())
+
+
+# ---------------------------------------------------------------- task space
+def test_hand_ik_solutions_put_the_hand_on_target_and_contain_the_original_posture():
+    from reach_drake.body import hand_ik
+    from reach_drake.space import SPACE
+
+    rng = np.random.default_rng(3)
+    qs = SPACE.sample_uniform(rng, 40)
+    for q in qs:
+        p = hand_positions_np(q[None])[0]
+        Q, valid = hand_ik(p, n_swivel=720)
+        assert Q.shape == (4 * 720, 4) and valid.shape == (4 * 720,)
+        assert valid.any()
+        np.testing.assert_allclose(hand_positions_np(Q[valid]), np.broadcast_to(p, (valid.sum(), 3)), atol=1e-6)
+        assert SPACE.contains(Q[valid]).all()
+        # the swivel sweep passes within a few degrees of the posture that made p
+        # (0.5 deg swivel steps; more near the flexion = 90 deg singularity)
+        assert np.max(np.abs(Q[valid] - q), axis=1).min() < deg(4.0)
+
+
+def test_hand_ik_has_no_solution_out_of_the_arms_length():
+    from reach_drake.body import hand_ik
+
+    reach = DEFAULT_BODY.upper_arm_length + DEFAULT_BODY.forearm_length + DEFAULT_BODY.p_WristHand
+    _, valid = hand_ik(P_WSHOULDER + [reach + 0.01, 0.0, 0.0])
+    assert not valid.any()
+    _, valid = hand_ik(P_WSHOULDER + [reach - 0.01, 0.0, 0.0])
+    assert valid.any()
+    _, valid = hand_ik(P_WSHOULDER + [0.0, 0.0, 0.02])  # elbow would need > 150 deg flexion
+    assert not valid.any()
+    with pytest.raises(ValueError, match="p_W"):
+        hand_ik([0.0, 1.0])
+
+
+def _profile(lower_deg, upper_deg, **kwargs):
+    return ParticipantProfile.from_field(box_field(lower_deg, upper_deg), **kwargs)
+
+
+def test_choose_posture_reaches_a_point_inside_the_envelope():
+    from reach_drake.body import choose_posture
+
+    profile = _profile([-20, -40, -70, 0], [120, 140, 70, 140])
+    q_goal = deg(np.array([10.0, 50.0, 10.0, 60.0]))
+    goal = hand_positions_np(q_goal[None])[0]
+    choice = choose_posture(profile, goal)
+    assert choice.reachable and choice.hand_error_m < 1e-6
+    assert reachable_ground_truth(profile, choice.q[None])[0]
+    # from a posture close to a solution the person takes the nearest one
+    near = choose_posture(profile, goal, q_from=q_goal + deg(1.0))
+    assert near.reachable
+    assert np.max(np.abs(near.q - q_goal)) < deg(6.0)
+
+
+def test_choose_posture_reaches_as_far_as_it_can_and_fails_beyond_the_envelope():
+    from reach_drake.body import choose_posture
+
+    # shoulder flexion capped at 30 deg: a point high in front is out of reach
+    profile = _profile([-20, -40, -70, 0], [120, 30, 70, 140])
+    goal = hand_positions_np(deg(np.array([[0.0, 100.0, 0.0, 10.0]])))[0]
+    choice = choose_posture(profile, goal)
+    assert not choice.reachable
+    assert reachable_ground_truth(profile, choice.q[None])[0]
+    p = hand_positions_np(choice.q[None])[0]
+    assert choice.hand_error_m == pytest.approx(np.linalg.norm(p - goal))
+    assert choice.hand_error_m > 0.05
+    # nothing reachable comes closer: check against a dense sample of the joint space
+    from reach_drake.space import SPACE
+
+    qs = SPACE.sample_uniform(np.random.default_rng(0), 20000)
+    ok = reachable_ground_truth(profile, qs)
+    best = np.linalg.norm(hand_positions_np(qs[ok]) - goal, axis=1).min()
+    assert choice.hand_error_m <= best + 0.01
+    # a stronger band pulls the same person's reach shorter (tension in the truth)
+    assert choose_posture(profile, goal, tension=0.0).hand_error_m <= choice.hand_error_m + 1e-9
