@@ -79,6 +79,9 @@ P_WTABLE = np.array([0.75, -0.15, 0.0])
 TABLE_TOP_Z = 0.72
 """Height of the table's upper surface [m] (the one home of the table height)."""
 
+TABLE_TOP_SIZE = (0.9, 1.2)
+"""Extent of the table top along x and y [m] (``models/table.sdf``; a test keeps them equal)."""
+
 MIN_JERK_PEAK_VELOCITY = 1.875
 """Peak of ds/dtau of the rest-to-rest minimum-jerk profile s(tau) (15/8): a move of
 distance d in time T peaks at 1.875 d / T."""
