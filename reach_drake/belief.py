@@ -210,6 +210,20 @@ class BeliefConfig:
             cycle there. 10 (1,023 picks, ~2.5 s of setup at N = 10,000, once per prior)
             covers the cycles where the posterior is broadest and a cycle costs most
             (1-4 ms just after the tree); 0 disables.
+        forgetting: adaptation to a person who changes (e.g. fatigue, a rising band
+            tension): the forgetting factor lambda in (0, 1] of exponential discounting of
+            old evidence. Each update first tempers the posterior toward the prior,
+            l <- l_0 + lambda (l - l_0), then adds the new term (Eq. 14), so an
+            observation made t updates ago counts lambda^t and the evidence is a moving
+            window of about 1 / (1 - lambda) observations; equivalently
+            p_t(z) ~ p_{t-1}(z)^lambda p_0(z)^(1 - lambda) p(y_t | q_t, z)^eta, the
+            "stabilised forgetting" of Kulhavy & Zarrop (Int. J. Control 58(4), 1993),
+            which keeps the prior as the fall-back instead of flattening the posterior.
+            1 (default) is plain accumulation, computed exactly as before (the same
+            floating-point operations). Below 1 the log-weights rise as well as fall,
+            so the fast engine rescans its pruning at every sync (its picks stay the
+            dense engine's). :meth:`Belief.discount` applies the same tempering without
+            an observation (e.g. per elapsed time).
         blas_threads: BLAS threads while an engine works (restored afterwards); None
             leaves the process setting. 1 by default: most of the fast engine's products
             are small and latency-bound, and a second thread on a shared 2-core machine
@@ -228,6 +242,7 @@ class BeliefConfig:
     block_rows: int = 256
     tree_depth: int = 10
     blas_threads: int | None = 1
+    forgetting: float = 1.0
 
     def __post_init__(self):
         if not (np.isfinite(self.gamma) and self.gamma > 0):
@@ -249,6 +264,8 @@ class BeliefConfig:
             raise ValueError(f"block_rows must be a positive integer; got {self.block_rows!r}")
         if int(self.tree_depth) != self.tree_depth or not 0 <= self.tree_depth <= 16:
             raise ValueError(f"tree_depth must be an integer in [0, 16]; got {self.tree_depth!r}")
+        if not (np.isfinite(self.forgetting) and 0 < self.forgetting <= 1):
+            raise ValueError(f"forgetting must be in (0, 1]; got {self.forgetting!r}")
         if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads
                                               or self.blas_threads < 1):
             raise ValueError(f"blas_threads must be a positive integer or None; "
@@ -911,6 +928,30 @@ class _FastEngine:
         return best
 
 
+# ------------------------------------------------------------------------ update rule
+def tempered_logits(l: np.ndarray, prior: np.ndarray, factor: float) -> np.ndarray:
+    """l_0 + factor (l - l_0) (a new array), -inf where the prior l_0 is -inf."""
+    finite = np.isfinite(prior)
+    out = np.full_like(l, -np.inf, dtype=np.float64)
+    out[finite] = prior[finite] + factor * (l[finite] - prior[finite])
+    return out
+
+
+def updated_logits(l: np.ndarray, log_lik: np.ndarray, config: BeliefConfig,
+                   prior: np.ndarray | None = None) -> np.ndarray:
+    """The belief's update (Eq. 14 with ``config.forgetting``, see :class:`BeliefConfig`):
+    ``l + eta log_lik`` when forgetting is 1, else
+    ``l_0 + lambda (l - l_0) + eta log_lik``. ``log_lik`` (N,) is log p(y | q, z_i) and
+    is overwritten; ``prior`` l_0 is needed only when forgetting < 1. One home for the
+    rule (the Belief and any system holding log-weights in a Context)."""
+    ll = np.multiply(log_lik, config.eta, out=log_lik)
+    if config.forgetting != 1.0:
+        if prior is None:
+            raise ValueError("forgetting < 1 tempers toward the prior: give prior (the initial log-weights)")
+        l = tempered_logits(l, prior, config.forgetting)
+    return np.add(l, ll, out=ll)
+
+
 # ---------------------------------------------------------------------------- belief
 @dataclass(frozen=True)
 class Observation:
@@ -966,6 +1007,7 @@ class Belief:
             if not np.isfinite(l).any():
                 raise ValueError("prior_logits gives every embedding zero weight (all -inf)")
         self._l = l
+        self._prior = l.copy()
         self._history: list[Observation] = []
         self._eligible = np.ones(self.pool.size, dtype=bool)
         self._synced = self._monotone = False  # monotone: l only decreased since the last sync
@@ -1038,11 +1080,30 @@ class Belief:
         z = _scaled(f, self.config.gamma if y == 1 else -self.config.gamma)
         return log_sigmoid(z, overwrite=True)
 
+    @property
+    def prior_logits(self) -> np.ndarray:
+        """The log-weights l_0 of the last reset (a copy): where forgetting tempers to."""
+        return self._prior.copy()
+
     def _updated(self, l: np.ndarray, f: np.ndarray, y: int) -> np.ndarray:
-        """Eq. (14): l + eta log p(y | q, z_i) (a new array)."""
-        ll = self.log_likelihood(f, y)
-        np.multiply(ll, self.config.eta, out=ll)
-        return np.add(l, ll, out=ll)
+        """Eq. (14) with forgetting: :func:`updated_logits` (a new array)."""
+        return updated_logits(l, self.log_likelihood(f, y), self.config, self._prior)
+
+    def _tempered(self, l: np.ndarray, factor: float) -> np.ndarray:
+        return tempered_logits(l, self._prior, factor)
+
+    def discount(self, factor: float) -> None:
+        """Temper the posterior toward the prior without an observation:
+        l <- l_0 + factor (l - l_0), ``factor`` in (0, 1] (1: no change; e.g.
+        ``forgetting ** (elapsed / period)`` for forgetting by time). The history and the
+        excluded candidates are kept."""
+        if not (np.isfinite(factor) and 0 < factor <= 1):
+            raise ValueError(f"factor must be in (0, 1]; got {factor!r}")
+        if factor == 1.0:
+            return
+        self._l = self._tempered(self._l, float(factor))
+        self._path = None  # the policy tree assumed plain updates from the prior
+        self._synced = self._monotone = False
 
     def update(self, q_or_index, y) -> None:
         """Tempered Bayes update of Eq. (14) with outcome y in {0, 1} observed at a query.
@@ -1061,6 +1122,8 @@ class Belief:
         self._history.append(Observation(q=q, index=index, y=y))
         self._exclude(index, q)
         self._synced = False
+        if self.config.forgetting != 1.0:
+            self._monotone = False  # tempering raises log-weights toward the prior
 
     def exclude(self, q_or_index) -> None:
         """Exclude the candidates within ``min_distance`` of a query without an outcome.
