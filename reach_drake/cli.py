@@ -66,7 +66,18 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "_missing", None):
         parser.error(f"this command is not available in this build: {args._missing}")
     mod = importlib.import_module(args._module)
-    return int(mod.run(args) or 0)
+    from .results import UserError
+
+    prog = " ".join(x for x in ("reach-drake", getattr(args, "command", None),
+                                getattr(args, "subcommand", None)) if x)
+    try:
+        return int(mod.run(args) or 0)
+    except UserError as e:  # bad input: one line, no traceback
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

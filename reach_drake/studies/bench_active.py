@@ -1,10 +1,10 @@
 """``reach-drake bench active``: IoU against the number of queries (the paper's Fig. 5).
 
 For each setting -- held-out in-distribution generated users, out-of-distribution users,
-and real users (one-class-SVM envelopes of the learning-rom arms in ``--data-dir``) --
-and each method, a simulated calibration of up to 100 queries is run per test user and
-the IoU of the estimated envelope with the user's true envelope on the 16^4 grid is
-recorded at fixed query counts.
+real users (one-class-SVM envelopes of the learning-rom arms in ``--data-dir``) and the
+same real users with a misspecified outcome model -- and each method, a simulated
+calibration of up to 100 queries is run per test user and the IoU of the estimated
+envelope with the user's true envelope on the 16^4 grid is recorded at fixed query counts.
 
 Methods (keys of ``results.json``):
 
@@ -20,7 +20,8 @@ Methods (keys of ``results.json``):
 * ``nearest_generated`` -- retrieval of the single most consistent training embedding
   (maximum likelihood of the outcomes so far; queries of ``ours``);
 * ``nearest_real`` -- retrieval of the most consistent real envelope (learning-rom arms
-  in ``--data-dir``; a real test user's own envelope is left out; queries of ``ours``);
+  in ``--data-dir``; every arm of a real test user's own *subject* is left out, as for
+  ``ours_references``; queries of ``ours``);
 * ``oracle`` -- the best IoU any single training embedding reaches (constant).
 * ``ours_references`` -- ``ours`` with the bank extended by reference users
   (:func:`reach_drake.references.reference_bank`: compositional fits of real envelopes,
@@ -28,24 +29,57 @@ Methods (keys of ``results.json``):
   members. A real test user's own subject is left out of the references, so on the real
   setting this measures how far other people's envelopes carry.
 * ``oracle_references`` -- the best IoU any single member of that extended bank reaches.
+* ``gp_classifier`` -- the generic tool a researcher would reach for instead (issue 15):
+  scikit-learn's ``GaussianProcessClassifier`` (Laplace approximation, logistic link) on
+  normalised joint angles, kernel ``C * RBF`` whose two hyper-parameters are fitted by
+  marginal likelihood at every query within bounds that keep the length scale inside the
+  joint space (:data:`GP_LENGTH_BOUNDS`, :data:`GP_AMPLITUDE_BOUNDS`; no look at any real
+  user). Acquisition: maximum predictive entropy over the same pool with the same minimum
+  distance; until both outcomes have been seen (a GP classifier needs two classes) the
+  first query is the candidate nearest the centre of Q and the next ones the eligible
+  candidate farthest from every earlier query. Estimate: predictive p >= 0.5 on the grid.
+
+Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
+j), seeded by (``--seed``, setting, user) only; every method's attempt at candidate j
+succeeds iff u_j < P(y = 1 | q_j), so two methods that query the same candidate see the
+same outcome and differences between methods are not outcome noise. P(y = 1 | q) is
+
+* ``in_distribution``, ``out_of_distribution``, ``real`` -- the model-matched Eq. (2):
+  sigmoid(f_true(q) / gamma) with BeliefConfig's default gamma (whatever ``--gamma``
+  gives the belief). A generated user's f_true is its field; a real user's is the
+  first-order signed distance of its SVM, d(q) = decision(q) / |grad decision(q)|
+  (radians), so both speak the same units;
+* ``real_misspecified`` -- the envelope's own membership (SVM decision >= 0) flipped with
+  probability ``0.5 exp(-|d(q)| / MISSPEC_WIDTH)`` (:data:`MISSPEC_WIDTH` = 0.1 rad): a
+  coin toss on the boundary, as the sigmoid, but a Laplace-shaped noise band twice the
+  belief's gamma wide whose tail decays as exp(-|d| / 0.1) instead of the sigmoid's
+  exp(-|d| / 0.05) -- at 0.2 rad from the boundary 6.8% of attempts flip where the belief
+  expects 1.8%. The belief is not told; it keeps assuming Eq. (2).
+
+Confidence intervals. ``"ci95"`` holds, for every setting, method and entry of
+``"queries"``, a 95% percentile bootstrap interval of the mean IoU (2,000 resamples):
+users are resampled in the generated settings, *subjects* (all arms and repeats of a
+person together) in the real ones, since repeats of one arm differ only in outcome draws.
+The same resamples serve every method (paired), and ``"ci95_diff_vs_ours"`` holds the
+paired interval of (method - ``ours``).
 
 Estimates. A belief's envelope estimate on the grid is the posterior probability of
 occupancy, ``sum_i w_i 1[f_i >= 0] >= 0.5`` over the embeddings carrying 99.9% of the
 posterior mass (occupancies are precomputed as bit arrays, so an evaluation costs
 O(k n^4 / 8) bytes, not a field evaluation).
 
-Outcomes. A simulated attempt at q succeeds with probability sigmoid(f_true(q) / gamma)
-(Eq. 2 with BeliefConfig's default gamma, whatever ``--gamma`` gives the belief), seeded
-per (setting, user, method). A generated user's
-f_true is its field; a real user's is the first-order signed distance of its SVM,
-decision(q) / |grad decision(q)| (radians), so both speak the same units.
+Records. Results are written with :class:`reach_drake.results.ResultsRun`: one row per
+(setting, method, user) in ``OUT/rows.jsonl`` as it finishes, ``OUT/results.json``
+rewritten atomically with ``"complete": false`` and progress counts until the last row,
+and ``--resume`` continues a killed run (rows depend only on their key, so a resumed run
+equals an uninterrupted one). ``--settings`` and ``--methods`` are not part of the
+configuration hash: a resume may add methods or settings to the same folder.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
 import time
 from dataclasses import replace
 
@@ -56,10 +90,20 @@ import numpy as np
 
 QUERY_COUNTS = [0, 5, 10, 15, 20, 30, 40, 50, 60, 70, 80, 90, 100]
 QUICK_COUNTS = [0, 5, 10]
+# new methods and settings go last. With common random numbers a method's index no longer
+# seeds its outcomes (they depend on setting, user and candidate only); it still orders the
+# rows and the plot.
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
-           "ours_references", "oracle_references"]  # new methods go last: a method's outcome seed is its index
-SETTINGS = ["in_distribution", "out_of_distribution", "real"]
+           "ours_references", "oracle_references", "gp_classifier"]
+SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
+REAL_SETTINGS = ("real", "real_misspecified")
 TEST_SEED_OFFSET = 1_000_003  # test populations never share a seed with training
+MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 exp(-|d| / w)
+GP_LENGTH_BOUNDS = (0.05, 1.0)  # RBF length scale, normalised units: a grid cell .. the whole joint range
+GP_AMPLITUDE_BOUNDS = (0.1, 100.0)  # constant kernel (latent variance)
+GP_INITIAL = (1.0, 0.3)  # (variance, length scale) where each fit starts
+BOOTSTRAP = 2000
+_ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -82,6 +126,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "reach_drake/data/references.npz; see reach-drake references)")
     p.add_argument("--per-reference", type=int, default=None, metavar="N",
                    help="bank members per reference (default: 500; --quick: 50)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
     add_belief_arguments(p, ("gamma", "eta", "delta"), notes={
         "gamma": "the simulated outcomes keep BeliefConfig's default"})
 
@@ -124,23 +170,52 @@ class RealTruth:
         return d / np.maximum(np.linalg.norm(grads, axis=1), 1e-9)
 
 
-def _users(setting, n_users, seed, real_envs):
-    """[(name, f(q) callable, occupancy (n^4,))] for a setting."""
+def success_probability(setting: str, f_pool: np.ndarray, member: np.ndarray | None, gamma: float) -> np.ndarray:
+    """P(y = 1) at each pool candidate for a user of ``setting`` (module docstring).
+
+    f_pool: (M,) the user's field / signed distance [rad]; member: (M,) its envelope's
+    own membership (real users; used by ``real_misspecified`` only)."""
+    from scipy.special import expit
+
+    if setting == "real_misspecified":
+        flip = 0.5 * np.exp(-np.abs(f_pool) / MISSPEC_WIDTH)
+        return np.where(member, 1.0 - flip, flip)
+    return expit(f_pool / gamma)
+
+
+def outcome_uniforms(seed: int, setting: str, user: int, m: int) -> np.ndarray:
+    """The common random numbers of one (setting, user): one uniform per candidate."""
+    return np.random.default_rng([seed, SETTINGS.index(setting), user, 0xC7]).random(m)
+
+
+def nearest_real_index(log_lik: np.ndarray, subjects: list, subject) -> int:
+    """Index of the most consistent real envelope, every envelope of ``subject`` (the test
+    user's own person; None for a generated user) left out; -1 if none is left."""
+    keep = np.array([s != subject for s in subjects]) if subject is not None else np.ones(len(subjects), bool)
+    if not keep.any():
+        return -1
+    ll = np.where(keep, log_lik, -np.inf)
+    return int(np.argmax(ll))
+
+
+def _users(setting, n_users, seed, real_envs, real_subject):
+    """[(name, f(q) callable, occupancy (n^4,), real envelope or None, subject or None)]."""
     from ..field import evaluate, occupancy_grid
     from ..population import generate, generate_ood
 
-    if setting == "real":
+    if setting in REAL_SETTINGS:
         out = []
         for k in range(n_users):
             env = real_envs[k % len(real_envs)]
             t = RealTruth(env)
-            out.append((f"{env.name}#{k // len(real_envs)}", t.f, env.occupancy(16), env.name))
+            out.append((f"{env.name}#{k // len(real_envs)}", t.f, env.occupancy(16), env,
+                        real_subject[env.name]))
         return out
     gen = generate if setting == "in_distribution" else generate_ood
     pop = gen(n_users, seed=TEST_SEED_OFFSET + seed + (0 if setting == "in_distribution" else 7))
     occ = occupancy_grid(pop.params)
     return [(f"{pop.conditions[i]}#{i}", (lambda q, p=pop.params[i]: evaluate(p, np.atleast_2d(q))),
-             occ[i], None) for i in range(n_users)]
+             occ[i], None, None) for i in range(n_users)]
 
 
 def _raw_parameter_bank(model, rng):
@@ -153,80 +228,304 @@ def _raw_parameter_bank(model, rng):
     return model.codec.decode(shuffled)
 
 
+# ------------------------------------------------------------ the GP baseline
+def gp_kernel():
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    return (ConstantKernel(GP_INITIAL[0], GP_AMPLITUDE_BOUNDS)
+            * RBF(GP_INITIAL[1], GP_LENGTH_BOUNDS))
+
+
+def gp_session(pool_norm: np.ndarray, p_success: np.ndarray, u: np.ndarray, neighbors, counts,
+               grid_norm: np.ndarray, truth_bits: np.ndarray, *, acquisition: str = "entropy",
+               rng: np.random.Generator | None = None):
+    """One simulated calibration with the GP classifier.
+
+    pool_norm (M, 4) normalised candidates; p_success (M,) and u (M,) the user's success
+    probabilities and common random numbers (outcome = u < p); neighbors[j] the
+    candidates within the minimum distance of j; grid_norm (n^4, 4) the normalised grid.
+    ``acquisition`` is ``"entropy"`` (the method) or ``"random"`` (uniform over eligible
+    candidates, with ``rng``; for tests). Returns (IoU per count, queried indices,
+    outcomes, CPU seconds per query of fit + acquisition, fitted hyper-parameters).
+    """
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessClassifier
+
+    m = len(pool_norm)
+    eligible = np.ones(m, bool)
+    queried, ys, curve, cpu, theta = [], [], [], [], []
+    model = None
+
+    def estimate():
+        if model is None:  # one class seen (or none): the constant prediction
+            occ = np.full(len(grid_norm), bool(ys) and ys[0] == 1)
+        else:
+            occ = model.predict_proba(grid_norm)[:, 1] >= 0.5
+        return float(iou_packed(pack(occ)[None], truth_bits)[0])
+
+    max_q = max(counts) if counts else 0
+    if 0 in counts:
+        curve.append(estimate())
+    for t in range(1, max_q + 1):
+        c0 = time.process_time()
+        elig = eligible if eligible.any() else np.ones(m, bool)  # constraint dropped when all excluded
+        if acquisition == "random":
+            j = int(rng.choice(np.flatnonzero(elig)))
+        elif model is not None:
+            p = model.predict_proba(pool_norm)[:, 1]
+            h = -(p * np.log(np.maximum(p, 1e-300)) + (1 - p) * np.log(np.maximum(1 - p, 1e-300)))
+            h[~elig] = -np.inf
+            j = int(np.argmax(h))
+        elif not queried:
+            d = np.linalg.norm(pool_norm - 0.5, axis=1)
+            d[~elig] = np.inf
+            j = int(np.argmin(d))
+        else:  # one class so far: the eligible candidate farthest from every query
+            dmin = np.min(np.linalg.norm(pool_norm[:, None, :] - pool_norm[queried][None], axis=2), axis=1)
+            dmin[~elig] = -np.inf
+            j = int(np.argmax(dmin))
+        y = int(u[j] < p_success[j])
+        queried.append(j)
+        ys.append(y)
+        eligible[neighbors[j]] = False
+        eligible[j] = False
+        if len(set(ys)) == 2:
+            model = GaussianProcessClassifier(kernel=gp_kernel(), random_state=0)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                model.fit(pool_norm[queried], np.asarray(ys))
+        cpu.append(time.process_time() - c0)
+        if t in counts:
+            curve.append(estimate())
+        if model is not None:
+            theta.append(np.exp(model.kernel_.theta).tolist())
+    return curve, queried, ys, cpu, (theta[-1] if theta else None)
+
+
+# ------------------------------------------------------------ aggregation
+def bootstrap_ci(curves_by_method: dict, clusters: list, seed: int, n_boot: int = BOOTSTRAP):
+    """Paired percentile-bootstrap 95% intervals of the mean curve.
+
+    curves_by_method: method -> {user index: curve}; clusters: cluster label per user
+    index (subject in the real settings, the user itself otherwise). The same cluster
+    resamples serve every method. Returns (ci, ci_diff_vs_ours): method -> [[lo, hi], ...]."""
+    labels = sorted(set(clusters), key=str)
+    lab_of = {l: i for i, l in enumerate(labels)}
+    rng = np.random.default_rng([seed, 0xB007])
+    R = rng.integers(0, len(labels), size=(n_boot, len(labels)))
+    counts = np.zeros((n_boot, len(labels)))
+    np.add.at(counts, (np.repeat(np.arange(n_boot), len(labels)), R.ravel()), 1.0)
+
+    def sums(curves, users):
+        n_q = len(next(iter(curves.values())))
+        S = np.zeros((len(labels), n_q))
+        N = np.zeros(len(labels))
+        for ui in users:
+            c = lab_of[clusters[ui]]
+            S[c] += curves[ui]
+            N[c] += 1
+        return S, N
+
+    def interval(S, N):
+        tot = counts @ N
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means = (counts @ S) / tot[:, None]
+        means = means[tot > 0]
+        lo, hi = np.percentile(means, [2.5, 97.5], axis=0)
+        return np.round(np.stack([lo, hi], axis=1), 5).tolist()
+
+    ci, diff = {}, {}
+    base = curves_by_method.get("ours", {})
+    for method, curves in curves_by_method.items():
+        if not curves:
+            continue
+        ci[method] = interval(*sums(curves, curves.keys()))
+        if method != "ours" and base:
+            both = [ui for ui in curves if ui in base]
+            if both:
+                d = {ui: np.asarray(curves[ui]) - np.asarray(base[ui]) for ui in both}
+                diff[method] = interval(*sums(d, both))
+    return ci, diff
+
+
 # ------------------------------------------------------------------------ run
+def _check_inputs(args, settings, methods):
+    """Every cheap check, before the bank is decoded. Returns the real recordings."""
+    from ..envelopes import load_learning_rom_dir
+    from ..results import UserError
+
+    for s in settings:
+        if s not in SETTINGS:
+            raise UserError(f"--settings: unknown setting {s!r}; choose from {', '.join(SETTINGS)}")
+    for m in methods:
+        if m not in METHODS:
+            raise UserError(f"--methods: unknown method {m!r}; choose from {', '.join(METHODS)}")
+    if not settings or not methods:
+        raise UserError(f"--settings and --methods need at least one entry; got {args.settings!r}, {args.methods!r}")
+    if args.users < 1 or args.max_queries < 0 or args.pool < 16:
+        raise UserError(f"need --users >= 1, --max-queries >= 0, --pool >= 16; got "
+                        f"{args.users}, {args.max_queries}, {args.pool}")
+    if args.model is not None and not Path(args.model).is_file():
+        raise UserError(f"--model {args.model}: no such file")
+    recs = []
+    if set(settings) & set(REAL_SETTINGS) or "nearest_real" in methods:
+        try:
+            recs = load_learning_rom_dir(args.data_dir)
+        except FileNotFoundError:
+            raise UserError(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)") from None
+        except ValueError as e:  # the loader names the file
+            raise UserError(f"--data-dir: {e}") from None
+    return recs
+
+
 def run(args) -> int:
     import torch
-    from scipy.special import expit
     from tqdm.auto import tqdm
 
     from ..belief import Belief, BeliefConfig, CandidatePool
-    from ..envelopes import fit_envelope, load_learning_rom_dir
+    from ..envelopes import fit_envelope
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
+    from ..results import ResultsRun, UserError, prepare_out_dir
     from ..space import SPACE
 
     t_start = time.time()
+    prepare_out_dir(args.out)  # an unwritable --out fails before any work
     torch.set_num_threads(2)
     settings = [s for s in args.settings.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
-    for s in settings:
-        if s not in SETTINGS:
-            raise SystemExit(f"unknown setting {s!r}; choose from {SETTINGS}")
-    for m in methods:
-        if m not in METHODS:
-            raise SystemExit(f"unknown method {m!r}; choose from {METHODS}")
+    recs = _check_inputs(args, settings, methods)
+    methods = [m for m in METHODS if m in methods]  # canonical order
+    settings = [s for s in SETTINGS if s in settings]
     n_users, max_q, m_pool = args.users, args.max_queries, args.pool
     counts = [c for c in QUERY_COUNTS if c <= max_q]
     if args.quick:
         n_users, max_q, m_pool = min(n_users, 2), min(max_q, 10), min(m_pool, 512)
         counts = [c for c in QUICK_COUNTS if c <= max_q]
-    if n_users < 1 or max_q < 0 or m_pool < 16:
-        raise SystemExit(f"need --users >= 1, --max-queries >= 0, --pool >= 16; got {n_users}, {max_q}, {m_pool}")
-    args.out.mkdir(parents=True, exist_ok=True)
-
-    model = load_model(args.model)
-    if args.quick and model.num_embeddings > 1000:
-        model.codes = model.codes[:1000]
-    rng = np.random.default_rng(args.seed)
     cfg = belief_config(args)
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
-    n_cells = 16**4
-    print(f"model: {model.num_embeddings} embeddings; pool {m_pool}; {n_users} users per setting; "
-          f"{max_q} queries", flush=True)
-    pool_q = CandidatePool.sample_configs(m_pool, seed=args.seed)
-    t0 = time.time()
-    F = model.field_values(pool_q)
-    params = model.decode()
-    bits = pack(occupancy_grid(params))
-    print(f"decoded and evaluated the bank in {time.time() - t0:.1f} s", flush=True)
-    pool = CandidatePool(pool_q, F)
-    raw_pool = raw_bits = None
-    if {"raw_parameter"} & set(methods):
-        raw_params = _raw_parameter_bank(model, rng)
-        raw_pool = CandidatePool(pool_q, evaluate_bank(raw_params, pool_q))
-        raw_bits = pack(occupancy_grid(raw_params))
-
-    real_envs, real_subject = [], {}
-    if "real" in settings or "nearest_real" in methods:
-        if not args.data_dir.is_dir():
-            raise SystemExit(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)")
-        recs = load_learning_rom_dir(args.data_dir)
-        real_envs = [fit_envelope(r.q, name=r.name) for r in recs]
-        real_subject = {r.name: r.subject for r in recs}
-        if not real_envs:
-            raise SystemExit(f"no learning-rom recordings in {args.data_dir}")
-    real_truth = [RealTruth(e) for e in real_envs]
-    real_F = np.stack([t.f(pool_q) for t in real_truth]) if real_envs else None
-    real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
-    sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
 
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
     if {"ours_references", "oracle_references"} & set(methods):
         from ..references import DEFAULT_PER_REFERENCE, load_references
-        refs = load_references(args.references)
+        try:
+            refs = load_references(args.references)
+        except (FileNotFoundError, ValueError) as e:
+            raise UserError(f"--references {args.references or 'shipped'}: {e}") from None
         per_ref = args.per_reference or (50 if args.quick else DEFAULT_PER_REFERENCE)
         if per_ref < 1:
-            raise SystemExit(f"--per-reference must be >= 1; got {per_ref}")
+            raise UserError(f"--per-reference must be >= 1; got {per_ref}")
+
+    try:
+        model = load_model(args.model)
+    except (FileNotFoundError, ValueError) as e:
+        raise UserError(f"--model {args.model or 'shipped'}: {e}") from None
+    if args.quick and model.num_embeddings > 1000:
+        model.codes = model.codes[:1000]
+    config = {"users": n_users, "max_queries": max_q, "pool": m_pool, "counts": counts,
+              "embeddings": model.num_embeddings, "model": str(args.model or "shipped"),
+              "belief": vars(cfg), "outcome_gamma": outcome_gamma, "misspec_width": MISSPEC_WIDTH,
+              "gp": [GP_LENGTH_BOUNDS, GP_AMPLITUDE_BOUNDS, GP_INITIAL],
+              "quick": bool(args.quick), "seed": args.seed,
+              "data": [r.name for r in recs], "data_dir": str(args.data_dir),
+              "references": None if refs is None else [str(args.references or "shipped"), per_ref]}
+    rr = ResultsRun(args.out, command="bench active", config=config, resume=bool(args.resume))
+    if rr.resumed:
+        print(f"resuming: {rr.resumed} rows already in {rr.rows_path}", flush=True)
+
+    results = {"queries": counts, "settings": {"users": n_users, "max_queries": max_q, "pool": m_pool,
+                                               "embeddings": model.num_embeddings, "belief": vars(cfg),
+                                               "outcome_gamma": outcome_gamma,
+                                               "outcomes": "common random numbers: one uniform per "
+                                                           "(setting, user, candidate), the same for every method",
+                                               "real_misspecified": {"flip_probability": "0.5 exp(-|d| / w)",
+                                                                     "w_rad": MISSPEC_WIDTH},
+                                               "gp_classifier": {"kernel": "C * RBF (isotropic)",
+                                                                 "fitted": "marginal likelihood at every query",
+                                                                 "length_scale_bounds": GP_LENGTH_BOUNDS,
+                                                                 "amplitude_bounds": GP_AMPLITUDE_BOUNDS},
+                                               "ci": f"95% percentile bootstrap, {BOOTSTRAP} resamples, "
+                                                     "users (generated) / subjects (real) resampled, paired",
+                                               "quick": bool(args.quick), "seed": args.seed,
+                                               "settings": settings, "methods": methods}}
+    keys = [(s, m, ui) for s in settings for m in methods for ui in range(n_users)]
+    key = lambda s, m, ui: f"{s}/{m}/{ui}"  # noqa: E731
+
+    def write(complete=False):
+        rows = rr.rows
+        results["failures"] = [dict(setting=r["setting"], user=r["name"], method=r["method"], error=r["error"])
+                               for r in rows.values() if r.get("error")]
+        if not results["failures"]:
+            del results["failures"]
+        results["ci95"], results["ci95_diff_vs_ours"], cost = {}, {}, {}
+        for s in settings:
+            by_m = {m: {} for m in methods}
+            clusters = {}
+            for m in methods:
+                for ui in range(n_users):
+                    r = rows.get(key(s, m, ui))
+                    if r and not r.get("error"):
+                        by_m[m][ui] = r["curve"]
+                        clusters[ui] = r["subject"] if s in REAL_SETTINGS else ui
+                    if r and r.get("query_cpu_ms") is not None:
+                        cost.setdefault(m, []).append(r["query_cpu_ms"])
+            means = {m: np.mean([c[ui] for ui in sorted(c)], axis=0).round(5).tolist() for m, c in by_m.items() if c}
+            if means:
+                results[s] = means
+                lab = [clusters.get(ui) for ui in range(n_users)]
+                results["ci95"][s], results["ci95_diff_vs_ours"][s] = bootstrap_ci(
+                    {m: c for m, c in by_m.items() if c}, lab, seed=args.seed + SETTINGS.index(s))
+        results["cost_per_query_cpu_ms"] = {m: round(float(np.mean(v)), 4) for m, v in cost.items()}
+        results["wall_time_s"] = time.time() - t_start
+        n_done = sum(rr.done(key(*k)) for k in keys)
+        rr.write(results, complete=complete, done=n_done, total=len(keys),
+                 failed=len(results.get("failures", [])))
+
+    write()
+    print(f"model: {model.num_embeddings} embeddings; pool {m_pool}; {n_users} users per setting; "
+          f"{max_q} queries", flush=True)
+    todo = [k for k in keys if not rr.done(key(*k))]
+    pool_q = CandidatePool.sample_configs(m_pool, seed=args.seed)
+    todo_methods = {m for _, m, _ in todo}
+    need_bank = bool(todo_methods - {"gp_classifier"})  # the GP needs the pool only
+    rng = np.random.default_rng(args.seed)
+    pool = bits = None
+    if need_bank:
+        t0 = time.time()
+        F = model.field_values(pool_q)
+        params = model.decode()
+        bits = pack(occupancy_grid(params))
+        print(f"decoded and evaluated the bank in {time.time() - t0:.1f} s", flush=True)
+        pool = CandidatePool(pool_q, F)
+    else:
+        pool = CandidatePool(pool_q, np.zeros((1, m_pool), np.float32))
+    raw_pool = raw_bits = None
+    if "raw_parameter" in todo_methods:
+        raw_params = _raw_parameter_bank(model, rng)
+        raw_pool = CandidatePool(pool_q, evaluate_bank(raw_params, pool_q))
+        raw_bits = pack(occupancy_grid(raw_params))
+
+    real_envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    real_subject = {r.name: r.subject for r in recs}
+    env_subjects = [real_subject[e.name] for e in real_envs]
+    real_F = np.stack([RealTruth(e).f(pool_q) for e in real_envs]) if real_envs else None
+    real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
+    sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
+    grid_norm = SPACE.normalize(SPACE.grid(16)) if "gp_classifier" in todo_methods else None
+    n_cells = 16**4
+    if refs is not None:
+        results["settings"]["references"] = {
+            "file": str(args.references or "shipped"), "per_reference": per_ref,
+            "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
+            "leave_subject_out": True, "banks": {}}  # test subject -> references used
+        for s in settings:  # which references each test subject's bank holds (cheap: names only)
+            subs = sorted({real_subject[e.name] for e in real_envs}) if s in REAL_SETTINGS else [None]
+            for sub in subs:
+                names = sorted({r.name for r in refs if r.subject != sub})
+                if names:
+                    results["settings"]["references"]["banks"][sub or "generated users"] = names
 
     def reference_pool(subject):
         """The latent bank plus the references of everyone but ``subject``."""
@@ -235,29 +534,15 @@ def run(args) -> int:
         if subject not in ref_banks:
             ref_params, names = reference_bank(refs, per_ref, seed=args.seed,
                                                exclude_subjects={subject} if subject else ())
-            results["settings"]["references"]["banks"][subject or "generated users"] = sorted(set(names))
             F_ref = evaluate_bank(ref_params, pool_q).astype(F.dtype)
             ref_banks[subject] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
                                   np.concatenate([bits, pack(occupancy_grid(ref_params))]))
         return ref_banks[subject]
 
-    results = {"queries": counts, "settings": {"users": n_users, "max_queries": max_q, "pool": m_pool,
-                                               "embeddings": model.num_embeddings, "belief": vars(cfg),
-                                               "outcome_gamma": outcome_gamma,
-                                               "quick": bool(args.quick), "seed": args.seed}}
-    if refs is not None:
-        results["settings"]["references"] = {
-            "file": str(args.references or "shipped"), "per_reference": per_ref,
-            "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
-            "leave_subject_out": True, "banks": {}}  # test subject -> references used
-    per_user_rows = []
-
-    def write():
-        results["wall_time_s"] = time.time() - t_start
-        (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-
-    def simulate(belief, truth_f, truth_bits, user_rng, bank_bits, chooser, retrieval=None):
+    def simulate(belief, p_success, u, truth_bits, bank_bits, chooser, retrieval=None):
         curve, extra = [], {k: [] for k in (retrieval or {})}
+        history, outcomes, cpu = [], [], []
+
         def record():
             curve.append(float(iou_packed(pack(posterior_occupancy(belief.weights, bank_bits, n_cells))[None],
                                           truth_bits)[0]))
@@ -267,30 +552,33 @@ def run(args) -> int:
             record()
         used = np.zeros(pool.size, dtype=bool)
         for t in range(1, max_q + 1):
+            c0 = time.process_time()
             j = chooser(belief, t, used)
             used[j] = True
-            q = pool_q[j]
-            y = int(user_rng.random() < expit(float(truth_f(q[None])[0]) / outcome_gamma))
+            y = int(u[j] < p_success[j])  # common random numbers
             belief.update(int(j), y)
+            cpu.append(time.process_time() - c0)
+            history.append(int(j))
+            outcomes.append(y)
             if t in counts:
                 record()
-        return curve, extra
+        return curve, extra, history, outcomes, cpu
 
     beliefs = {}  # one per bank and configuration, reset per user: the tables and the
     # fast engine's policy tree (a few seconds at N = 10,000) are built once
 
     def belief_for(method, subject=None):
-        key = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
+        k = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
         if method == "ours_references":
-            key = ("references", subject)
-        if key not in beliefs:
+            k = ("references", subject)
+        if k not in beliefs:
             if method == "ours_references":
-                beliefs[key] = Belief(reference_pool(subject)[0], cfg)
+                beliefs[k] = Belief(reference_pool(subject)[0], cfg)
             else:
-                beliefs[key] = Belief(raw_pool if key == "raw" else pool,
-                                      replace(cfg, acquisition="bald") if key == "bald" else cfg)
-        beliefs[key].reset()
-        return beliefs[key]
+                beliefs[k] = Belief(raw_pool if k == "raw" else pool,
+                                    replace(cfg, acquisition="bald") if k == "bald" else cfg)
+        beliefs[k].reset()
+        return beliefs[k]
 
     def active(belief, t, used):
         return belief.next_query()[0]
@@ -300,77 +588,107 @@ def run(args) -> int:
         d[used] = np.inf
         return int(np.argmin(d))
 
+    def ms(cpu):
+        return 1e3 * float(np.mean(cpu)) if cpu else None
+
     for setting in settings:
-        users = _users(setting, n_users, args.seed, real_envs)
-        curves = {m: [] for m in methods}
-        bar = tqdm(users, desc=setting, unit="user")
-        for ui, (uname, f_true, occ, real_name) in enumerate(bar):
+        todo_s = [k for k in todo if k[0] == setting]
+        if not todo_s:
+            continue
+        users = _users(setting, n_users, args.seed, real_envs, real_subject)
+        bar = tqdm(sorted({ui for _, _, ui in todo_s}), desc=setting, unit="user")
+        for ui in bar:
+            uname, f_true, occ, env, subject = users[ui]
+            need = [m for m in methods if not rr.done(key(setting, m, ui))]
             truth_bits = pack(occ)
-            seed_u = [args.seed, SETTINGS.index(setting), ui]
-            if "oracle" in methods:
-                curves["oracle"].append([float(iou_packed(bits, truth_bits).max())] * len(counts))
-            if "oracle_references" in methods:
+            f_pool = np.asarray(f_true(pool_q), dtype=float)
+            member = env.decision(pool_q) >= 0 if env is not None else None
+            p_success = success_probability(setting, f_pool, member, outcome_gamma)
+            u = outcome_uniforms(args.seed, setting, ui, m_pool)
+            base = {"setting": setting, "user": ui, "name": uname, "subject": subject}
+
+            def add(method, curve=None, error=None, **extra):
+                row = dict(base, method=method)
+                if error is not None:
+                    row["error"] = error
+                else:
+                    row["curve"] = curve
+                row.update(extra)
+                rr.add(key(setting, method, ui), row)
+                write()
+
+            if "oracle" in need:
+                add("oracle", [float(iou_packed(bits, truth_bits).max())] * len(counts))
+            if "oracle_references" in need:
                 try:  # e.g. every reference is of this user's own subject
-                    ref_bits = reference_pool(real_subject.get(real_name))[1]
-                    curves["oracle_references"].append(
-                        [float(iou_packed(ref_bits, truth_bits).max())] * len(counts))
+                    ref_bits = reference_pool(subject)[1]
+                    add("oracle_references", [float(iou_packed(ref_bits, truth_bits).max())] * len(counts))
                 except Exception as e:  # recorded; the benchmark goes on
-                    results.setdefault("failures", []).append(
-                        {"setting": setting, "user": uname, "method": "oracle_references",
-                         "error": f"{type(e).__name__}: {e}"})
-            retrieval = {}
-            if "nearest_generated" in methods:
+                    add("oracle_references", error=f"{type(e).__name__}: {e}")
+            retrieval, retrieved = {}, []
+            if "nearest_generated" in need:
                 retrieval["nearest_generated"] = lambda b: float(
                     iou_packed(bits[int(np.argmax(b.logits))][None], truth_bits)[0])
-            if "nearest_real" in methods and real_envs:
-                keep = np.array([e.name != real_name for e in real_envs])
-
-                def nearest_real(b, keep=keep, truth_bits=truth_bits):
+            if "nearest_real" in need and real_envs:
+                def nearest_real(b, truth_bits=truth_bits, subject=subject):
                     ll = np.zeros(len(real_envs))
                     for ob in b.history:
                         ll += b.log_likelihood(real_F[:, ob.index], ob.y)
-                    ll[~keep] = -np.inf
-                    return float(iou_packed(real_bits[int(np.argmax(ll))][None], truth_bits)[0])
+                    i = nearest_real_index(ll, env_subjects, subject)
+                    retrieved.append(real_envs[i].name if i >= 0 else None)
+                    return float(iou_packed(real_bits[i][None], truth_bits)[0]) if i >= 0 else 0.0
                 retrieval["nearest_real"] = nearest_real
-            subject = real_subject.get(real_name)  # None for generated users
-            for method in [m for m in methods
-                           if m in ("ours", "bald", "space_filling", "raw_parameter", "ours_references")]:
-                user_rng = np.random.default_rng(seed_u + [METHODS.index(method)])
+            run_ours = "ours" in need or bool(retrieval)
+            for method in [m for m in methods if m in _ACTIVE_LOOP and (m in need or (m == "ours" and run_ours))]:
                 try:
                     b = belief_for(method, subject)
                     chooser = space_filling if method == "space_filling" else active
                     bank = raw_bits if method == "raw_parameter" else bits
                     if method == "ours_references":
                         bank = reference_pool(subject)[1]
-                    curve, extra = simulate(b, f_true, truth_bits, user_rng, bank, chooser,
-                                            retrieval if method == "ours" else None)
-                    curves[method].append(curve)
-                    for k, v in extra.items():
-                        curves[k].append(v)
+                    curve, extra, hist, ys, cpu = simulate(b, p_success, u, truth_bits, bank, chooser,
+                                                           retrieval if method == "ours" else None)
+                    if method in need:
+                        add(method, curve, history=hist, outcomes=ys, query_cpu_ms=ms(cpu))
+                    for k2, v in extra.items():
+                        add(k2, v, history=hist, outcomes=ys,
+                            **({"retrieved": retrieved} if k2 == "nearest_real" else {}))
                 except Exception as e:  # a failed run is recorded and the benchmark goes on
-                    results.setdefault("failures", []).append(
-                        {"setting": setting, "user": uname, "method": method, "error": f"{type(e).__name__}: {e}"})
-            for m in methods:
-                if len(curves[m]) > 0 and len(curves[m]) == ui + 1:
-                    per_user_rows.append([setting, uname, m] + curves[m][-1])
-            results[setting] = {m: np.mean(np.asarray(c), axis=0).round(5).tolist()
-                                for m, c in curves.items() if c}
-            write()
-            bar.set_postfix({m: f"{np.mean([c[-1] for c in curves[m]]):.3f}" for m in ("ours", "oracle")
-                             if curves.get(m)})
+                    msg = f"{type(e).__name__}: {e}"
+                    for m2 in [method] + (list(retrieval) if method == "ours" else []):
+                        if m2 in need and not rr.done(key(setting, m2, ui)):
+                            add(m2, error=msg)
+            if "gp_classifier" in need:
+                try:
+                    nb = pool.neighbors(cfg.min_distance)
+                    curve, hist, ys, cpu, theta = gp_session(pool.normalized, p_success, u, nb, counts,
+                                                             grid_norm, truth_bits)
+                    add("gp_classifier", curve, history=hist, outcomes=ys, query_cpu_ms=ms(cpu),
+                        kernel_variance_length=theta)
+                except Exception as e:
+                    add("gp_classifier", error=f"{type(e).__name__}: {e}")
+            for m in need:  # e.g. nearest_real without any real envelope
+                if not rr.done(key(setting, m, ui)):
+                    add(m, error="not run (no real envelopes loaded)")
+            cur = {m: results.get(setting, {}).get(m) for m in ("ours", "oracle")}
+            bar.set_postfix({m: f"{c[-1]:.3f}" for m, c in cur.items() if c})
 
+    rows = rr.rows
     with open(args.out / "active.csv", "w", newline="") as fh:
         wtr = csv.writer(fh)
         wtr.writerow(["setting", "user", "method"] + [f"iou@{c}" for c in counts])
-        wtr.writerows(per_user_rows)
-    write()
+        for s, m, ui in keys:
+            r = rows.get(key(s, m, ui))
+            if r and not r.get("error"):
+                wtr.writerow([s, r["name"], m] + list(r["curve"]))
+    write(complete=True)
     _plot(results, settings, args.out / "active.png")
     print(f"\nIoU by number of queries ({n_users} users per setting), wall time {time.time() - t_start:.0f} s")
     for setting in settings:
         print(f"  {setting}:")
         for m, c in results.get(setting, {}).items():
             print(f"    {m:18s} " + " ".join(f"{v:.3f}" for v in c))
-    print(f"wrote {args.out / 'results.json'}, active.csv, active.png")
+    print(f"wrote {args.out / 'results.json'}, rows.jsonl, active.csv, active.png")
     return 0
 
 
@@ -384,13 +702,17 @@ def _plot(results, settings, path):
     x = results["queries"]
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
-            ax.plot(x, c, label=m, ls="--" if m.startswith("oracle") else "-")
+            (line,) = ax.plot(x, c, label=m, ls="--" if m.startswith("oracle") else "-")
+            ci = results.get("ci95", {}).get(setting, {}).get(m)
+            if ci is not None and not m.startswith("oracle"):
+                lo, hi = np.asarray(ci, dtype=float).T
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.12, lw=0)
         ax.set_title(setting.replace("_", " "))
         ax.set_xlabel("queries")
-        ax.set_ylabel("IoU")
+        ax.set_ylabel("IoU (bands: 95% CI)")
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
