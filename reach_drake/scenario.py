@@ -99,6 +99,9 @@ class ParticipantConfig:
     strength_scale: float = 1.0
     # Resistance band tension (multiplier of the default band's stiffness and damping).
     band_tension: float = 1.0
+    # Plain-language description of the participant's condition (e.g. "moderate frozen
+    # shoulder"); non-empty starts the belief from the text prior (reach_drake.priors).
+    description: str = ""
 
 
 @dataclass

@@ -62,6 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="add reference users (fits of real envelopes, reach_drake.references) to "
                         "the belief's bank; a real participant's own subject is left out "
                         "(same as references.enabled in the scenario)")
+    p.add_argument("--describe", default=None, metavar="TEXT",
+                   help="describe the participant's condition in words; the session starts from the "
+                        "text prior (sets participant.description)")
     p.add_argument("--out", type=Path, required=True, help="output folder (results.json)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -297,6 +300,16 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     log(f"model: {built.model.num_embeddings} embeddings; pool: {built.pool.size} {kind} "
         f"({scenario.pool.grid_n}^4 grid); built in {build_seconds:.1f} s")
 
+    text_prior_info = None
+    if scenario.participant.description:  # start from the text prior (reach_drake.priors)
+        from ..priors import text_prior
+
+        tp = text_prior(built.model, scenario.participant.description)
+        belief.set_log_weights(belief_context, tp.logits)
+        text_prior_info = tp.summary()
+        log(f"text prior from {scenario.participant.description!r}: "
+            f"{[c['condition'] for c in tp.estimate.conditions] or 'no condition (uniform)'}; "
+            f"{text_prior_info['effective_members']:.0f} effective members")
     weights0 = belief.weights(belief_context)
     ious = [float(iou(estimator.occupancy(weights0), truth))]
     results = {
@@ -318,6 +331,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         "done": False,
         "recording": None,
         "scenario_yaml": yaml_dump_typed(scenario),
+        "text_prior": text_prior_info,
     }
 
     def write():
@@ -442,6 +456,8 @@ def run(args) -> int:
             scenario.model = str(args.model)
         if args.references:
             scenario.references = dataclasses.replace(scenario.references, enabled=True)
+        if args.describe is not None:
+            scenario.participant = dataclasses.replace(scenario.participant, description=args.describe)
         scenario.validate()
         model = load_model(scenario.model)
     except (ValueError, FileNotFoundError) as e:
