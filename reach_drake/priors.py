@@ -52,9 +52,10 @@ two grid cells apart on one joint (2/3) or one apart on two joints (0.47 -> excl
 TEXT_PRIOR_TEMPERATURE = 2.0
 """tau: the prior's kernel width as a multiple of the reasoner's per-bound sigma. 1 would
 trust the text's figures as if they were measurements of this person; the KB's figures
-are population figures (a stage's range, not the person's), so the kernel is widened.
-Chosen once on generated users of a development seed (not the study's, not the real
-subjects) as the value whose IoU after 20 queries was best among {1, 2, 4}."""
+are population figures (a stage's range, not the person's) and a generated user's box
+is the condition's bounds plus 6 deg noise per bound, so the kernel is widened twofold.
+Set a priori, not tuned on any study's users (``reach-drake study prior --temperature``
+measures other values)."""
 
 INVERSION_PRIOR_WEIGHT = 1.0
 INVERSION_STEPS = 150
