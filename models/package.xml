@@ -7,7 +7,8 @@
   <version>0.1.0</version>
   <description>
     SDFormat models of the reach_drake scene: the seated human with a 4-DoF right arm
-    (human_arm.sdf) and the table (table.sdf).
+    (human_arm.sdf), the table (table.sdf) and the sandwich ingredients
+    (bread.sdf, mustard.sdf, lettuce.sdf, cheese.sdf: free bodies).
   </description>
   <maintainer email="reach-drake@example.invalid">reach_drake</maintainer>
   <license>MIT</license>

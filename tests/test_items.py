@@ -1,0 +1,107 @@
+"""Items as free bodies and the Panda's weld grasp: pick, place, rest at the plan."""
+
+import numpy as np
+import pytest
+from pydrake.math import RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from reach_drake.systems.human import DEFAULT_REST_POSTURE, TABLE_TOP_Z, add_human_arm, add_table
+from reach_drake.systems.items import (
+    ITEM_HALF_HEIGHT, ITEM_NAMES, ITEM_START_XY, add_items, filter_item_collisions,
+    item_rest_position,
+)
+from reach_drake.systems.panda import PandaController, PandaControllerConfig, add_panda
+
+
+def _scene():
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged"), builder)
+    parser = Parser(plant)
+    parser.package_map().Remove("drake_models")
+    human = add_human_arm(plant, parser=parser)
+    add_table(plant, parser=parser)
+    panda = add_panda(plant, parser=parser)
+    hand = plant.GetBodyByName("panda_hand", panda)
+    X_HandTcp = plant.GetFrameByName("tcp", panda).GetFixedPoseInBodyFrame()
+    items = add_items(plant, parser=parser, hand_body=hand, X_HandTcp=X_HandTcp)
+    plant.Finalize()
+    filter_item_collisions(plant, scene_graph, items,
+                           others=[panda, plant.GetModelInstanceByName("panda_target"), human])
+    controller = PandaController.AddToBuilder(
+        builder, plant=plant, panda_instance=panda,
+        config=PandaControllerConfig(approach_tilt=np.pi / 2, arrival_tolerance=0.03))
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(4)))
+    builder.Connect(source.get_output_port(), controller.command_input)
+    builder.ExportInput(plant.get_actuation_input_port(human), "human_actuation")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.get_input_port(0).FixValue(context, np.zeros(4))
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositions(plant_context, human, DEFAULT_REST_POSTURE)
+    items.set_grasp(plant, plant_context, None)
+    return simulator, plant, plant_context, panda, controller, source, items
+
+
+def test_items_rest_on_the_table_at_their_spots():
+    simulator, plant, plant_context, _, _, _, items = _scene()
+    simulator.Initialize()
+    simulator.AdvanceTo(1.0)
+    p = items.positions(plant, plant_context)
+    for k, name in enumerate(ITEM_NAMES):
+        expected = item_rest_position(name, ITEM_START_XY[name])
+        assert np.linalg.norm(p[k] - expected) < 3e-3, (name, p[k], expected)
+        assert p[k][2] - ITEM_HALF_HEIGHT[name] > TABLE_TOP_Z - 2e-3  # not sinking
+
+
+def test_pick_and_place_moves_the_item_to_the_plan_and_it_stays():
+    simulator, plant, plant_context, panda, controller, source, items = _scene()
+    context = simulator.get_mutable_context()
+    source_context = source.GetMyMutableContextFromRoot(context)
+    controller_context = controller.GetMyContextFromRoot(context)
+    simulator.Initialize()
+    ids = iter(range(1, 100))
+
+    def go(p_W):
+        command_id = next(ids)
+        source.get_mutable_source_value(source_context).set_value(np.r_[p_W, command_id])
+        t0 = context.get_time()
+        while context.get_time() - t0 < 10.0:
+            simulator.AdvanceTo(context.get_time() + 0.04)
+            if controller.command_id_output.Eval(controller_context)[0] != command_id:
+                continue
+            assert controller.ik_success_output.Eval(controller_context)[0] == 1, p_W
+            if controller.presenting_output.Eval(controller_context)[0] == 1:
+                return
+        pytest.fail(f"the Panda did not arrive at {p_W}")
+
+    k = items.index("mustard")
+    start = items.positions(plant, plant_context)[k]
+    plan = item_rest_position("mustard", (0.50, -0.28))
+    others_before = np.delete(items.positions(plant, plant_context), k, axis=0)
+    lift = np.array([0.0, 0.0, 0.15])
+    go(start + lift)
+    go(start)
+    items.set_grasp(plant, plant_context, k)
+    go(start + lift)
+    moving = items.positions(plant, plant_context)[k]
+    assert moving[2] > start[2] + 0.10  # really carried: the item left the table
+    go(plan + lift)
+    go(plan + [0.0, 0.0, 0.02])
+    items.set_grasp(plant, plant_context, None)
+    go(plan + lift)
+    simulator.AdvanceTo(context.get_time() + 0.5)
+    rest = items.positions(plant, plant_context)[k]
+    assert np.linalg.norm(rest - plan) < 0.02, (rest, plan)  # at the plan (2 cm)
+    rpy = RollPitchYaw(items.bodies[k].EvalPoseInWorld(plant_context).rotation()).vector()
+    assert abs(rpy[0]) < 0.05 and abs(rpy[1]) < 0.05  # upright
+    simulator.AdvanceTo(context.get_time() + 2.0)
+    later = items.positions(plant, plant_context)[k]
+    assert np.linalg.norm(later - rest) < 1e-3  # and stays there
+    others_after = np.delete(items.positions(plant, plant_context), k, axis=0)
+    assert np.max(np.abs(others_after - others_before)) < 3e-3  # nothing else disturbed
