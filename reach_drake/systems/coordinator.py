@@ -133,6 +133,7 @@ class StudyCoordinator(LeafSystem):
         - observation
         - query_position
         - outcomes
+        - done
 
     Inputs: ``query`` (4,), ``query_id`` (1,), ``query_entropy`` (1,) from the
     QueryPlanner; ``measured_q`` (4,) from the PoseSensor; ``presenting``,
@@ -146,7 +147,8 @@ class StudyCoordinator(LeafSystem):
     during an attempt, else the rest posture); ``observation`` (6,) [q, y, trial id]
     for the BeliefSystem; ``query_position`` (3,) p_WTarget of the trial in progress
     (NaN between trials) and ``outcomes`` (abstract ReachOutcomes: hand positions and
-    outcomes of the observed trials) for the ReachabilityVisualizer.
+    outcomes of the observed trials) for the ReachabilityVisualizer; ``done`` (1,) is 1
+    once the session is over.
 
     A trial (events every ``config.period`` s, discrete update):
 
@@ -232,6 +234,11 @@ class StudyCoordinator(LeafSystem):
             self._calc_outcomes,
             prerequisites_of_calc={self.discrete_state_ticket(self._records)},
         )
+        # (1,) 1 once the session is over, else 0: lets a later phase (the task
+        # coordinator of a study) take over from the calibration.
+        self.done_output = self.DeclareVectorOutputPort(
+            "done", 1, lambda context, output: output.SetFromVector([float(self.done(context))]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._machine)})
         self.DeclarePeriodicDiscreteUpdateEvent(config.period, 0.0, self._tick)
 
     # ------------------------------------------------------------ reading back
