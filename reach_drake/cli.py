@@ -17,6 +17,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
      "Fig. 3 (right): reconstruction IoU of the compositional model vs primitives per pair"),
     ("study", "representation", "reach_drake.studies.representation",
      "Table I: IoU, islands and latent smoothness of Ours, Ours (no reg) and Implicit"),
+    ("study", "sandwich", "reach_drake.studies.sandwich",
+     "Fig. 6c: simulated sandwich study (calibration + four-item task per assistance condition)"),
     ("bench", "active", "reach_drake.studies.bench_active",
      "Fig. 5: IoU vs number of queries for the active-calibration methods"),
     ("bench", "speed", "reach_drake.studies.bench_speed",

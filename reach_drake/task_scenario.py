@@ -15,8 +15,6 @@ coordinator's ``scene`` output asks of the plant Context (switch a weld, put a
 retrieved item on the plate, set the table again).
 """
 
-from __future__ import annotations
-
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,10 +61,6 @@ class SandwichScenario(sc.Scenario):
 
     # The task phase (TaskCoordinator).
     task: TaskSettings = field(default_factory=TaskSettings)
-
-    def __post_init__(self):
-        # Defaults that differ from a calibration session (a YAML file may override).
-        pass
 
 
 def default_sandwich_scenario() -> SandwichScenario:
@@ -146,7 +140,7 @@ class SandwichDiagram:
     meshcat_visualizer: Any = None
 
 
-def build_sandwich_diagram(scenario: SandwichScenario, *, conditions: list[int], policies: list[str],
+def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, policies: list,
                            decide_factory: Callable, model=None, meshcat=None) -> SandwichDiagram:
     """The Diagram of one participant's session (module docstring).
 

@@ -1,0 +1,542 @@
+"""``reach-drake study sandwich``: the simulated sandwich-making user study (Fig. 6c analog).
+
+Each participant is one Drake Diagram (:mod:`reach_drake.task_scenario`): calibration
+by ``session.num_queries`` active queries from a uniform prior, then the four-ingredient
+task under every condition -- under-predict, over-predict, always-help, just-right in a
+counterbalanced order (balanced Latin square over participants), then conservative as a
+fifth, reported separately. Participants are generated test users (population index i
+of the scenario's test seed) with a band tension and strength drawn from the key
+(seed, i): tension uniform in [0.5, 2.0], strength scale uniform in [0.7, 1.0].
+
+Measures per participant and condition (all from the simulation):
+
+* ``success``: items retrieved (of 4).
+* ``over_assistance``: items the robot moved although the person could reach them where
+  they were (ground truth: body.choose_posture of the participant's TRUE capability).
+* ``under_assistance``: failed attempts at items the condition's estimate predicted
+  reachable where the person tried them.
+* ``engagement``: mean over the 4 items of the share of the item's final approach done
+  by the person's own reach, d_person / (d_person + d_robot), d_person the distance from
+  the hand at rest to the item's hand goal, d_robot how far the robot carried the item
+  (0 when left); 0 for an item not retrieved.
+* ``workload``: sum over the items of the time integral over the person's attempts of
+  sum_j (tau_j / tau_max_j)^2 [s], tau the motor controller's joint torques and tau_max
+  the participant's strength in that direction.
+
+Statistics over the four main conditions (complete participants only): Friedman
+chi-square with Kendall's W and a permutation p-value (condition labels shuffled within
+participants, 10,000 draws of a seeded generator), Wilcoxon signed-rank post hoc with
+Holm's correction.
+
+``OUT/results.json``: ``{"conditions", "participants", "measures": {MEASURE: {CONDITION:
+{"mean", "median", "values"}}}, "friedman": {MEASURE: {"chi2", "p", "p_permutation",
+"kendall_w"}}, "posthoc": {MEASURE: {"A_vs_B": p_holm}}, "wall_time_s"}`` plus the
+ResultsRun markers; ``OUT/rows.csv`` (one line per participant, condition and item) and
+``OUT/sandwich.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+MAIN_CONDITIONS = ("under-predict", "over-predict", "always-help", "just-right")
+EXTRA_CONDITIONS = ("conservative",)
+CONDITIONS = MAIN_CONDITIONS + EXTRA_CONDITIONS
+MEASURES = ("success", "over_assistance", "under_assistance", "engagement", "workload")
+#: Bias [rad] added to (over-predict) or taken from (under-predict) the posterior mean
+#: field before just-right's rule: the estimated envelope grown / shrunk by about 8.6 deg.
+PREDICTION_BIAS = 0.15
+#: conservative: the posterior's 0.2 quantile of f over the members carrying 99% of the
+#: mass instead of the mean.
+CONSERVATIVE_QUANTILE = 0.2
+#: x [m] of the table's near edge (table centre 0.75, 0.9 m deep) and how far inside it
+#: the comfortable spot is kept.
+TABLE_NEAR_EDGE_X = 0.30
+COMFORT_EDGE_MARGIN = 0.12
+#: The statistics use at most this many members (the highest-weight ones within 99% of
+#: the posterior mass, renormalised): a cap on the cost with a flat early posterior.
+MAX_MEMBERS = 256
+#: just-right places the item this far [m] inside the estimated boundary.
+INSIDE_MARGIN = 0.03
+#: Environment variable naming participant indices (comma-separated) whose simulation
+#: is made to fail (for testing the study's failure handling).
+FAULT_ENV = "REACH_DRAKE_SANDWICH_FAULT"
+MAX_SIM_TIME = 2000.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--participants", type=int, default=None, metavar="N",
+                   help="simulated participants (default 10; --quick: 2)")
+    p.add_argument("--seed", type=int, default=0, help="study seed (participants' tensions, strengths, noise)")
+    p.add_argument("--quick", action="store_true",
+                   help="a short run: 2 participants, 4 calibration queries")
+    p.add_argument("--scenario", type=Path, default=None,
+                   help="scenario YAML (default diagrams/sandwich.yaml)")
+    p.add_argument("--record-one", type=Path, default=None, metavar="FILE.html",
+                   help="record participant 0's whole session in Meshcat as one HTML file")
+    p.add_argument("--workers", type=int, default=0, help="local worker processes (0: in-process)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="run participants on a Ray cluster")
+    p.add_argument("--resume", action="store_true", help="continue the rows in OUT")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+# ------------------------------------------------------------------ decisions
+def make_decide(model, profile, pool):
+    """The AssistancePlanner's pure decision: ``decide(policy, p_W, weights)``.
+
+    Predicted reachability of a hand goal p: some arm configuration with the hand at p
+    (body.hand_ik, 24 swivel samples x 4 branches, closed form) has statistic(f) >= 0,
+    where the statistic over the posterior's members carrying 99% of the mass is the
+    weighted mean (just-right, always-help), the mean minus / plus PREDICTION_BIAS
+    (under- / over-predict) or the weighted CONSERVATIVE_QUANTILE (conservative). Cost:
+    one field evaluation of the top (<= MAX_MEMBERS) members at <= 96 configurations
+    per point, all points of a line search at once (about 0.1-0.5 s per decision here).
+    """
+    from ..body import hand_ik, hand_positions_np
+    from ..envelopes import top_mass
+    from ..field import evaluate
+
+    params = model.decode()
+    body = profile.body
+    p_rest = hand_positions_np(profile.band.rest[None], body=body)[0]
+    swivel = np.linspace(-np.pi, np.pi, 24, endpoint=False)
+    # always-help's spot: in front of the hand at rest, kept COMFORT_EDGE_MARGIN from the
+    # table's near edge (an item put right at the edge can topple off).
+    comfort_xy = np.array([max(p_rest[0], TABLE_NEAR_EDGE_X + COMFORT_EDGE_MARGIN), p_rest[1]])
+
+    def statistic_fn(policy, weights):
+        idx = top_mass(weights, 0.99)[:MAX_MEMBERS]
+        w = weights[idx] / weights[idx].sum()
+        members = params[idx]
+
+        def stat(q):
+            F = np.atleast_2d(evaluate(members, q))  # (n, R)
+            if policy == "conservative":
+                order = np.argsort(F, axis=0)
+                cw = np.cumsum(w[order], axis=0)
+                pick = np.argmax(cw >= CONSERVATIVE_QUANTILE, axis=0)
+                return np.take_along_axis(F, order, axis=0)[pick, np.arange(F.shape[1])]
+            mean = w @ F
+            if policy == "under-predict":
+                return mean - PREDICTION_BIAS
+            if policy == "over-predict":
+                return mean + PREDICTION_BIAS
+            return mean
+
+        return stat
+
+    def predicted_many(stat, points):
+        """Predicted reachability of each point (P, 3), one field evaluation for all."""
+        qs, owner = [], []
+        for i, p in enumerate(points):
+            q, valid = hand_ik(p, body=body, swivel=swivel)
+            qs.append(q[valid])
+            owner.append(np.full(int(valid.sum()), i))
+        out = np.zeros(len(points), dtype=bool)
+        if not any(len(q) for q in qs):
+            return out
+        values = stat(np.concatenate(qs))
+        owner = np.concatenate(owner)
+        np.maximum.at(best := np.full(len(points), -np.inf), owner, values)
+        return best >= 0
+
+    def predicted(stat, p):
+        return bool(predicted_many(stat, [p])[0])
+
+    def decide(policy, p_W, weights):
+        p_W = np.asarray(p_W, dtype=float)
+        comfort = np.array([comfort_xy[0], comfort_xy[1], p_W[2]])
+        stat = statistic_fn(policy, np.asarray(weights, dtype=float))
+        if policy == "always-help":
+            if np.linalg.norm(p_W[:2] - comfort[:2]) < 0.05:
+                return False, p_W, predicted(stat, p_W)
+            return True, comfort, predicted(stat, comfort)
+        if predicted(stat, p_W):
+            return False, p_W, True
+        # Move it along the table toward the person until just inside the estimate.
+        direction = comfort - p_W
+        length = float(np.linalg.norm(direction[:2]))
+        if length < 1e-6:
+            return False, p_W, False
+        steps = np.linspace(0.0, 1.0, 21)[1:]
+        ok = predicted_many(stat, [p_W + s * direction for s in steps])
+        if ok.any():
+            s_in = min(1.0, steps[int(np.argmax(ok))] + INSIDE_MARGIN / length)
+            return True, p_W + s_in * direction, True
+        return True, comfort, predicted(stat, comfort)
+
+    return decide
+
+
+# ------------------------------------------------------------------ participants
+def latin_square_order(i: int) -> list[str]:
+    """Balanced Latin square row i (mod 4) of the four main conditions, then conservative."""
+    n = len(MAIN_CONDITIONS)
+    first = [0, 1, n - 1, 2]  # Williams design for n = 4: 0, 1, 3, 2
+    row = [(first[j] + i) % n for j in range(n)]
+    return [MAIN_CONDITIONS[k] for k in row] + list(EXTRA_CONDITIONS)
+
+
+def participant_spec(i: int, seed: int) -> dict:
+    rng = np.random.default_rng([seed, i])
+    return {"index": i, "band_tension": float(rng.uniform(0.5, 2.0)),
+            "strength_scale": float(rng.uniform(0.7, 1.0)), "sensor_seed": int(rng.integers(2**31))}
+
+
+def _scenario_for(base, spec: dict, *, quick: bool):
+    scenario = dataclasses.replace(
+        base,
+        participant=dataclasses.replace(base.participant, source="population", index=spec["index"],
+                                        band_tension=spec["band_tension"],
+                                        strength_scale=spec["strength_scale"]),
+        sensor=dataclasses.replace(base.sensor, seed=spec["sensor_seed"]))
+    if quick:
+        scenario = dataclasses.replace(scenario, session=dataclasses.replace(scenario.session, num_queries=4))
+    return scenario
+
+
+def run_one(task: dict) -> dict:
+    """One participant's whole session -> its row (pure data). Raises on failure."""
+    from ..body import choose_posture, hand_positions_np
+    from ..task_scenario import build_sandwich_diagram, load_sandwich_scenario, make_simulator, run_participant
+    from ..systems import task_coordinator as tc
+
+    spec = task["spec"]
+    faults = [s for s in os.environ.get(FAULT_ENV, "").split(",") if s.strip()]
+    if str(spec["index"]) in faults:
+        raise RuntimeError(f"fault injected for participant {spec['index']} ({FAULT_ENV})")
+    base = load_sandwich_scenario(task["scenario"])
+    scenario = _scenario_for(base, spec, quick=task["quick"])
+    order = latin_square_order(spec["index"])
+    meshcat = None
+    if task.get("record"):
+        from ..systems.visualization import start_meshcat
+
+        meshcat = start_meshcat()
+    built = build_sandwich_diagram(scenario, conditions=[CONDITIONS.index(c) for c in order],
+                                   policies=list(CONDITIONS), decide_factory=make_decide,
+                                   model=_model(scenario.model), meshcat=meshcat)
+    simulator = make_simulator(built, scenario=scenario)
+    if meshcat is not None:
+        built.meshcat_visualizer.StartRecording(set_transforms_while_recording=False)
+    out = run_participant(built, simulator, max_time=MAX_SIM_TIME)
+    if meshcat is not None:
+        built.meshcat_visualizer.StopRecording()
+        built.meshcat_visualizer.PublishRecording()
+        from ..results import atomic_write_text
+
+        atomic_write_text(task["record"], meshcat.StaticHtml())
+    profile = built.profile
+    p_rest = hand_positions_np(profile.band.rest[None], body=profile.body)[0]
+    coordinator = built.task
+    items = []
+    for r in out["records"]:
+        k = int(r[tc.R_ITEM])
+        start_goal = coordinator.hand_goal_of(k, r[tc.R_START])
+        final_goal = coordinator.hand_goal_of(k, r[tc.R_FINAL])
+        truly = bool(choose_posture(profile, start_goal, q_from=profile.band.rest).reachable)
+        moved = bool(r[tc.R_MOVED] == 1)
+        d_robot = float(np.linalg.norm(r[tc.R_FINAL][:2] - r[tc.R_START][:2])) if moved else 0.0
+        d_person = float(np.linalg.norm(final_goal - p_rest))
+        success = bool(r[tc.R_SUCCESS] == 1)
+        items.append({
+            "condition": order[int(r[tc.R_COND])], "item": built.items.names[k],
+            "moved": moved, "aborted": bool(r[tc.R_ABORT] == 1),
+            "truly_reachable_at_start": truly, "predicted_reachable": bool(r[tc.R_PRED] == 1),
+            "attempts": int(r[tc.R_ATTEMPTS]), "failed_attempts": int(r[tc.R_FAILS]),
+            "success": success, "start": r[tc.R_START].tolist(), "plan": r[tc.R_PLAN].tolist(),
+            "final": r[tc.R_FINAL].tolist(), "hand_error_m": float(r[tc.R_HAND_ERR]),
+            "d_robot": d_robot, "d_person": d_person,
+            "engagement": d_person / (d_person + d_robot) if success and d_person + d_robot > 0 else 0.0,
+            "workload": float(r[tc.R_WORK]),
+        })
+    measures = {}
+    for c in CONDITIONS:
+        rows = [x for x in items if x["condition"] == c]
+        measures[c] = {
+            "success": float(sum(x["success"] for x in rows)),
+            "over_assistance": float(sum(x["moved"] and x["truly_reachable_at_start"] for x in rows)),
+            "under_assistance": float(sum(x["failed_attempts"] for x in rows if x["predicted_reachable"])),
+            "engagement": float(np.mean([x["engagement"] for x in rows])) if rows else float("nan"),
+            "workload": float(sum(x["workload"] for x in rows)),
+        }
+    calib = out["calibration_trials"]
+    return {"participant": spec, "order": order, "about": built.participant,
+            "measures": measures, "items": items,
+            "calibration": {"queries": len(calib), "reached": int(sum(t["outcome"] for t in calib)),
+                            "observed": int(sum(t["observed"] for t in calib))},
+            "sim_time_s": out["sim_time"], "wall_time_s": out["wall_time"]}
+
+
+_MODELS: dict = {}
+
+
+def _model(path):
+    from ..latent import load_model
+
+    key = str(path)
+    if key not in _MODELS:
+        _MODELS[key] = load_model(path)
+    return _MODELS[key]
+
+
+def _safe_run(task: dict) -> tuple[str, dict]:
+    try:
+        return task["key"], run_one(task)
+    except Exception as e:  # a failed trial is recorded and the study goes on
+        return task["key"], {"failed": True, "participant": task["spec"],
+                             "error": f"{type(e).__name__}: {e}"}
+
+
+def run_tasks(fn, tasks, *, workers: int = 0, ray_address: str | None = None, on_result=None):
+    """Run ``fn`` over ``tasks`` in-process, in a local process pool or on Ray; calls
+    ``on_result(result)`` as each finishes (in task order). Results do not depend on the
+    executor (each task carries its own seeds)."""
+    try:
+        from ..executor import run_tasks as shared  # the shared executor, when present
+    except ImportError:
+        shared = None
+    if shared is not None:
+        return shared(fn, tasks, workers=workers, ray_address=ray_address, on_result=on_result)
+    results = []
+    if ray_address:
+        import ray
+
+        ray.init(address=None if ray_address == "local" else ray_address, ignore_reinit_error=True,
+                 **({"local_mode": True} if ray_address == "local" else {}))
+        remote = ray.remote(fn)
+        for r in ray.get([remote.remote(t) for t in tasks]):
+            results.append(r)
+            on_result and on_result(r)
+        return results
+    if workers and workers > 0:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for r in pool.imap(fn, tasks):
+                results.append(r)
+                on_result and on_result(r)
+        return results
+    for t in tasks:
+        r = fn(t)
+        results.append(r)
+        on_result and on_result(r)
+    return results
+
+
+# ------------------------------------------------------------------ statistics
+def _holm(pvalues: dict) -> dict:
+    keys = sorted(pvalues, key=lambda k: pvalues[k])
+    m, running, out = len(keys), 0.0, {}
+    for rank, k in enumerate(keys):
+        running = max(running, min(1.0, (m - rank) * pvalues[k]))
+        out[k] = running
+    return out
+
+
+def friedman(X: np.ndarray, *, permutations: int = 10_000, seed: int = 0) -> dict:
+    """Friedman test on X (n participants, k conditions): chi2, p (chi-square with k-1
+    dof), Kendall's W and a permutation p (conditions shuffled within participants)."""
+    from scipy import stats
+
+    n, k = X.shape
+
+    def chi2_of(A):
+        R = stats.rankdata(A, axis=1)
+        Rj = R.sum(axis=0)
+        # tie-corrected Friedman statistic
+        ties = sum(((np.unique(r, return_counts=True)[1] ** 3).sum() - k) for r in R)
+        denom = 1 - ties / (n * (k**3 - k)) if n * (k**3 - k) > 0 else 1.0
+        if denom <= 0:
+            return 0.0
+        return float((12.0 / (n * k * (k + 1)) * (Rj**2).sum() - 3 * n * (k + 1)) / denom)
+
+    if n < 2:
+        return {"chi2": None, "p": None, "p_permutation": None, "kendall_w": None}
+    chi2 = chi2_of(X)
+    p = float(stats.chi2.sf(chi2, k - 1)) if chi2 > 0 else 1.0
+    rng = np.random.default_rng(seed)
+    count = 0
+    for _ in range(permutations):
+        P = np.array([row[rng.permutation(k)] for row in X])
+        count += chi2_of(P) >= chi2 - 1e-12
+    return {"chi2": chi2, "p": p, "p_permutation": (count + 1) / (permutations + 1),
+            "kendall_w": chi2 / (n * (k - 1)) if n * (k - 1) else None}
+
+
+def posthoc(X: np.ndarray, names) -> dict:
+    """Wilcoxon signed-rank p for every pair of columns, Holm-corrected."""
+    from scipy import stats
+
+    raw = {}
+    for a in range(len(names)):
+        for b in range(a + 1, len(names)):
+            d = X[:, a] - X[:, b]
+            if np.all(d == 0) or len(d) < 2:
+                raw[f"{names[a]}_vs_{names[b]}"] = 1.0
+                continue
+            raw[f"{names[a]}_vs_{names[b]}"] = float(stats.wilcoxon(X[:, a], X[:, b]).pvalue)
+    return _holm(raw)
+
+
+def summarise(rows: list[dict], *, n_total: int, wall: float) -> dict:
+    good = [r for r in rows if not r.get("failed")]
+    out = {"conditions": list(MAIN_CONDITIONS), "extra_conditions": list(EXTRA_CONDITIONS),
+           "participants": n_total, "participants_complete": len(good),
+           "failed": [{"participant": r["participant"]["index"], "error": r["error"]}
+                      for r in rows if r.get("failed")],
+           "measures": {}, "friedman": {}, "posthoc": {}, "wall_time_s": wall}
+    for m in MEASURES:
+        out["measures"][m] = {}
+        for c in CONDITIONS:
+            v = [r["measures"][c][m] for r in good]
+            out["measures"][m][c] = {"mean": float(np.mean(v)) if v else None,
+                                     "median": float(np.median(v)) if v else None, "values": v}
+        X = np.array([[r["measures"][c][m] for c in MAIN_CONDITIONS] for r in good], dtype=float)
+        if len(good) >= 2:
+            out["friedman"][m] = friedman(X, seed=0)
+            out["posthoc"][m] = posthoc(X, MAIN_CONDITIONS)
+        else:
+            out["friedman"][m] = {"chi2": None, "p": None, "p_permutation": None, "kendall_w": None}
+            out["posthoc"][m] = {}
+    return out
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    fields = ["participant", "condition", "position_in_order", "item", "moved", "aborted",
+              "truly_reachable_at_start", "predicted_reachable", "attempts", "failed_attempts",
+              "success", "engagement", "workload", "d_person", "d_robot", "hand_error_m",
+              "start_x", "start_y", "final_x", "final_y"]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            if r.get("failed"):
+                continue
+            for x in r["items"]:
+                w.writerow({"participant": r["participant"]["index"], "condition": x["condition"],
+                            "position_in_order": r["order"].index(x["condition"]),
+                            **{k: x[k] for k in fields if k in x},
+                            "start_x": x["start"][0], "start_y": x["start"][1],
+                            "final_x": x["final"][0], "final_y": x["final"][1]})
+    os.replace(tmp, path)
+
+
+def plot(path: Path, results: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(MEASURES), figsize=(4 * len(MEASURES), 3.6))
+    for ax, m in zip(axes, MEASURES):
+        means, errs = [], []
+        for c in CONDITIONS:
+            v = np.asarray(results["measures"][m][c]["values"], dtype=float)
+            means.append(v.mean() if v.size else np.nan)
+            errs.append(1.96 * v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else 0.0)
+        colors = ["#c44e52", "#dd8452", "#8172b3", "#55a868", "#4c72b0"]
+        ax.bar(range(len(CONDITIONS)), means, yerr=errs, color=colors, capsize=3)
+        ax.set_xticks(range(len(CONDITIONS)), CONDITIONS, rotation=35, ha="right", fontsize=8)
+        f = results["friedman"].get(m, {})
+        title = m.replace("_", " ")
+        if f.get("chi2") is not None:
+            title += f"\nFriedman chi2={f['chi2']:.2f} p={f['p']:.3g}"
+        ax.set_title(title, fontsize=9)
+    fig.suptitle(f"Simulated sandwich study (n = {results['participants_complete']}); "
+                 "mean and 95% CI; conservative is outside the test", fontsize=10)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------ command
+def run(args) -> int:
+    from ..results import ResultsRun, UserError, check_writable_file
+    from ..task_scenario import DEFAULT_SANDWICH_FILE, load_sandwich_scenario
+
+    try:
+        return _run(args)
+    except UserError as e:
+        print(f"reach-drake study sandwich: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    from ..results import ResultsRun, UserError, check_writable_file
+    from ..task_scenario import DEFAULT_SANDWICH_FILE, load_sandwich_scenario
+
+    n = args.participants if args.participants is not None else (2 if args.quick else 10)
+    if n < 1:
+        raise UserError(f"--participants must be >= 1; got {n}")
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0; got {args.workers}")
+    scenario_file = Path(args.scenario) if args.scenario is not None else DEFAULT_SANDWICH_FILE
+    try:
+        load_sandwich_scenario(scenario_file)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if args.record_one is not None:
+        check_writable_file(args.record_one, option="--record-one")
+    config = {"participants": n, "seed": args.seed, "quick": bool(args.quick),
+              "scenario": scenario_file.read_text(), "conditions": list(CONDITIONS)}
+    run_ = ResultsRun(args.out, command="study sandwich", config=config,
+                      resume="always" if args.resume else "auto")
+    keys = [f"participant_{i}" for i in range(n)]
+    tasks = [{"key": k, "spec": participant_spec(i, args.seed), "scenario": str(scenario_file),
+              "quick": bool(args.quick),
+              "record": str(args.record_one) if (args.record_one is not None and i == 0) else None}
+             for i, k in enumerate(keys) if not run_.done(k)]
+    start = time.perf_counter()
+    progress = None
+    if not args.no_progress and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        progress = tqdm(total=n, initial=n - len(tasks), desc="participants")
+
+    def write(complete):
+        rows = [run_.rows[k] for k in keys if run_.done(k)]
+        results = summarise(rows, n_total=n, wall=time.perf_counter() - start)
+        run_.write(results, complete=complete, total=n,
+                   failed=sum(1 for r in rows if r.get("failed")))
+        return results, rows
+
+    def on_result(result):
+        key, row = result
+        run_.add(key, row)
+        write(False)
+        if progress is not None:
+            progress.update(1)
+        status = "FAILED: " + row["error"] if row.get("failed") else \
+            f"{row['sim_time_s']:.0f} s simulated in {row['wall_time_s']:.0f} s"
+        print(f"{key}: {status}", file=sys.stderr)
+
+    write(False)
+    run_tasks(_safe_run, tasks, workers=args.workers, ray_address=args.ray, on_result=on_result)
+    results, rows = write(True)
+    write_csv(run_.out / "rows.csv", rows)
+    if results["participants_complete"]:
+        plot(run_.out / "sandwich.png", results)
+    if progress is not None:
+        progress.close()
+    for m in MEASURES:
+        line = ", ".join(f"{c} {results['measures'][m][c]['mean']:.2f}" for c in CONDITIONS
+                         if results["measures"][m][c]["mean"] is not None)
+        f = results["friedman"][m]
+        stat = f" | Friedman chi2 {f['chi2']:.2f}, p {f['p']:.3g}, p_perm {f['p_permutation']:.3g}" \
+            if f.get("chi2") is not None else ""
+        print(f"{m}: {line}{stat}")
+    print(f"wall time {results['wall_time_s']:.1f} s; results in {run_.out / 'results.json'}")
+    return 0
