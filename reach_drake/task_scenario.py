@@ -141,7 +141,8 @@ class SandwichDiagram:
 
 
 def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, policies: list,
-                           decide_factory: Callable, model=None, meshcat=None) -> SandwichDiagram:
+                           decide_factory: Callable, model=None, meshcat=None,
+                           item_names=ITEM_NAMES) -> SandwichDiagram:
     """The Diagram of one participant's session (module docstring).
 
     Args:
@@ -163,7 +164,8 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
     panda = add_panda(plant, parser=parser)
     hand = plant.GetBodyByName("panda_hand", panda)
     tcp = plant.GetFrameByName("tcp", panda)
-    items = add_items(plant, parser=parser, hand_body=hand, X_HandTcp=tcp.GetFixedPoseInBodyFrame())
+    items = add_items(plant, parser=parser, hand_body=hand, X_HandTcp=tcp.GetFixedPoseInBodyFrame(),
+                      names=tuple(item_names))
     plant.Finalize()
     target_instance = plant.GetModelInstanceByName("panda_target")
     human_geometries = plant.CollectRegisteredGeometries(

@@ -10,7 +10,7 @@ of the scenario's test seed) with a band tension and strength drawn from the key
 
 Measures per participant and condition (all from the simulation):
 
-* ``success``: items retrieved (of 4).
+* ``success``: items retrieved (of 4; of 2 with ``--quick``).
 * ``over_assistance``: items the robot moved although the person could reach them where
   they were (ground truth: body.choose_posture of the participant's TRUE capability).
 * ``under_assistance``: failed attempts at items the condition's estimate predicted
@@ -70,6 +70,9 @@ INSIDE_MARGIN = 0.03
 #: is made to fail (for testing the study's failure handling).
 FAULT_ENV = "REACH_DRAKE_SANDWICH_FAULT"
 MAX_SIM_TIME = 2000.0
+#: --quick: calibration queries and items (one inside, one beyond a typical reach).
+QUICK_QUERIES = 2
+QUICK_ITEMS = ("bread", "mustard")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,7 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated participants (default 10; --quick: 2)")
     p.add_argument("--seed", type=int, default=0, help="study seed (participants' tensions, strengths, noise)")
     p.add_argument("--quick", action="store_true",
-                   help="a short run: 2 participants, 4 calibration queries")
+                   help="a short run: 2 participants, 2 calibration queries, 2 items (bread, mustard)")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario YAML (default diagrams/sandwich.yaml)")
     p.add_argument("--record-one", type=Path, default=None, metavar="FILE.html",
@@ -200,7 +203,8 @@ def _scenario_for(base, spec: dict, *, quick: bool):
                                         strength_scale=spec["strength_scale"]),
         sensor=dataclasses.replace(base.sensor, seed=spec["sensor_seed"]))
     if quick:
-        scenario = dataclasses.replace(scenario, session=dataclasses.replace(scenario.session, num_queries=4))
+        scenario = dataclasses.replace(scenario, session=dataclasses.replace(
+            scenario.session, num_queries=QUICK_QUERIES))
     return scenario
 
 
@@ -209,6 +213,7 @@ def run_one(task: dict) -> dict:
     from ..body import choose_posture, hand_positions_np
     from ..task_scenario import build_sandwich_diagram, load_sandwich_scenario, make_simulator, run_participant
     from ..systems import task_coordinator as tc
+    from ..systems.items import ITEM_NAMES
 
     spec = task["spec"]
     faults = [s for s in os.environ.get(FAULT_ENV, "").split(",") if s.strip()]
@@ -224,7 +229,8 @@ def run_one(task: dict) -> dict:
         meshcat = start_meshcat()
     built = build_sandwich_diagram(scenario, conditions=[CONDITIONS.index(c) for c in order],
                                    policies=list(CONDITIONS), decide_factory=make_decide,
-                                   model=_model(scenario.model), meshcat=meshcat)
+                                   model=_model(scenario.model), meshcat=meshcat,
+                                   item_names=QUICK_ITEMS if task["quick"] else ITEM_NAMES)
     simulator = make_simulator(built, scenario=scenario)
     if meshcat is not None:
         built.meshcat_visualizer.StartRecording(set_transforms_while_recording=False)
@@ -344,33 +350,32 @@ def _holm(pvalues: dict) -> dict:
 
 
 def friedman(X: np.ndarray, *, permutations: int = 10_000, seed: int = 0) -> dict:
-    """Friedman test on X (n participants, k conditions): chi2, p (chi-square with k-1
-    dof), Kendall's W and a permutation p (conditions shuffled within participants)."""
+    """Friedman test on X (n participants, k conditions): tie-corrected chi2, p (chi-square
+    with k-1 dof), Kendall's W and a permutation p (condition labels shuffled within
+    each participant; shuffling permutes a row's ranks and keeps its tie correction)."""
     from scipy import stats
 
+    X = np.asarray(X, dtype=float)
     n, k = X.shape
-
-    def chi2_of(A):
-        R = stats.rankdata(A, axis=1)
-        Rj = R.sum(axis=0)
-        # tie-corrected Friedman statistic
-        ties = sum(((np.unique(r, return_counts=True)[1] ** 3).sum() - k) for r in R)
-        denom = 1 - ties / (n * (k**3 - k)) if n * (k**3 - k) > 0 else 1.0
-        if denom <= 0:
-            return 0.0
-        return float((12.0 / (n * k * (k + 1)) * (Rj**2).sum() - 3 * n * (k + 1)) / denom)
-
     if n < 2:
         return {"chi2": None, "p": None, "p_permutation": None, "kendall_w": None}
-    chi2 = chi2_of(X)
-    p = float(stats.chi2.sf(chi2, k - 1)) if chi2 > 0 else 1.0
+    R = stats.rankdata(X, axis=1)
+    ties = sum(((np.unique(r, return_counts=True)[1] ** 3).sum() - k) for r in R)
+    denom = 1 - ties / (n * (k**3 - k))
+
+    def chi2_of(rank_sums):
+        if denom <= 1e-12:
+            return np.zeros(rank_sums.shape[:-1])
+        return (12.0 / (n * k * (k + 1)) * (rank_sums**2).sum(axis=-1) - 3 * n * (k + 1)) / denom
+
+    chi2 = float(chi2_of(R.sum(axis=0)))
+    p = float(stats.chi2.sf(chi2, k - 1)) if denom > 1e-12 else 1.0
     rng = np.random.default_rng(seed)
-    count = 0
-    for _ in range(permutations):
-        P = np.array([row[rng.permutation(k)] for row in X])
-        count += chi2_of(P) >= chi2 - 1e-12
+    idx = np.argsort(rng.random((permutations, n, k)), axis=2)
+    Rp = np.take_along_axis(np.broadcast_to(R, (permutations, n, k)), idx, axis=2)
+    count = int((chi2_of(Rp.sum(axis=1)) >= chi2 - 1e-9).sum())
     return {"chi2": chi2, "p": p, "p_permutation": (count + 1) / (permutations + 1),
-            "kendall_w": chi2 / (n * (k - 1)) if n * (k - 1) else None}
+            "kendall_w": chi2 / (n * (k - 1))}
 
 
 def posthoc(X: np.ndarray, names) -> dict:
@@ -388,7 +393,7 @@ def posthoc(X: np.ndarray, names) -> dict:
     return _holm(raw)
 
 
-def summarise(rows: list[dict], *, n_total: int, wall: float) -> dict:
+def summarise(rows: list[dict], *, n_total: int, wall: float, tests: bool = True) -> dict:
     good = [r for r in rows if not r.get("failed")]
     out = {"conditions": list(MAIN_CONDITIONS), "extra_conditions": list(EXTRA_CONDITIONS),
            "participants": n_total, "participants_complete": len(good),
@@ -402,7 +407,7 @@ def summarise(rows: list[dict], *, n_total: int, wall: float) -> dict:
             out["measures"][m][c] = {"mean": float(np.mean(v)) if v else None,
                                      "median": float(np.median(v)) if v else None, "values": v}
         X = np.array([[r["measures"][c][m] for c in MAIN_CONDITIONS] for r in good], dtype=float)
-        if len(good) >= 2:
+        if tests and len(good) >= 2:
             out["friedman"][m] = friedman(X, seed=0)
             out["posthoc"][m] = posthoc(X, MAIN_CONDITIONS)
         else:
@@ -508,7 +513,8 @@ def _run(args) -> int:
 
     def write(complete):
         rows = [run_.rows[k] for k in keys if run_.done(k)]
-        results = summarise(rows, n_total=n, wall=time.perf_counter() - start)
+        # The tests only once complete (partial results carry the measures so far).
+        results = summarise(rows, n_total=n, wall=time.perf_counter() - start, tests=complete)
         run_.write(results, complete=complete, total=n,
                    failed=sum(1 for r in rows if r.get("failed")))
         return results, rows
