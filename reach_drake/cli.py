@@ -28,6 +28,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
      "Fig. 3 (right): reconstruction IoU of the compositional model vs primitives per pair"),
     ("study", "representation", "reach_drake.studies.representation",
      "Table I: IoU, islands and latent smoothness of Ours, Ours (no reg) and Implicit"),
+    ("study", "sandwich", "reach_drake.studies.sandwich",
+     "Fig. 6c: simulated sandwich study (calibration + four-item task per assistance condition)"),
     ("study", "rom-text", "reach_drake.studies.rom_text",
      "Table III: ROM bounds predicted from text descriptions vs ground truth (MSE per joint bound)"),
     ("study", "prior", "reach_drake.studies.prior",
