@@ -550,7 +550,13 @@ def run(args) -> int:
 
     from ..results import UserError, check_writable_file, prepare_out_dir
 
-    # outputs first: nothing is loaded or simulated for an --out or --record that cannot
+    if args.queries is not None:
+        from ..systems.coordinator import MAX_QUERIES  # the most outcomes a session's state holds
+
+        if args.queries > MAX_QUERIES:  # refused before anything is created (< 1: validate's rule)
+            raise UserError(f"--queries {args.queries} is more than {MAX_QUERIES} (the most "
+                            "outcomes a session's state holds)")
+    # outputs next: nothing is loaded or simulated for an --out or --record that cannot
     # be written
     prepare_out_dir(args.out)
     if args.record is not None:
@@ -558,7 +564,6 @@ def run(args) -> int:
 
     from ..latent import load_model
     from ..latent.model import DEFAULT_CHECKPOINT
-    from ..results import UserError
     from ..scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
     # No silent fallback: the default scenario is the installed diagrams/calibration.yaml
@@ -568,11 +573,6 @@ def run(args) -> int:
         if args.participant is not None:
             scenario.participant = parse_participant(args.participant, scenario.participant)
         if args.queries is not None:
-            from ..systems.coordinator import MAX_QUERIES
-
-            if not 1 <= args.queries <= MAX_QUERIES:
-                raise UserError(f"--queries {args.queries} is outside 1..{MAX_QUERIES} (the most "
-                                "outcomes a session's state holds)")
             scenario.session = dataclasses.replace(scenario.session, num_queries=args.queries)
         if args.model is not None:
             scenario.model = str(args.model)
