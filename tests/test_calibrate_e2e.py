@@ -132,7 +132,7 @@ def test_recorded_session_holds_the_scene_and_the_reachability_markers(bank_mode
     assert not re.search(r"<script[^>]*\bsrc\s*=", html, re.IGNORECASE)  # offline
 
 
-def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypatch):
+def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypatch, capsys):
     # The CLI loads checkpoints; hand it the bank model instead of a file.
     import reach_drake.latent as latent
 
@@ -144,8 +144,10 @@ def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypat
                      "--queries", "2", "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["observed"] == 2 and results["participant"]["source"] == "ood"
-    with pytest.raises(SystemExit):
-        cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)])
+    # a bad value is one line naming it, exit status 2 (reach_drake.cli)
+    assert cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("reach-drake calibrate: error: --participant 'robot:1'") and "\n" not in err
 
 
 @pytest.mark.slow
