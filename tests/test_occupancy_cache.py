@@ -73,3 +73,19 @@ def test_small_computations_are_saved_at_the_end_merged(tiny_model, tmp_path):
     assert a.save() and b.save()
     c = estimator(tiny_model, path, lines)
     assert c._loaded == 5 and set(np.flatnonzero(c._have)) == {0, 1, 2, 5, 6}
+
+
+def test_the_cache_is_keyed_by_the_decoded_embeddings(tiny_model, tmp_path):
+    from reach_drake.studies.calibrate import occupancy_cache_file
+
+    torch.manual_seed(2)
+    codec = ParamCodec()
+    other = LatentModel(decoder=Decoder(codec.dim, hidden=32, blocks=1), codes=torch.randn(40, 16), codec=codec)
+    a = PosteriorOccupancy(tiny_model, n=8, cache_dir=tmp_path, progress=False)
+    b = PosteriorOccupancy(other, n=8, cache_dir=tmp_path, progress=False)
+    assert a.cache_file.parent == tmp_path and a.cache_file != b.cache_file
+    assert a.cache_file == occupancy_cache_file(tiny_model.decode(), n=8, root=tmp_path)
+    assert PosteriorOccupancy(tiny_model, n=16, cache_dir=tmp_path, progress=False).cache_file != a.cache_file
+    # a model with fewer embeddings (e.g. a test's small bank) never shares a file with it
+    fewer = LatentModel(decoder=tiny_model.decoder, codes=tiny_model.codes[:10], codec=tiny_model.codec)
+    assert PosteriorOccupancy(fewer, n=8, cache_dir=tmp_path, progress=False).cache_file != a.cache_file

@@ -93,9 +93,12 @@ class PosteriorOccupancy:
 
     Occupancies of embeddings are computed when first needed (a progress bar when many
     are: the first estimate, under a uniform prior, needs all of them) and kept packed
-    (n^4 / 8 bytes each). With ``cache_file`` (see :func:`occupancy_cache_file`) they are
-    also shared through that ``.npz`` so later sessions with the same model skip the
-    evaluation (10,000 embeddings: 82 MB, about 40 s to compute here):
+    (n^4 / 8 bytes each). With ``cache_dir`` they are also shared through the ``.npz``
+    file :func:`occupancy_cache_file` names there, keyed by the content hash of the
+    decoded embeddings (what the occupancies are a function of, so a different model or
+    bank never reads another's), so later sessions with the same model skip the
+    evaluation (10,000 embeddings: 82 MB, about 40 s to compute here); ``cache_file``
+    names the file directly:
 
     * the file is written atomically (``results.atomic_write_bytes``: temporary file +
       rename), so a reader never sees half of one;
@@ -110,9 +113,12 @@ class PosteriorOccupancy:
     SHARE_AT = 1000
 
     def __init__(self, model, *, n: int = 16, mass: float = 0.999, chunk: int = 256,
-                 cache_file: Path | None = None, progress: bool = True, log=None):
+                 cache_dir: Path | None = None, cache_file: Path | None = None,
+                 progress: bool = True, log=None):
         self.params = model.decode()
         self.n, self.mass, self.chunk = n, mass, chunk
+        if cache_file is None and cache_dir is not None:
+            cache_file = occupancy_cache_file(self.params, n=n, root=cache_dir)
         self.cells = n**4
         count = model.num_embeddings
         self._bits = np.zeros((count, self.cells // 8), dtype=np.uint8)
@@ -240,23 +246,39 @@ class PosteriorOccupancy:
         return True
 
 
-def occupancy_cache_file(checkpoint, *, n: int = 16, bank_key: str | None = None) -> Path | None:
-    """Where the occupancies of ``checkpoint``'s embeddings are cached: the folder
-    ``$REACH_DRAKE_CACHE`` (default ``~/.cache/reach_drake``), a file named by the
-    checkpoint's content hash (and ``bank_key``, the references' key, when the bank has
-    reference users). None for no checkpoint file or ``REACH_DRAKE_CACHE=off``."""
+def params_digest(params) -> str:
+    """A content hash of a batch of field parameters (every array's dtype, shape and
+    bytes, in field order)."""
+    import dataclasses
     import hashlib
+
+    digest = hashlib.sha256()
+    for f in dataclasses.fields(params):
+        a = np.ascontiguousarray(np.asarray(getattr(params, f.name)))
+        digest.update(f"{f.name}:{a.dtype.str}:{a.shape};".encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest()[:20]
+
+
+def occupancy_cache_dir() -> Path | None:
+    """The occupancy cache folder: ``$REACH_DRAKE_CACHE`` (default
+    ``~/.cache/reach_drake``); None for ``REACH_DRAKE_CACHE=off`` (or none, 0, empty)."""
     import os
 
     root = os.environ.get("REACH_DRAKE_CACHE", str(Path.home() / ".cache" / "reach_drake"))
-    if checkpoint is None or root.lower() in ("off", "none", "0", ""):
+    if root.lower() in ("off", "none", "0", ""):
         return None
-    checkpoint = Path(checkpoint)
-    if not checkpoint.is_file():
-        return None
-    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()[:20]
-    suffix = f"_{bank_key}" if bank_key else ""
-    return Path(root) / f"occupancy_{digest}_{n}{suffix}.npz"
+    return Path(root)
+
+
+def occupancy_cache_file(params, *, n: int = 16, root: Path | None = None) -> Path:
+    """The cache file of the occupancies of the decoded embeddings ``params`` on the n^4
+    grid: named by their content hash (:func:`params_digest`) in ``root`` (default
+    :func:`occupancy_cache_dir`)."""
+    root = occupancy_cache_dir() if root is None else Path(root)
+    if root is None:
+        raise ValueError("the occupancy cache is off (REACH_DRAKE_CACHE)")
+    return root / f"occupancy_{params_digest(params)}_{n}.npz"
 
 
 def _categorical_entropy(w: np.ndarray) -> float:
@@ -322,9 +344,9 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
     """Run one calibration session of ``scenario``; write and return the results.
 
     ``model`` overrides the scenario's checkpoint (a LatentModel); ``record`` saves the
-    Meshcat recording there; ``occupancy_cache`` is the estimator's cache file
+    Meshcat recording there; ``occupancy_cache`` is the estimator's cache folder
     (:class:`PosteriorOccupancy`; default: none when ``model`` is given, else
-    :func:`occupancy_cache_file` of the checkpoint). ``log`` receives the printed
+    :func:`occupancy_cache_dir`). ``log`` receives the printed
     summary lines.
     """
     import torch
@@ -359,9 +381,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     results_path = out / "results.json"
 
     if model is None and occupancy_cache is None:
-        from ..latent.model import DEFAULT_CHECKPOINT
-
-        occupancy_cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
+        occupancy_cache = occupancy_cache_dir()
     start = time.perf_counter()
     built = build_diagram(scenario, model=model)
     simulator = make_simulator(built, scenario=scenario)
@@ -375,10 +395,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     start = time.perf_counter()
     truth = reachable_ground_truth(built.profile, SPACE.grid(16))
     bank_key = getattr(built.model, "key", None)  # a ReferenceBank (references.enabled)
-    if bank_key and occupancy_cache is not None:
-        occupancy_cache = Path(occupancy_cache)
-        occupancy_cache = occupancy_cache.with_name(f"{occupancy_cache.stem}_{bank_key}.npz")
-    estimator = PosteriorOccupancy(built.model, cache_file=occupancy_cache, progress=progress, log=log)
+    estimator = PosteriorOccupancy(built.model, cache_dir=occupancy_cache, progress=progress, log=log)
     truth_seconds = time.perf_counter() - start
     log(f"participant {built.participant}; true reachable volume {volume_fraction(truth):.3f} of Q")
     kind = "presentable candidates" if scenario.pool.presentable_only else "candidates"
@@ -510,7 +527,6 @@ def run(args) -> int:
     import dataclasses
 
     from ..latent import load_model
-    from ..latent.model import DEFAULT_CHECKPOINT
     from ..results import UserError
     from ..scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
@@ -535,7 +551,7 @@ def run(args) -> int:
         model = load_model(scenario.model)
     except (ValueError, FileNotFoundError) as e:
         raise UserError(str(e)) from None
-    cache = occupancy_cache_file(scenario.model or DEFAULT_CHECKPOINT)
+    cache = occupancy_cache_dir()  # keyed by the decoded embeddings' content
     try:
         run_session(scenario, out=args.out, model=model, record=args.record,
                     progress=not args.no_progress, occupancy_cache=cache)
