@@ -90,3 +90,31 @@ def test_two_simulators_interleaved_give_the_trials_of_two_separate_runs(setup):
     # The sessions really are different (else the test would show nothing).
     assert alone["A"]["issued"] != alone["B"]["issued"]
     assert sum(t["observed"] for t in alone["A"]["trials"]) == QUERIES
+
+
+def test_a_session_resumed_from_a_saved_context_gives_the_same_trials(setup):
+    # Stop A mid-session, clone its Context (everything the systems need), run the
+    # rest in a new Simulator: the same trials as the uninterrupted run.
+    from pydrake.systems.analysis import InitializeParams, Simulator
+
+    scenario, built = setup
+    full = run_alone(scenario, built, "A")
+    s = Session(scenario, built, "A")
+    cc = built.coordinator.GetMyContextFromRoot(s.context)
+    while built.coordinator.num_observations(cc) < 1:
+        s.step()
+    saved = s.context.Clone()
+    while not s.done:  # the original goes on (and moves every workspace on with it)
+        s.step()
+    resumed = Simulator(built.diagram, saved)
+    # A resumed run must not re-run the initialization events (the sensor would restart
+    # its noise sequence, the Panda its hold plan).
+    resumed.Initialize(InitializeParams(suppress_initialization_events=True))
+    context = resumed.get_mutable_context()
+    coordinator_context = built.coordinator.GetMyContextFromRoot(context)
+    while not built.coordinator.done(coordinator_context):
+        assert context.get_time() < 120.0, "session did not end"
+        resumed.AdvanceTo(context.get_time() + s.chunk)
+    assert built.coordinator.trials(coordinator_context) == full["trials"]
+    np.testing.assert_array_equal(built.belief.log_weights(built.belief.GetMyContextFromRoot(context)),
+                                  full["log_weights"])
