@@ -1,14 +1,34 @@
 """The active-calibration benchmark's quick mode and its helpers."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from reach_drake.cli import main
+from reach_drake.studies import bench_active as ba
 from reach_drake.studies.bench_active import iou_packed, pack, posterior_occupancy
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "learning_rom"
+ALL_SETTINGS = ("in_distribution", "out_of_distribution", "real", "real_misspecified")
+
+
+def _rows(out):
+    lines = (out / "rows.jsonl").read_text().splitlines()
+    return {json.loads(l)["key"]: json.loads(l)["row"] for l in lines[1:]}
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "quick"
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA)]) == 0
+    return out
 
 
 def test_packed_iou_and_posterior_vote():
@@ -24,21 +44,25 @@ def test_packed_iou_and_posterior_vote():
     assert occ[5:10].all() and not occ[0:5].any() and not occ[30:40].any()
 
 
-def test_quick_benchmark_writes_curves(tmp_path):
-    out = tmp_path / "bench"
-    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA)]) == 0
+def test_quick_benchmark_writes_curves(quick):
+    out = quick
     res = json.loads((out / "results.json").read_text())
     assert res["queries"][0] == 0
-    for setting in ("in_distribution", "out_of_distribution", "real"):
-        for method in ("ours", "space_filling", "bald", "raw_parameter", "nearest_generated",
-                       "nearest_real", "oracle", "ours_references", "oracle_references"):
+    assert res["complete"] is True and res["progress"]["done"] == res["progress"]["total"] == 4 * 10 * 2
+    for setting in ALL_SETTINGS:
+        for method in ba.METHODS:
             curve = res[setting][method]
             assert len(curve) == len(res["queries"])
             assert all(0.0 <= v <= 1.0 for v in curve)
+            ci = res["ci95"][setting][method]
+            assert len(ci) == len(curve)
+            assert all(lo - 1e-9 <= m <= hi + 1e-9 for (lo, hi), m in zip(ci, curve))
         # the oracle is an upper bound on any single embedding's IoU
         assert max(res[setting]["nearest_generated"]) <= res[setting]["oracle"][0] + 1e-9
         # the bank with references contains the latent bank
         assert res[setting]["oracle_references"][0] >= res[setting]["oracle"][0] - 1e-9
+        assert res["ci95_diff_vs_ours"][setting]["bald"][0] == [0.0, 0.0]  # same prior at 0 queries
+    assert res["cost_per_query_cpu_ms"]["gp_classifier"] > 0 and res["cost_per_query_cpu_ms"]["ours"] > 0
     refs = res["settings"]["references"]
     assert refs["leave_subject_out"] and refs["per_reference"] == 50 and len(refs["names"]) == 4
     assert len(refs["banks"]["generated users"]) == 4  # generated users: every reference
@@ -48,11 +72,156 @@ def test_quick_benchmark_writes_curves(tmp_path):
     assert (out / "active.csv").exists() and (out / "active.png").stat().st_size > 1000
 
 
+def test_common_random_numbers(quick):
+    """Two methods that query the same candidate see the same outcome."""
+    seen, shared = {}, 0
+    for r in _rows(quick).values():
+        for j, y in zip(r.get("history", []), r.get("outcomes", [])):
+            k = (r["setting"], r["user"], j)
+            if k in seen:
+                shared += 1
+                assert seen[k] == y, k
+            seen[k] = y
+    assert shared > 10
+    # the draws depend on (seed, setting, user) only, not on the method
+    u = ba.outcome_uniforms(0, "real", 1, 64)
+    np.testing.assert_array_equal(u, ba.outcome_uniforms(0, "real", 1, 64))
+    assert not np.array_equal(u, ba.outcome_uniforms(0, "real", 0, 64))
+    assert not np.array_equal(u, ba.outcome_uniforms(0, "real_misspecified", 1, 64))
+
+
+def test_nearest_real_leaves_out_the_users_whole_subject(quick):
+    subjects = ["Subject0", "Subject0", "Subject1", "Subject1"]
+    ll = np.array([0.0, -1.0, -5.0, -6.0])
+    assert ba.nearest_real_index(ll, subjects, None) == 0
+    assert ba.nearest_real_index(ll, subjects, "Subject0") == 2  # not the other arm of Subject0
+    assert ba.nearest_real_index(ll, ["Subject0"], "Subject0") == -1
+    real_rows = [r for r in _rows(quick).values() if r["method"] == "nearest_real" and r["subject"]]
+    assert real_rows
+    for r in real_rows:
+        assert r["retrieved"] and all(r["subject"] not in name for name in r["retrieved"])
+
+
+def test_misspecified_outcomes_flip_with_boundary_distance():
+    d = np.array([0.0, 0.2, -0.2, 3.0, -3.0])
+    member = d >= 0
+    p = ba.success_probability("real_misspecified", d, member, 0.05)
+    w = ba.MISSPEC_WIDTH
+    np.testing.assert_allclose(p, [0.5, 1 - 0.5 * np.exp(-0.2 / w), 0.5 * np.exp(-0.2 / w),
+                                   1 - 0.5 * np.exp(-3 / w), 0.5 * np.exp(-3 / w)])
+    p_model = ba.success_probability("real", d, member, 0.05)
+    assert p[2] > 2 * p_model[2]  # a heavier tail than the belief's Eq. (2) assumes
+
+
+def test_bootstrap_resamples_subjects_not_users():
+    # subject A's 10 users all score 0.2, subject B's 0.8: resampling subjects spans both
+    curves = {i: [0.2 if i < 10 else 0.8] for i in range(20)}
+    ci, _ = ba.bootstrap_ci({"ours": curves}, ["A"] * 10 + ["B"] * 10, seed=0)
+    lo, hi = ci["ours"][0]
+    assert lo == pytest.approx(0.2) and hi == pytest.approx(0.8)
+    ci_u, _ = ba.bootstrap_ci({"ours": curves}, list(range(20)), seed=0)  # users as clusters
+    assert ci_u["ours"][0][0] > 0.3 and ci_u["ours"][0][1] < 0.7
+    # paired differences: a method that is ours + 0.1 everywhere has a point interval
+    ci, diff = ba.bootstrap_ci({"ours": curves, "b": {i: [c[0] + 0.1] for i, c in curves.items()}},
+                               ["A"] * 10 + ["B"] * 10, seed=0)
+    np.testing.assert_allclose(diff["b"][0], [0.1, 0.1])
+
+
+def test_gp_classifier_beats_random_sampling_on_synthetic_envelopes():
+    from reach_drake.belief import CandidatePool
+    from reach_drake.field import evaluate, occupancy_grid
+    from reach_drake.population import generate
+    from reach_drake.space import SPACE
+
+    pool_q = CandidatePool.sample_configs(1024, seed=3)
+    pool = CandidatePool(pool_q, np.zeros((1, 1024), np.float32))
+    nb = pool.neighbors(0.1)
+    grid = SPACE.normalize(SPACE.grid(16))
+    pop = generate(3, seed=5)
+    occ = occupancy_grid(pop.params)
+    gp, rnd = [], []
+    for i in range(3):
+        p = ba.success_probability("in_distribution", evaluate(pop.params[i], pool_q), None, 0.05)
+        u = np.random.default_rng([7, i]).random(1024)
+        args = (pool.normalized, p, u, nb, [30], grid, pack(occ[i]))
+        gp.append(ba.gp_session(*args)[0][-1])
+        rnd.append(ba.gp_session(*args, acquisition="random", rng=np.random.default_rng(i))[0][-1])
+    assert np.mean(gp) > np.mean(rnd) + 0.05, (gp, rnd)
+
+
+def _cli(*argv, timeout=300):
+    return subprocess.run([sys.executable, "-m", "reach_drake.cli", "bench", "active", *argv],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path):
+    import scipy.io
+
+    cases = {}
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    cases["empty"] = (empty, "no .mat files")
+    for name, content in (("five", np.ones((20, 5))), ("nan", np.full((20, 7), np.nan))):
+        d = tmp_path / name
+        d.mkdir()
+        f = d / "ROM_Subject9_healthyR_Active.mat"
+        scipy.io.savemat(f, {f.stem: content})
+        cases[name] = (d, str(f))
+    text = tmp_path / "text"
+    text.mkdir()
+    (text / "ROM_Subject9_healthyR_Active.mat").write_text("not a mat file\n")
+    cases["text"] = (text, str(text / "ROM_Subject9_healthyR_Active.mat"))
+    cases["missing"] = (tmp_path / "nowhere", str(tmp_path / "nowhere"))
+    for name, (folder, needle) in cases.items():
+        p = _cli("--quick", "--out", str(tmp_path / f"o_{name}"), "--data-dir", str(folder))
+        assert p.returncode == 2, (name, p.stderr)
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in p.stderr, (name, p.stderr)
+        assert "decoded" not in p.stdout  # refused before the expensive work
+    (tmp_path / "afile").write_text("x")
+    for out in (tmp_path / "afile", Path("/proc/reach_drake_out")):
+        p = _cli("--quick", "--out", str(out), "--data-dir", str(DATA))
+        assert p.returncode == 2 and str(out) in p.stderr and "Traceback" not in p.stderr, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_killed_run_is_marked_partial_and_resumes_to_the_uninterrupted_result(quick, tmp_path):
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "reach_drake.cli", "bench", "active", "--quick", "--out", str(out),
+            "--data-dir", str(DATA), "--settings", "in_distribution", "--methods", "ours,space_filling,oracle"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rows = out / "rows.jsonl"
+    t0 = time.time()
+    try:
+        while time.time() - t0 < 300:
+            if rows.exists() and len(rows.read_text().splitlines()) >= 2:  # header + first row
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    partial = json.loads((out / "results.json").read_text())
+    assert partial["complete"] is False and partial["progress"]["total"] == 6
+    assert 1 <= partial["progress"]["done"] < 6
+    p = subprocess.run(argv + ["--resume"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    final = json.loads((out / "results.json").read_text())
+    assert final["complete"] is True and final["progress"]["done"] == 6
+    keys = [json.loads(l)["key"] for l in rows.read_text().splitlines()[1:]]
+    assert len(keys) == len(set(keys)) == 6  # nothing lost, nothing duplicated
+    whole = json.loads((quick / "results.json").read_text())  # the uninterrupted run
+    ref = _rows(quick)
+    for k, r in _rows(out).items():
+        assert r["curve"] == ref[k]["curve"] and r.get("outcomes") == ref[k].get("outcomes"), k
+    for m in ("ours", "space_filling", "oracle"):
+        assert final["in_distribution"][m] == whole["in_distribution"][m]
+        assert final["ci95"]["in_distribution"][m] == whole["ci95"]["in_distribution"][m]
+    assert os.path.exists(out / "active.png")
+
+
 def test_bad_belief_setting_is_a_clear_error(tmp_path):
-    import pytest
-
-    from reach_drake.cli import main
-
     with pytest.raises(SystemExit, match="eta"):
         main(["bench", "active", "--out", str(tmp_path / "a"), "--quick", "--eta", "1.5"])
 

@@ -102,6 +102,7 @@ MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 e
 GP_LENGTH_BOUNDS = (0.05, 1.0)  # RBF length scale, normalised units: a grid cell .. the whole joint range
 GP_AMPLITUDE_BOUNDS = (0.1, 100.0)  # constant kernel (latent variance)
 GP_INITIAL = (1.0, 0.3)  # (variance, length scale) where each fit starts
+GP_FIXED = None  # (variance, length scale) from the sweep on generated training users, or None: fitted
 BOOTSTRAP = 2000
 _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references")
 
@@ -229,16 +230,25 @@ def _raw_parameter_bank(model, rng):
 
 
 # ------------------------------------------------------------ the GP baseline
-def gp_kernel():
+def gp_kernel(fixed: tuple[float, float] | None = None):
+    """C * RBF: fitted within the bounds, or ``fixed`` = (variance, length scale)."""
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
+    if fixed is not None:
+        return ConstantKernel(fixed[0], "fixed") * RBF(fixed[1], "fixed")
     return (ConstantKernel(GP_INITIAL[0], GP_AMPLITUDE_BOUNDS)
             * RBF(GP_INITIAL[1], GP_LENGTH_BOUNDS))
 
 
+def gp_config() -> dict:
+    """The GP baseline's settings, recorded in each of its rows."""
+    return {"kernel": "C * RBF (isotropic)", "length_scale_bounds": list(GP_LENGTH_BOUNDS),
+            "amplitude_bounds": list(GP_AMPLITUDE_BOUNDS), "initial": list(GP_INITIAL)}
+
+
 def gp_session(pool_norm: np.ndarray, p_success: np.ndarray, u: np.ndarray, neighbors, counts,
                grid_norm: np.ndarray, truth_bits: np.ndarray, *, acquisition: str = "entropy",
-               rng: np.random.Generator | None = None):
+               rng: np.random.Generator | None = None, fixed: tuple[float, float] | None = GP_FIXED):
     """One simulated calibration with the GP classifier.
 
     pool_norm (M, 4) normalised candidates; p_success (M,) and u (M,) the user's success
@@ -292,7 +302,8 @@ def gp_session(pool_norm: np.ndarray, p_success: np.ndarray, u: np.ndarray, neig
         eligible[neighbors[j]] = False
         eligible[j] = False
         if len(set(ys)) == 2:
-            model = GaussianProcessClassifier(kernel=gp_kernel(), random_state=0)
+            model = GaussianProcessClassifier(kernel=gp_kernel(fixed), random_state=0,
+                                              optimizer=None if fixed is not None else "fmin_l_bfgs_b")
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 model.fit(pool_norm[queried], np.asarray(ys))
@@ -396,6 +407,7 @@ def run(args) -> int:
     torch.set_num_threads(2)
     settings = [s for s in args.settings.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
+    cfg = belief_config(args)
     recs = _check_inputs(args, settings, methods)
     methods = [m for m in METHODS if m in methods]  # canonical order
     settings = [s for s in SETTINGS if s in settings]
@@ -404,7 +416,6 @@ def run(args) -> int:
     if args.quick:
         n_users, max_q, m_pool = min(n_users, 2), min(max_q, 10), min(m_pool, 512)
         counts = [c for c in QUICK_COUNTS if c <= max_q]
-    cfg = belief_config(args)
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
 
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
@@ -427,7 +438,6 @@ def run(args) -> int:
     config = {"users": n_users, "max_queries": max_q, "pool": m_pool, "counts": counts,
               "embeddings": model.num_embeddings, "model": str(args.model or "shipped"),
               "belief": vars(cfg), "outcome_gamma": outcome_gamma, "misspec_width": MISSPEC_WIDTH,
-              "gp": [GP_LENGTH_BOUNDS, GP_AMPLITUDE_BOUNDS, GP_INITIAL],
               "quick": bool(args.quick), "seed": args.seed,
               "data": [r.name for r in recs], "data_dir": str(args.data_dir),
               "references": None if refs is None else [str(args.references or "shipped"), per_ref]}
@@ -664,7 +674,7 @@ def run(args) -> int:
                     curve, hist, ys, cpu, theta = gp_session(pool.normalized, p_success, u, nb, counts,
                                                              grid_norm, truth_bits)
                     add("gp_classifier", curve, history=hist, outcomes=ys, query_cpu_ms=ms(cpu),
-                        kernel_variance_length=theta)
+                        kernel_variance_length=theta, gp_config=gp_config())
                 except Exception as e:
                     add("gp_classifier", error=f"{type(e).__name__}: {e}")
             for m in need:  # e.g. nearest_real without any real envelope

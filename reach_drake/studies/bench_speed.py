@@ -17,7 +17,21 @@ p_bar with the fast engine's bulk estimate. Separate passes keep each engine's t
 free of the other's cache and BLAS-thread traffic, and its tables out of the other's
 memory. Only the engines' work (update + next-query selection) is timed;
 ``OUT/results.json`` holds ``fast_hz``, ``dense_hz`` and ``same_choice_fraction`` plus
-the run's details.
+the run's details, and ``fast_hz_cpu`` / ``dense_hz_cpu``: cycles per CPU-second of the
+process (``time.process_time``), the rate that does not fall with other processes' load.
+
+Beside that bank (``--extra-banks``, default both) the fast engine is also timed on the
+banks ``calibrate`` uses: ``model`` -- the shipped latent model's decoded training
+embeddings -- and ``model_references`` -- the same plus the shipped reference users
+(:func:`reach_drake.references.reference_bank`, 500 members each), with generated users as
+participants; ``results.json["banks"][NAME]`` holds each one's ``fast_hz``,
+``fast_hz_cpu``, N and cycle percentiles (no dense replay there: the dense engine only
+checks the fast one's choices, which the main bank does).
+
+``results.json`` is written atomically (:func:`reach_drake.results.atomic_write_json`)
+after the main bank and after each extra bank, with ``"complete": false`` and
+``"progress"`` until the last; a killed run leaves a truthful partial file. A timing
+benchmark has nothing to resume: run it again.
 """
 
 from __future__ import annotations
@@ -147,6 +161,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_belief_arguments(p, ("gamma", "eta", "delta", "min_distance"))
     p.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy")
     add_belief_arguments(p, ("tree_depth",))
+    p.add_argument("--extra-banks", default="model,model_references",
+                   help="comma list of further banks to time with the fast engine: model (the "
+                        "shipped latent model's bank), model_references (plus the shipped "
+                        "references); '' for none (default: %(default)s)")
+    p.add_argument("--per-reference", type=int, default=None, metavar="N",
+                   help="members per reference in model_references (default: 500, as calibrate)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -157,9 +177,21 @@ def run(args) -> int:
     import torch
     from threadpoolctl import threadpool_limits
 
+    from ..results import UserError, atomic_write_json, prepare_out_dir
+
     for name in ("n", "m", "cycles", "session", "threads"):
         if getattr(args, name) < 1:
-            raise SystemExit(f"--{name} must be >= 1; got {getattr(args, name)}")
+            raise UserError(f"--{name} must be >= 1; got {getattr(args, name)}")
+    extras = [b for b in args.extra_banks.split(",") if b]
+    for b in extras:
+        if b not in EXTRA_BANKS:
+            raise UserError(f"--extra-banks: unknown bank {b!r}; choose from {', '.join(EXTRA_BANKS)}")
+    if args.model is not None and not Path(args.model).is_file():
+        raise UserError(f"--model {args.model}: no such file")
+    if args.per_reference is not None and args.per_reference < 1:
+        raise UserError(f"--per-reference must be >= 1; got {args.per_reference}")
+    prepare_out_dir(args.out)  # before any timing
+    out_file = args.out / "results.json"
     fast_cfg = belief_config(args, acquisition=args.acquisition)
     # the dense reference runs at the process's thread count (its products are large)
     dense_cfg = replace(fast_cfg, method="dense", blas_threads=None)
@@ -169,9 +201,17 @@ def run(args) -> int:
     try:
         with threadpool_limits(limits=args.threads):
             res = _measure(args, fast_cfg, dense_cfg, progress=not args.quiet)
+            res["banks"] = {}
+            res["wall_s"] = time.perf_counter() - wall0
+            atomic_write_json(out_file, dict(res, complete=not extras,
+                                             progress={"done": 1, "total": 1 + len(extras)}))
+            for i, name in enumerate(extras):
+                res["banks"][name] = _measure_extra(name, args, fast_cfg, progress=not args.quiet)
+                res["wall_s"] = time.perf_counter() - wall0
+                atomic_write_json(out_file, dict(res, complete=i == len(extras) - 1,
+                                                 progress={"done": 2 + i, "total": 1 + len(extras)}))
     finally:
         torch.set_num_threads(torch_threads)
-    res["wall_s"] = time.perf_counter() - wall0
     print(f"N={res['n']} embeddings, M={res['m']} candidates, {args.cycles} cycles in "
           f"{res['sessions']} sessions of <= {args.session}")
     print(f"fast  engine: {res['fast_hz']:10.1f} cycles/s  (setup {res['fast_setup_s']:.1f} s, "
@@ -184,9 +224,121 @@ def run(args) -> int:
           f"p_bar_dense| = {res['max_pbar_error']:.2e} over the pool (certified bound "
           f"{res['max_pbar_bound']:.2e}), {res['max_pbar_error_at_pick']:.1e} at the picks; "
           f"target fast >= 2000 cycles/s")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+    for name, b in res["banks"].items():
+        print(f"{name:17s} N={b['n']}: fast {b['fast_hz']:8.1f} cycles/s, {b['fast_hz_cpu']:8.1f} per "
+              f"CPU-second (setup {b['fast_setup_s']:.1f} s, p99 {b['fast_cycle_ms']['p99']:.2f} ms)")
+    print(f"wrote {out_file}")
     return 0
+
+
+EXTRA_BANKS = ("model", "model_references")
+
+
+def shipped_bank(m: int, seed: int, *, references: bool, per_reference: int | None = None) -> Bank:
+    """The shipped latent model's bank on m pool configurations, with (``references``)
+    the shipped reference users appended (:data:`~reach_drake.references.DEFAULT_PER_REFERENCE`
+    members each), as ``calibrate`` can use it."""
+    import numpy as np
+
+    from ..belief import CandidatePool
+    from ..field import evaluate_bank
+    from ..latent.model import load_model
+
+    model = load_model(None)
+    configs = CandidatePool.sample_configs(m, seed)
+    F = model.field_values(configs)
+    source = f"shipped latent model ({model.num_embeddings} embeddings)"
+    if references:
+        from ..references import DEFAULT_PER_REFERENCE, load_references, reference_bank
+
+        params, names = reference_bank(load_references(), per_reference or DEFAULT_PER_REFERENCE, seed=seed)
+        F = np.concatenate([F, evaluate_bank(params, configs).astype(F.dtype)])
+        source += f" + {len(names)} reference members"
+    return Bank(configs=configs, F=F, source=source)
+
+
+def _fast_pass(pool, truth, args, cfg, *, progress: bool, desc: str = "fast engine", check: bool = True):
+    """The fast engine runs the sessions: timings, picks, outcomes and (``check``) its
+    bulk estimates for the dense engine's comparison."""
+    import time
+
+    import numpy as np
+    from scipy.special import expit
+    from tqdm import tqdm
+
+    from ..belief import Belief
+
+    clock, cpu = time.perf_counter, time.process_time
+    sessions = -(-args.cycles // args.session)
+    lengths = [min(args.session, args.cycles - s * args.session) for s in range(sessions)]
+    rng = np.random.default_rng(args.seed + 2)
+    t0 = time.perf_counter()
+    fast = Belief(pool, cfg)  # tables and the policy tree for the uniform prior
+    out = {"setup_s": time.perf_counter() - t0, "lengths": lengths, "sessions": sessions,
+           "t": np.zeros(args.cycles), "cpu": 0.0, "picks": np.zeros(args.cycles, dtype=np.int64),
+           "outcomes": np.zeros(args.cycles, dtype=np.int64), "tree": np.zeros(args.cycles, dtype=bool),
+           "estimates": {}, "p_pick": {}, "bound": 0.0}
+    t_fast, picks, outcomes, tree = out["t"], out["picks"], out["outcomes"], out["tree"]
+    c = 0
+    with tqdm(total=args.cycles, desc=desc, disable=not progress) as bar:
+        for s, length in enumerate(lengths):
+            f_true = truth[s % len(truth)]
+            fast.reset()
+            for _ in range(length):
+                t, u = clock(), cpu()
+                j = int(fast.select_queries(1)[0])
+                t_fast[c] += clock() - t
+                out["cpu"] += cpu() - u
+                tree[c] = fast.last_selection.from_tree
+                if check and not tree[c]:
+                    out["p_pick"][c] = fast.last_selection.p_bar
+                    out["estimates"][c], b = fast.predictive_estimate()
+                    out["bound"] = max(out["bound"], b)
+                y = int(rng.random() < expit(float(f_true[j]) / cfg.gamma))
+                t, u = clock(), cpu()
+                fast.update(j, y)
+                t_fast[c] += clock() - t
+                out["cpu"] += cpu() - u
+                picks[c], outcomes[c] = j, y
+                c += 1
+                bar.update()
+    del fast
+    return out
+
+
+def _measure_extra(name: str, args, cfg, *, progress: bool) -> dict:
+    """Fast-engine rates on one of :data:`EXTRA_BANKS`."""
+    import time
+
+    import numpy as np
+
+    from ..belief import CandidatePool
+
+    t0 = time.perf_counter()
+    bank = shipped_bank(args.m, args.seed, references=name == "model_references",
+                        per_reference=args.per_reference)
+    sessions = -(-args.cycles // args.session)
+    truth = ground_truth_fields(min(sessions, 32), bank.configs, args.seed + 1, population=True,
+                                progress=progress)
+    bank_s = time.perf_counter() - t0
+    pool = CandidatePool(bank.configs, bank.F)
+    source = bank.source
+    del bank
+    fp = _fast_pass(pool, truth, args, cfg, progress=progress, desc=name, check=False)
+    t = fp["t"]
+    return {"n": int(pool.n_fields), "m": int(pool.size), "source": source,
+            "fast_hz": float(args.cycles / t.sum()), "fast_hz_cpu": float(args.cycles / fp["cpu"]),
+            "fast_setup_s": fp["setup_s"], "bank_s": bank_s,
+            "fast_cycle_ms": {q: float(1e3 * np.percentile(t, v))
+                              for q, v in (("p50", 50), ("p90", 90), ("p99", 99), ("max", 100))},
+            "tree_cycle_fraction": float(fp["tree"].mean()),
+            "per_reference": (args.per_reference or _default_per_reference()) if name == "model_references" else None}
+
+
+def _default_per_reference() -> int:
+    from ..references import DEFAULT_PER_REFERENCE
+
+    return DEFAULT_PER_REFERENCE
 
 
 def _measure(args, fast_cfg, dense_cfg, *, progress: bool) -> dict:
@@ -219,45 +371,12 @@ def _measure(args, fast_cfg, dense_cfg, *, progress: bool) -> dict:
     n, m = pool.n_fields, pool.size
     del bank
     clock, cpu = time.perf_counter, time.process_time
-    rng = np.random.default_rng(args.seed + 2)
-    lengths = [min(args.session, args.cycles - s * args.session) for s in range(sessions)]
 
     # pass 1: the fast engine runs the sessions and records their histories
-    t0 = time.perf_counter()
-    fast = Belief(pool, fast_cfg)  # tables and the policy tree for the uniform prior
-    fast_setup_s = time.perf_counter() - t0
-    t_fast = np.zeros(args.cycles)  # wall-clock seconds per cycle
-    cpu_fast = 0.0  # process CPU seconds
-    picks = np.zeros(args.cycles, dtype=np.int64)
-    outcomes = np.zeros(args.cycles, dtype=np.int64)
-    tree = np.zeros(args.cycles, dtype=bool)
-    estimates: dict[int, np.ndarray] = {}  # the fast engine's bulk p_bar (off-tree cycles)
-    p_pick: dict[int, float] = {}  # and its verified p_bar at the pick
-    bound = 0.0
-    c = 0
-    with tqdm(total=args.cycles, desc="fast engine", disable=not progress) as bar:
-        for s, length in enumerate(lengths):
-            f_true = truth[s % len(truth)]
-            fast.reset()
-            for _ in range(length):
-                t, u = clock(), cpu()
-                j = int(fast.select_queries(1)[0])
-                t_fast[c] += clock() - t
-                cpu_fast += cpu() - u
-                tree[c] = fast.last_selection.from_tree
-                if not tree[c]:
-                    p_pick[c] = fast.last_selection.p_bar
-                    estimates[c], b = fast.predictive_estimate()
-                    bound = max(bound, b)
-                y = int(rng.random() < expit(float(f_true[j]) / fast_cfg.gamma))
-                t, u = clock(), cpu()
-                fast.update(j, y)
-                t_fast[c] += clock() - t
-                cpu_fast += cpu() - u
-                picks[c], outcomes[c] = j, y
-                c += 1
-                bar.update()
-    del fast  # free its tables before the dense engine builds its own
+    fp = _fast_pass(pool, truth, args, fast_cfg, progress=progress)
+    fast_setup_s, t_fast, cpu_fast, lengths = fp["setup_s"], fp["t"], fp["cpu"], fp["lengths"]
+    picks, outcomes, tree = fp["picks"], fp["outcomes"], fp["tree"]
+    estimates, p_pick, bound = fp["estimates"], fp["p_pick"], fp["bound"]
 
     # pass 2: the dense engine replays the same histories; compare picks and p_bar
     t0 = time.perf_counter()
