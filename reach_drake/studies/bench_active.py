@@ -31,12 +31,13 @@ Methods (keys of ``results.json``):
 * ``oracle_references`` -- the best IoU any single member of that extended bank reaches.
 * ``gp_classifier`` -- the generic tool a researcher would reach for instead (issue 15):
   scikit-learn's ``GaussianProcessClassifier`` (Laplace approximation, logistic link) on
-  normalised joint angles, kernel ``C * RBF`` whose two hyper-parameters are fitted by
-  marginal likelihood at every query within bounds that keep the length scale inside the
-  joint space (:data:`GP_LENGTH_BOUNDS`, :data:`GP_AMPLITUDE_BOUNDS`; no look at any real
-  user). Acquisition: maximum predictive entropy over the same pool with the same minimum
-  distance; until both outcomes have been seen (a GP classifier needs two classes) the
-  first query is the candidate nearest the centre of Q and the next ones the eligible
+  normalised joint angles, kernel ``C * RBF`` with both hyper-parameters fixed
+  (:data:`GP_FIXED`) from a sweep on generated *training* users only (fitting them by
+  marginal likelihood, even within bounds, sent the length scale to its bound and
+  predicted nothing reachable). Acquisition: maximum predictive entropy over the same pool
+  with the same minimum distance; until both outcomes have been seen (a GP classifier
+  needs two classes) the first query is the candidate nearest the centre of Q and the next
+  ones the eligible
   candidate farthest from every earlier query. Estimate: predictive p >= 0.5 on the grid.
 
 Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
@@ -102,7 +103,12 @@ MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 e
 GP_LENGTH_BOUNDS = (0.05, 1.0)  # RBF length scale, normalised units: a grid cell .. the whole joint range
 GP_AMPLITUDE_BOUNDS = (0.1, 100.0)  # constant kernel (latent variance)
 GP_INITIAL = (1.0, 0.3)  # (variance, length scale) where each fit starts
-GP_FIXED = None  # (variance, length scale) from the sweep on generated training users, or None: fitted
+# (variance, length scale), fixed from a sweep on 6 generated TRAINING users (population seed 0,
+# the training population's; no test or real user): the best mean IoU at 20 and 40 queries over
+# variance {1, 10, 100} x length {0.1, 0.2, 0.25, 0.35, 0.5} (ties broken at 40). Fitting both by
+# marginal likelihood within GP_*_BOUNDS instead drove the length scale to its upper bound and
+# predicted nothing reachable (IoU 0.00 at 20 and 40 queries on the same users). None: fit them.
+GP_FIXED = (10.0, 0.35)
 BOOTSTRAP = 2000
 _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references")
 
@@ -242,6 +248,8 @@ def gp_kernel(fixed: tuple[float, float] | None = None):
 
 def gp_config() -> dict:
     """The GP baseline's settings, recorded in each of its rows."""
+    if GP_FIXED is not None:
+        return {"kernel": "C * RBF (isotropic)", "fixed_variance_length": list(GP_FIXED)}
     return {"kernel": "C * RBF (isotropic)", "length_scale_bounds": list(GP_LENGTH_BOUNDS),
             "amplitude_bounds": list(GP_AMPLITUDE_BOUNDS), "initial": list(GP_INITIAL)}
 
@@ -452,10 +460,7 @@ def run(args) -> int:
                                                            "(setting, user, candidate), the same for every method",
                                                "real_misspecified": {"flip_probability": "0.5 exp(-|d| / w)",
                                                                      "w_rad": MISSPEC_WIDTH},
-                                               "gp_classifier": {"kernel": "C * RBF (isotropic)",
-                                                                 "fitted": "marginal likelihood at every query",
-                                                                 "length_scale_bounds": GP_LENGTH_BOUNDS,
-                                                                 "amplitude_bounds": GP_AMPLITUDE_BOUNDS},
+                                               "gp_classifier": gp_config(),
                                                "ci": f"95% percentile bootstrap, {BOOTSTRAP} resamples, "
                                                      "users (generated) / subjects (real) resampled, paired",
                                                "quick": bool(args.quick), "seed": args.seed,
