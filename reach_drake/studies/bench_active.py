@@ -330,7 +330,8 @@ def bootstrap_ci(curves_by_method: dict, clusters: list, seed: int, n_boot: int 
     curves_by_method: method -> {user index: curve}; clusters: cluster label per user
     index (subject in the real settings, the user itself otherwise). The same cluster
     resamples serve every method. Returns (ci, ci_diff_vs_ours): method -> [[lo, hi], ...]."""
-    labels = sorted(set(clusters), key=str)
+    present = {ui for c in curves_by_method.values() for ui in c}
+    labels = sorted({clusters[ui] for ui in present}, key=str)
     lab_of = {l: i for i, l in enumerate(labels)}
     rng = np.random.default_rng([seed, 0xB007])
     R = rng.integers(0, len(labels), size=(n_boot, len(labels)))
@@ -367,6 +368,35 @@ def bootstrap_ci(curves_by_method: dict, clusters: list, seed: int, n_boot: int 
                 d = {ui: np.asarray(curves[ui]) - np.asarray(base[ui]) for ui in both}
                 diff[method] = interval(*sums(d, both))
     return ci, diff
+
+
+def summarize(rows: dict, settings, methods, n_users: int, seed: int) -> dict:
+    """Means, paired CIs, failures and per-query cost from the recorded rows (keys
+    ``SETTING/METHOD/USER``); users without a row are left out."""
+    out = {"failures": [dict(setting=r["setting"], user=r["name"], method=r["method"], error=r["error"])
+                        for r in rows.values() if r.get("error")],
+           "ci95": {}, "ci95_diff_vs_ours": {}}
+    cost = {}
+    for s in settings:
+        by_m = {m: {} for m in methods}
+        clusters = {}
+        for m in methods:
+            for ui in range(n_users):
+                r = rows.get(f"{s}/{m}/{ui}")
+                if r and not r.get("error"):
+                    by_m[m][ui] = r["curve"]
+                    clusters[ui] = r["subject"] if s in REAL_SETTINGS else ui
+                if r and r.get("query_cpu_ms") is not None:
+                    cost.setdefault(m, []).append(r["query_cpu_ms"])
+        by_m = {m: c for m, c in by_m.items() if c}
+        if by_m:
+            out[s] = {m: np.mean([c[ui] for ui in sorted(c)], axis=0).round(5).tolist() for m, c in by_m.items()}
+            out["ci95"][s], out["ci95_diff_vs_ours"][s] = bootstrap_ci(
+                by_m, [clusters.get(ui) for ui in range(n_users)], seed=seed + SETTINGS.index(s))
+    out["cost_per_query_cpu_ms"] = {m: round(float(np.mean(v)), 4) for m, v in cost.items()}
+    out["users_done"] = {s: {m: sum(1 for ui in range(n_users) if f"{s}/{m}/{ui}" in rows) for m in methods}
+                         for s in settings}
+    return out
 
 
 # ------------------------------------------------------------------------ run
@@ -469,30 +499,9 @@ def run(args) -> int:
     key = lambda s, m, ui: f"{s}/{m}/{ui}"  # noqa: E731
 
     def write(complete=False):
-        rows = rr.rows
-        results["failures"] = [dict(setting=r["setting"], user=r["name"], method=r["method"], error=r["error"])
-                               for r in rows.values() if r.get("error")]
-        if not results["failures"]:
-            del results["failures"]
-        results["ci95"], results["ci95_diff_vs_ours"], cost = {}, {}, {}
-        for s in settings:
-            by_m = {m: {} for m in methods}
-            clusters = {}
-            for m in methods:
-                for ui in range(n_users):
-                    r = rows.get(key(s, m, ui))
-                    if r and not r.get("error"):
-                        by_m[m][ui] = r["curve"]
-                        clusters[ui] = r["subject"] if s in REAL_SETTINGS else ui
-                    if r and r.get("query_cpu_ms") is not None:
-                        cost.setdefault(m, []).append(r["query_cpu_ms"])
-            means = {m: np.mean([c[ui] for ui in sorted(c)], axis=0).round(5).tolist() for m, c in by_m.items() if c}
-            if means:
-                results[s] = means
-                lab = [clusters.get(ui) for ui in range(n_users)]
-                results["ci95"][s], results["ci95_diff_vs_ours"][s] = bootstrap_ci(
-                    {m: c for m, c in by_m.items() if c}, lab, seed=args.seed + SETTINGS.index(s))
-        results["cost_per_query_cpu_ms"] = {m: round(float(np.mean(v)), 4) for m, v in cost.items()}
+        results.update(summarize(rr.rows, settings, methods, n_users, args.seed))
+        if not results.get("failures"):
+            results.pop("failures", None)
         results["wall_time_s"] = time.time() - t_start
         n_done = sum(rr.done(key(*k)) for k in keys)
         rr.write(results, complete=complete, done=n_done, total=len(keys),

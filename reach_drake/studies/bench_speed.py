@@ -232,6 +232,7 @@ def run(args) -> int:
 
 
 EXTRA_BANKS = ("model", "model_references")
+_SHIPPED_F: dict = {}  # (m, seed) -> (F, number of embeddings) of the shipped model
 
 
 def shipped_bank(m: int, seed: int, *, references: bool, per_reference: int | None = None) -> Bank:
@@ -244,10 +245,13 @@ def shipped_bank(m: int, seed: int, *, references: bool, per_reference: int | No
     from ..field import evaluate_bank
     from ..latent.model import load_model
 
-    model = load_model(None)
     configs = CandidatePool.sample_configs(m, seed)
-    F = model.field_values(configs)
-    source = f"shipped latent model ({model.num_embeddings} embeddings)"
+    if (m, seed) not in _SHIPPED_F:  # decoded once for both extra banks
+        model = load_model(None)
+        _SHIPPED_F.clear()
+        _SHIPPED_F[(m, seed)] = (model.field_values(configs), model.num_embeddings)
+    F, n_emb = _SHIPPED_F[(m, seed)]
+    source = f"shipped latent model ({n_emb} embeddings)"
     if references:
         from ..references import DEFAULT_PER_REFERENCE, load_references, reference_bank
 
