@@ -15,7 +15,10 @@ from reach_drake.cli import main
 from reach_drake.studies import bench_active as ba
 from reach_drake.studies.bench_active import iou_packed, pack, posterior_occupancy
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "learning_rom"
+_REPO = Path(__file__).resolve().parents[1]
+# ../shared beside the repository (or beside a folder of git worktrees holding it)
+DATA = next((d for d in (_REPO.parent / "shared/data/learning_rom", _REPO.parents[1] / "shared/data/learning_rom")
+             if d.is_dir()), _REPO.parent / "shared/data/learning_rom")
 ALL_SETTINGS = ("in_distribution", "out_of_distribution", "real", "real_misspecified")
 
 
@@ -204,7 +207,8 @@ def test_killed_run_is_marked_partial_and_resumes_to_the_uninterrupted_result(qu
         proc.wait()
     partial = json.loads((out / "results.json").read_text())
     assert partial["complete"] is False and partial["progress"]["total"] == 6
-    assert 1 <= partial["progress"]["done"] < 6
+    assert partial["progress"]["done"] < 6  # (the row just logged may not be in it yet)
+    assert 2 <= len(rows.read_text().splitlines()) < 7
     p = subprocess.run(argv + ["--resume"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     final = json.loads((out / "results.json").read_text())
