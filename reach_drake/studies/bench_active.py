@@ -399,6 +399,12 @@ def summarize(rows: dict, settings, methods, n_users: int, seed: int) -> dict:
     return out
 
 
+def _default_per_reference() -> int:
+    from ..references import DEFAULT_PER_REFERENCE
+
+    return DEFAULT_PER_REFERENCE
+
+
 # ------------------------------------------------------------------------ run
 def _check_inputs(args, settings, methods):
     """Every cheap check, before the bank is decoded. Returns the real recordings."""
@@ -477,8 +483,11 @@ def run(args) -> int:
               "embeddings": model.num_embeddings, "model": str(args.model or "shipped"),
               "belief": vars(cfg), "outcome_gamma": outcome_gamma, "misspec_width": MISSPEC_WIDTH,
               "quick": bool(args.quick), "seed": args.seed,
-              "data": [r.name for r in recs], "data_dir": str(args.data_dir),
-              "references": None if refs is None else [str(args.references or "shipped"), per_ref]}
+              # the same for any --settings / --methods, so runs of subsets share one hash
+              "data": sorted(f.stem for f in Path(args.data_dir).glob("*.mat")) if Path(args.data_dir).is_dir() else [],
+              "data_dir": str(args.data_dir),
+              "references": [str(args.references or "shipped"),
+                             per_ref or args.per_reference or (50 if args.quick else _default_per_reference())]}
     rr = ResultsRun(args.out, command="bench active", config=config, resume=bool(args.resume))
     if rr.resumed:
         print(f"resuming: {rr.resumed} rows already in {rr.rows_path}", flush=True)
