@@ -31,12 +31,13 @@ Methods (keys of ``results.json``):
 * ``oracle_references`` -- the best IoU any single member of that extended bank reaches.
 * ``gp_classifier`` -- the generic tool a researcher would reach for instead (issue 15):
   scikit-learn's ``GaussianProcessClassifier`` (Laplace approximation, logistic link) on
-  normalised joint angles, kernel ``C * RBF`` whose two hyper-parameters are fitted by
-  marginal likelihood at every query within bounds that keep the length scale inside the
-  joint space (:data:`GP_LENGTH_BOUNDS`, :data:`GP_AMPLITUDE_BOUNDS`; no look at any real
-  user). Acquisition: maximum predictive entropy over the same pool with the same minimum
-  distance; until both outcomes have been seen (a GP classifier needs two classes) the
-  first query is the candidate nearest the centre of Q and the next ones the eligible
+  normalised joint angles, kernel ``C * RBF`` with both hyper-parameters fixed
+  (:data:`GP_FIXED`) from a sweep on generated *training* users only (fitting them by
+  marginal likelihood, even within bounds, sent the length scale to its bound and
+  predicted nothing reachable). Acquisition: maximum predictive entropy over the same pool
+  with the same minimum distance; until both outcomes have been seen (a GP classifier
+  needs two classes) the first query is the candidate nearest the centre of Q and the next
+  ones the eligible
   candidate farthest from every earlier query. Estimate: predictive p >= 0.5 on the grid.
 
 Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
@@ -104,6 +105,12 @@ MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 e
 GP_LENGTH_BOUNDS = (0.05, 1.0)  # RBF length scale, normalised units: a grid cell .. the whole joint range
 GP_AMPLITUDE_BOUNDS = (0.1, 100.0)  # constant kernel (latent variance)
 GP_INITIAL = (1.0, 0.3)  # (variance, length scale) where each fit starts
+# (variance, length scale), fixed from a sweep on 6 generated TRAINING users (population seed 0,
+# the training population's; no test or real user): the best mean IoU at 20 and 40 queries over
+# variance {1, 10, 100} x length {0.1, 0.2, 0.25, 0.35, 0.5} (ties broken at 40). Fitting both by
+# marginal likelihood within GP_*_BOUNDS instead drove the length scale to its upper bound and
+# predicted nothing reachable (IoU 0.00 at 20 and 40 queries on the same users). None: fit them.
+GP_FIXED = (10.0, 0.35)
 BOOTSTRAP = 2000
 _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references")
 
@@ -218,16 +225,27 @@ def _raw_parameter_bank(model, rng):
 
 
 # ------------------------------------------------------------ the GP baseline
-def gp_kernel():
+def gp_kernel(fixed: tuple[float, float] | None = None):
+    """C * RBF: fitted within the bounds, or ``fixed`` = (variance, length scale)."""
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
+    if fixed is not None:
+        return ConstantKernel(fixed[0], "fixed") * RBF(fixed[1], "fixed")
     return (ConstantKernel(GP_INITIAL[0], GP_AMPLITUDE_BOUNDS)
             * RBF(GP_INITIAL[1], GP_LENGTH_BOUNDS))
 
 
+def gp_config() -> dict:
+    """The GP baseline's settings, recorded in each of its rows."""
+    if GP_FIXED is not None:
+        return {"kernel": "C * RBF (isotropic)", "fixed_variance_length": list(GP_FIXED)}
+    return {"kernel": "C * RBF (isotropic)", "length_scale_bounds": list(GP_LENGTH_BOUNDS),
+            "amplitude_bounds": list(GP_AMPLITUDE_BOUNDS), "initial": list(GP_INITIAL)}
+
+
 def gp_session(pool_norm: np.ndarray, p_success: np.ndarray, u: np.ndarray, neighbors, counts,
                grid_norm: np.ndarray, truth_bits: np.ndarray, *, acquisition: str = "entropy",
-               rng: np.random.Generator | None = None):
+               rng: np.random.Generator | None = None, fixed: tuple[float, float] | None = GP_FIXED):
     """One simulated calibration with the GP classifier.
 
     pool_norm (M, 4) normalised candidates; p_success (M,) and u (M,) the user's success
@@ -281,7 +299,8 @@ def gp_session(pool_norm: np.ndarray, p_success: np.ndarray, u: np.ndarray, neig
         eligible[neighbors[j]] = False
         eligible[j] = False
         if len(set(ys)) == 2:
-            model = GaussianProcessClassifier(kernel=gp_kernel(), random_state=0)
+            model = GaussianProcessClassifier(kernel=gp_kernel(fixed), random_state=0,
+                                              optimizer=None if fixed is not None else "fmin_l_bfgs_b")
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 model.fit(pool_norm[queried], np.asarray(ys))
@@ -300,7 +319,8 @@ def bootstrap_ci(curves_by_method: dict, clusters: list, seed: int, n_boot: int 
     curves_by_method: method -> {user index: curve}; clusters: cluster label per user
     index (subject in the real settings, the user itself otherwise). The same cluster
     resamples serve every method. Returns (ci, ci_diff_vs_ours): method -> [[lo, hi], ...]."""
-    labels = sorted(set(clusters), key=str)
+    present = {ui for c in curves_by_method.values() for ui in c}
+    labels = sorted({clusters[ui] for ui in present}, key=str)
     lab_of = {l: i for i, l in enumerate(labels)}
     rng = np.random.default_rng([seed, 0xB007])
     R = rng.integers(0, len(labels), size=(n_boot, len(labels)))
@@ -337,6 +357,41 @@ def bootstrap_ci(curves_by_method: dict, clusters: list, seed: int, n_boot: int 
                 d = {ui: np.asarray(curves[ui]) - np.asarray(base[ui]) for ui in both}
                 diff[method] = interval(*sums(d, both))
     return ci, diff
+
+
+def summarize(rows: dict, settings, methods, n_users: int, seed: int) -> dict:
+    """Means, paired CIs, failures and per-query cost from the recorded rows (keys
+    ``SETTING/METHOD/USER``); users without a row are left out."""
+    out = {"failures": [dict(setting=r["setting"], user=r["name"], method=r["method"], error=r["error"])
+                        for r in rows.values() if r.get("error")],
+           "ci95": {}, "ci95_diff_vs_ours": {}}
+    cost = {}
+    for s in settings:
+        by_m = {m: {} for m in methods}
+        clusters = {}
+        for m in methods:
+            for ui in range(n_users):
+                r = rows.get(f"{s}/{m}/{ui}")
+                if r and not r.get("error"):
+                    by_m[m][ui] = r["curve"]
+                    clusters[ui] = r["subject"] if s in REAL_SETTINGS else ui
+                if r and r.get("query_cpu_ms") is not None:
+                    cost.setdefault(m, []).append(r["query_cpu_ms"])
+        by_m = {m: c for m, c in by_m.items() if c}
+        if by_m:
+            out[s] = {m: np.mean([c[ui] for ui in sorted(c)], axis=0).round(5).tolist() for m, c in by_m.items()}
+            out["ci95"][s], out["ci95_diff_vs_ours"][s] = bootstrap_ci(
+                by_m, [clusters.get(ui) for ui in range(n_users)], seed=seed + SETTINGS.index(s))
+    out["cost_per_query_cpu_ms"] = {m: round(float(np.mean(v)), 4) for m, v in cost.items()}
+    out["users_done"] = {s: {m: sum(1 for ui in range(n_users) if f"{s}/{m}/{ui}" in rows) for m in methods}
+                         for s in settings}
+    return out
+
+
+def _default_per_reference() -> int:
+    from ..references import DEFAULT_PER_REFERENCE
+
+    return DEFAULT_PER_REFERENCE
 
 
 # ------------------------------------------------------------------------ run
@@ -385,6 +440,7 @@ def run(args) -> int:
     torch.set_num_threads(2)
     settings = [s for s in args.settings.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
+    cfg = belief_config(args)
     recs = _check_inputs(args, settings, methods)
     methods = [m for m in METHODS if m in methods]  # canonical order
     settings = [s for s in SETTINGS if s in settings]
@@ -393,7 +449,6 @@ def run(args) -> int:
     if args.quick:
         n_users, max_q, m_pool = min(n_users, 2), min(max_q, 10), min(m_pool, 512)
         counts = [c for c in QUICK_COUNTS if c <= max_q]
-    cfg = belief_config(args)
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
 
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
@@ -416,10 +471,12 @@ def run(args) -> int:
     config = {"users": n_users, "max_queries": max_q, "pool": m_pool, "counts": counts,
               "embeddings": model.num_embeddings, "model": str(args.model or "shipped"),
               "belief": vars(cfg), "outcome_gamma": outcome_gamma, "misspec_width": MISSPEC_WIDTH,
-              "gp": [GP_LENGTH_BOUNDS, GP_AMPLITUDE_BOUNDS, GP_INITIAL],
               "quick": bool(args.quick), "seed": args.seed,
-              "data": [r.name for r in recs], "data_dir": str(args.data_dir),
-              "references": None if refs is None else [str(args.references or "shipped"), per_ref]}
+              # the same for any --settings / --methods, so runs of subsets share one hash
+              "data": sorted(f.stem for f in Path(args.data_dir).glob("*.mat")) if Path(args.data_dir).is_dir() else [],
+              "data_dir": str(args.data_dir),
+              "references": [str(args.references or "shipped"),
+                             per_ref or args.per_reference or (50 if args.quick else _default_per_reference())]}
     rr = ResultsRun(args.out, command="bench active", config=config, resume=bool(args.resume))
     if rr.resumed:
         print(f"resuming: {rr.resumed} rows already in {rr.rows_path}", flush=True)
@@ -431,10 +488,7 @@ def run(args) -> int:
                                                            "(setting, user, candidate), the same for every method",
                                                "real_misspecified": {"flip_probability": "0.5 exp(-|d| / w)",
                                                                      "w_rad": MISSPEC_WIDTH},
-                                               "gp_classifier": {"kernel": "C * RBF (isotropic)",
-                                                                 "fitted": "marginal likelihood at every query",
-                                                                 "length_scale_bounds": GP_LENGTH_BOUNDS,
-                                                                 "amplitude_bounds": GP_AMPLITUDE_BOUNDS},
+                                               "gp_classifier": gp_config(),
                                                "ci": f"95% percentile bootstrap, {BOOTSTRAP} resamples, "
                                                      "users (generated) / subjects (real) resampled, paired",
                                                "quick": bool(args.quick), "seed": args.seed,
@@ -443,30 +497,9 @@ def run(args) -> int:
     key = lambda s, m, ui: f"{s}/{m}/{ui}"  # noqa: E731
 
     def write(complete=False):
-        rows = rr.rows
-        results["failures"] = [dict(setting=r["setting"], user=r["name"], method=r["method"], error=r["error"])
-                               for r in rows.values() if r.get("error")]
-        if not results["failures"]:
-            del results["failures"]
-        results["ci95"], results["ci95_diff_vs_ours"], cost = {}, {}, {}
-        for s in settings:
-            by_m = {m: {} for m in methods}
-            clusters = {}
-            for m in methods:
-                for ui in range(n_users):
-                    r = rows.get(key(s, m, ui))
-                    if r and not r.get("error"):
-                        by_m[m][ui] = r["curve"]
-                        clusters[ui] = r["subject"] if s in REAL_SETTINGS else ui
-                    if r and r.get("query_cpu_ms") is not None:
-                        cost.setdefault(m, []).append(r["query_cpu_ms"])
-            means = {m: np.mean([c[ui] for ui in sorted(c)], axis=0).round(5).tolist() for m, c in by_m.items() if c}
-            if means:
-                results[s] = means
-                lab = [clusters.get(ui) for ui in range(n_users)]
-                results["ci95"][s], results["ci95_diff_vs_ours"][s] = bootstrap_ci(
-                    {m: c for m, c in by_m.items() if c}, lab, seed=args.seed + SETTINGS.index(s))
-        results["cost_per_query_cpu_ms"] = {m: round(float(np.mean(v)), 4) for m, v in cost.items()}
+        results.update(summarize(rr.rows, settings, methods, n_users, args.seed))
+        if not results.get("failures"):
+            results.pop("failures", None)
         results["wall_time_s"] = time.time() - t_start
         n_done = sum(rr.done(key(*k)) for k in keys)
         rr.write(results, complete=complete, done=n_done, total=len(keys),
@@ -653,7 +686,7 @@ def run(args) -> int:
                     curve, hist, ys, cpu, theta = gp_session(pool.normalized, p_success, u, nb, counts,
                                                              grid_norm, truth_bits)
                     add("gp_classifier", curve, history=hist, outcomes=ys, query_cpu_ms=ms(cpu),
-                        kernel_variance_length=theta)
+                        kernel_variance_length=theta, gp_config=gp_config())
                 except Exception as e:
                     add("gp_classifier", error=f"{type(e).__name__}: {e}")
             for m in need:  # e.g. nearest_real without any real envelope
