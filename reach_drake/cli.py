@@ -23,6 +23,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
      "calibration-cycle rate (belief update + next query) for N=10,000, M=4,096"),
     ("bench", "field", "reach_drake.studies.bench_field",
      "field evaluation speed on the 16^4 grid (one field, 1,000 fields)"),
+    ("bench", "assistance", "reach_drake.studies.bench_assistance",
+     "cost of the assistance planner's task-space search (IK sweep, placement per policy)"),
     (None, "train", "reach_drake.latent.train", "train the latent auto-decoder on a synthetic population"),
     (None, "references", "reach_drake.references",
      "fit real envelopes with the compositional model (the belief's reference users)"),

@@ -210,3 +210,19 @@ def test_no_reachable_spot_anywhere_falls_back_to_the_comfortable_spot():
     p = A.plan_placement("just_right", [0.60, -0.2, Z], nothing, grid_step=0.2)
     assert p.move and not p.predicted_reachable
     np.testing.assert_allclose(p.target_p_W, A.comfortable_spot(Z))
+
+
+def test_bench_assistance_quick_run_writes_the_timings(tmp_path):
+    import json
+
+    from reach_drake.cli import main
+
+    out = tmp_path / "bench"
+    assert main(["bench", "assistance", "--quick", "--queries", "3", "--max-members", "30",
+                 "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["users"] == 1 and res["caps"] == [30] and res["hand_ik_ms"] > 0
+    row = res["rows"][0]["caps"]["30"]
+    assert set(row["plan_placement_s"]) == {f"{p}/{i}" for p in A.POLICIES for i in ("far", "near")}
+    assert row["max_target_shift_vs_first_cap_m"] == 0.0
+    assert row["members"] == 30 and 0 < row["dropped_mass"] < 1
