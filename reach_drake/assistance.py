@@ -31,8 +31,11 @@ line; :func:`reach_drake.body.hand_ik` gives it in closed form); it is swept at
 which the ones inside the joint space count) and the statistic is evaluated for all
 points and rows in one vectorised call. The score of p is the best row's statistic, so a
 window of reachable swivel narrower than the step can be missed (a conservative error).
-Cost: O(K n_swivel B) field evaluations for K points and B members; measured on the
-shared 2-core machine under load, see ``tests/test_assistance.py`` and the README.
+Cost: O(K n_swivel B) field evaluations for K points and B members (``reach-drake
+bench assistance`` measures it; numbers in the README). A broad posterior keeps many
+members (after 20 active queries, 1,000-2,000 of the shipped 10,000 carry 0.999 of the
+mass), so a study should cap them with ``PosteriorField.from_weights(...,
+max_members=500)``, which the benchmark shows moves the placements by millimetres.
 
 Policies (:func:`plan_placement`), for an item whose hand goal (grasp point) is at
 ``item_p_W``; targets keep the item's height and stay on the table top (``table``):

@@ -11,6 +11,11 @@ Observation model and update (Eq. 2, 13, 14)::
     p(y = 1 | q, z_i) = sigmoid(f_i(q) / gamma)
     l_i <- l_i + eta * log p(y | q, z_i)          (eta <= 1 tempers the likelihood)
 
+Adaptation to a person who changes (``BeliefConfig.forgetting`` = lambda < 1, default 1):
+each update first tempers the log-weights toward the prior, l <- l_0 + lambda (l - l_0),
+so old evidence fades geometrically (:func:`updated_logits`; :meth:`Belief.discount`
+applies the tempering without an observation).
+
 Prediction and acquisition (Eq. 11, 12)::
 
     p_bar(q) = sum_i w_i sigmoid(f_i(q) / gamma)   (Bayesian model averaging)

@@ -10,6 +10,13 @@ traceback's last lines); the other tasks go on. ``on_result(result)`` is called 
 calling process as each task finishes (completion order), e.g. to append its row to a
 :class:`~reach_drake.results.ResultsRun` at once.
 
+Typical use in a study (rows written as they finish, failures recorded)::
+
+    results = run_tasks(run_participant, [(spec["key"], spec) for spec in specs],
+                        workers=args.workers, ray_address=args.ray,
+                        on_result=lambda r: run.add(r.key, r.value if r.ok else
+                                                    {"failed": True, "error": r.error}))
+
 Executors:
 
 * ``workers=0`` (default): in this process, one task after another.
@@ -75,10 +82,9 @@ def _normalise(tasks) -> list[tuple[Any, Any]]:
     items = list(tasks.items()) if isinstance(tasks, dict) else list(tasks)
     out, seen = [], set()
     for i, item in enumerate(items):
-        try:
-            key, payload = item
-        except (TypeError, ValueError):
-            raise ValueError(f"task {i} must be a (key, payload) pair; got {item!r}") from None
+        if not (isinstance(item, (tuple, list)) and len(item) == 2):
+            raise ValueError(f"task {i} must be a (key, payload) pair (tuple); got {item!r:.200}")
+        key, payload = item
         try:
             hash(key)
         except TypeError:

@@ -60,6 +60,8 @@ def test_bad_tasks_and_functions_are_rejected():
         run_tasks(noisy_sum, [("a", (1, 1)), ("a", (2, 2))], progress=False)
     with pytest.raises(ValueError, match="pair"):
         run_tasks(noisy_sum, [("a", (1, 1), 3)], progress=False)
+    with pytest.raises(ValueError, match="pair"):
+        run_tasks(noisy_sum, [{"key": "a", "n": 1}], progress=False)
     with pytest.raises(ValueError, match="module level"):
         run_tasks(lambda p: p, [("a", 1)], workers=2, progress=False)
     with pytest.raises(UserError, match="--workers"):
