@@ -214,6 +214,15 @@ class PosteriorField(Estimate):
         out.dropped_mass = float(max(1.0 - w[top].sum() / w.sum(), 0.0))
         return out
 
+    @classmethod
+    def from_belief(cls, belief, bank_params: field_module.FieldParams, **kwargs) -> "PosteriorField":
+        """:meth:`from_weights` with a :class:`~reach_drake.belief.Belief`'s weights;
+        ``bank_params`` are its pool's N fields in row order."""
+        if bank_params.batch_shape != (belief.pool.n_fields,):
+            raise ValueError(f"bank_params must hold the belief's {belief.pool.n_fields} fields; "
+                             f"got batch {bank_params.batch_shape}")
+        return cls.from_weights(bank_params, belief.weights, gamma=belief.config.gamma, **kwargs)
+
     def values(self, q) -> np.ndarray:
         """(B, M) member field values at q (M, 4).
 

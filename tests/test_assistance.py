@@ -79,6 +79,15 @@ def test_from_weights_keeps_the_top_mass_in_bank_order():
     np.testing.assert_allclose(post.weights.sum(), 1.0)
     with pytest.raises(ValueError, match="one entry per bank member"):
         A.PosteriorField.from_weights(bank, w[:3])
+    # from a Belief over the same bank: its weights, its gamma
+    q = SPACE.sample_uniform(np.random.default_rng(2), 40)
+    belief = Belief(CandidatePool(q, evaluate(bank, q)), BeliefConfig(method="dense", gamma=0.07),
+                    prior_logits=np.log(np.maximum(w, 1e-300)))
+    post2 = A.PosteriorField.from_belief(belief, bank, mass=0.99)
+    np.testing.assert_array_equal(post2.members, [1, 2])
+    assert post2.gamma == 0.07
+    np.testing.assert_allclose(post2.mean(q), belief.weights[[1, 2]] @ evaluate(bank, q)[[1, 2]]
+                               / belief.weights[[1, 2]].sum())
 
 
 def test_shifted_estimate_adds_the_bias():
