@@ -227,11 +227,13 @@ class PosteriorField(Estimate):
         """(B, M) member field values at q (M, 4).
 
         Large batches (B M >= 20,000) use :func:`reach_drake.field.evaluate_bank` (float32,
-        agrees with :func:`~reach_drake.field.evaluate` to ~1e-5 rad and ~10x faster),
-        small ones the float64 :func:`~reach_drake.field.evaluate`."""
+        agrees with :func:`~reach_drake.field.evaluate` to ~1e-5 rad and ~10x faster; one
+        torch thread), small ones the float64 :func:`~reach_drake.field.evaluate`."""
         q = _as_q(q)
         if self.weights.size * q.shape[0] >= 20_000:
-            return field_module.evaluate_bank(self.params, q).astype(np.float64)
+            # one torch thread: these products are small, and on a shared machine a second
+            # thread mostly waits (the bench ran ~20x slower with 2 threads under load)
+            return field_module.evaluate_bank(self.params, q, threads=1).astype(np.float64)
         return field_module.evaluate(self.params, q)
 
     def mean(self, q) -> np.ndarray:

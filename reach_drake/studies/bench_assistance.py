@@ -66,7 +66,7 @@ def run(args) -> int:
     out = prepare_out_dir(args.out)
     n_swivel = args.swivel or A.DEFAULT_N_SWIVEL
     users = 1 if args.quick else args.users
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # see PosteriorField.values: a 2nd thread mostly waits when shared
     wall0 = time.perf_counter()
     model = load_model(args.model)
     if args.quick and model.num_embeddings > 1000:
