@@ -39,9 +39,10 @@ def box_field(lower_deg, upper_deg) -> FieldParams:
     )
 
 
-def test_importing_the_body_model_does_not_import_pydrake():
+def test_importing_the_pure_modules_does_not_import_pydrake():
     code = (
-        "import sys, reach_drake.body, reach_drake.field, reach_drake.space\n"
+        "import sys, reach_drake.body, reach_drake.assistance, reach_drake.stats, reach_drake.executor\n"
+        "import reach_drake.envelopes  # assistance's top-mass selection imports it lazily\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'pydrake')\n"
         "print(len(bad)); print(bad[:5])\n"
     )

@@ -13,7 +13,6 @@ def brute_force_p(data):
     """Permutation p of the Friedman statistic by enumerating every within-row permutation."""
     data = np.asarray(data, dtype=float)
     obs = stats.friedman_statistic(data)
-    k = data.shape[1]
     rows = [list(itertools.permutations(row)) for row in data]
     hits = total = 0
     for combo in itertools.product(*rows):
