@@ -31,8 +31,11 @@ line; :func:`reach_drake.body.hand_ik` gives it in closed form); it is swept at
 which the ones inside the joint space count) and the statistic is evaluated for all
 points and rows in one vectorised call. The score of p is the best row's statistic, so a
 window of reachable swivel narrower than the step can be missed (a conservative error).
-Cost: O(K n_swivel B) field evaluations for K points and B members; measured on the
-shared 2-core machine under load, see ``tests/test_assistance.py`` and the README.
+Cost: O(K n_swivel B) field evaluations for K points and B members (``reach-drake
+bench assistance`` measures it; numbers in the README). A broad posterior keeps many
+members (after 20 active queries, 1,000-2,000 of the shipped 10,000 carry 0.999 of the
+mass), so a study should cap them with ``PosteriorField.from_weights(...,
+max_members=500)``, which the benchmark shows moves the placements by millimetres.
 
 Policies (:func:`plan_placement`), for an item whose hand goal (grasp point) is at
 ``item_p_W``; targets keep the item's height and stay on the table top (``table``):
@@ -211,15 +214,26 @@ class PosteriorField(Estimate):
         out.dropped_mass = float(max(1.0 - w[top].sum() / w.sum(), 0.0))
         return out
 
+    @classmethod
+    def from_belief(cls, belief, bank_params: field_module.FieldParams, **kwargs) -> "PosteriorField":
+        """:meth:`from_weights` with a :class:`~reach_drake.belief.Belief`'s weights;
+        ``bank_params`` are its pool's N fields in row order."""
+        if bank_params.batch_shape != (belief.pool.n_fields,):
+            raise ValueError(f"bank_params must hold the belief's {belief.pool.n_fields} fields; "
+                             f"got batch {bank_params.batch_shape}")
+        return cls.from_weights(bank_params, belief.weights, gamma=belief.config.gamma, **kwargs)
+
     def values(self, q) -> np.ndarray:
         """(B, M) member field values at q (M, 4).
 
         Large batches (B M >= 20,000) use :func:`reach_drake.field.evaluate_bank` (float32,
-        agrees with :func:`~reach_drake.field.evaluate` to ~1e-5 rad and ~10x faster),
-        small ones the float64 :func:`~reach_drake.field.evaluate`."""
+        agrees with :func:`~reach_drake.field.evaluate` to ~1e-5 rad and ~10x faster; one
+        torch thread), small ones the float64 :func:`~reach_drake.field.evaluate`."""
         q = _as_q(q)
         if self.weights.size * q.shape[0] >= 20_000:
-            return field_module.evaluate_bank(self.params, q).astype(np.float64)
+            # one torch thread: these products are small, and on a shared machine a second
+            # thread mostly waits (the bench ran ~20x slower with 2 threads under load)
+            return field_module.evaluate_bank(self.params, q, threads=1).astype(np.float64)
         return field_module.evaluate(self.params, q)
 
     def mean(self, q) -> np.ndarray:

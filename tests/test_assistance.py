@@ -79,6 +79,15 @@ def test_from_weights_keeps_the_top_mass_in_bank_order():
     np.testing.assert_allclose(post.weights.sum(), 1.0)
     with pytest.raises(ValueError, match="one entry per bank member"):
         A.PosteriorField.from_weights(bank, w[:3])
+    # from a Belief over the same bank: its weights, its gamma
+    q = SPACE.sample_uniform(np.random.default_rng(2), 40)
+    belief = Belief(CandidatePool(q, evaluate(bank, q)), BeliefConfig(method="dense", gamma=0.07),
+                    prior_logits=np.log(np.maximum(w, 1e-300)))
+    post2 = A.PosteriorField.from_belief(belief, bank, mass=0.99)
+    np.testing.assert_array_equal(post2.members, [1, 2])
+    assert post2.gamma == 0.07
+    np.testing.assert_allclose(post2.mean(q), belief.weights[[1, 2]] @ evaluate(bank, q)[[1, 2]]
+                               / belief.weights[[1, 2]].sum())
 
 
 def test_shifted_estimate_adds_the_bias():
@@ -210,3 +219,19 @@ def test_no_reachable_spot_anywhere_falls_back_to_the_comfortable_spot():
     p = A.plan_placement("just_right", [0.60, -0.2, Z], nothing, grid_step=0.2)
     assert p.move and not p.predicted_reachable
     np.testing.assert_allclose(p.target_p_W, A.comfortable_spot(Z))
+
+
+def test_bench_assistance_quick_run_writes_the_timings(tmp_path):
+    import json
+
+    from reach_drake.cli import main
+
+    out = tmp_path / "bench"
+    assert main(["bench", "assistance", "--quick", "--queries", "3", "--max-members", "30",
+                 "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["users"] == 1 and res["caps"] == [30] and res["hand_ik_ms"] > 0
+    row = res["rows"][0]["caps"]["30"]
+    assert set(row["plan_placement_s"]) == {f"{p}/{i}" for p in A.POLICIES for i in ("far", "near")}
+    assert row["max_target_shift_vs_first_cap_m"] == 0.0
+    assert row["members"] == 30 and 0 < row["dropped_mass"] < 1
