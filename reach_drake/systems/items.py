@@ -114,7 +114,7 @@ class ItemSet:
         retrieved item on the plate."""
         p = item_rest_position(self.names[k], xy) + [0.0, 0.0, z_lift]
         plant.SetFreeBodyPose(plant_context, self.bodies[k], RigidTransform(p))
-        plant.SetFreeBodySpatialVelocity(self.bodies[k], _zero_velocity(), plant_context)
+        plant.SetFreeBodySpatialVelocity(plant_context, self.bodies[k], _zero_velocity())
 
     def reset(self, plant: MultibodyPlant, plant_context) -> None:
         """Every item at its starting spot, nothing held."""

@@ -1,0 +1,130 @@
+"""``reach-drake study sandwich --quick``: results files, a faulted trial, resume after a kill."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reach_drake.cli import main as cli_main
+from reach_drake.studies.sandwich import (
+    CONDITIONS, FAULT_ENV, MAIN_CONDITIONS, MEASURES, friedman, latin_square_order, posthoc,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def network_unrestricted(monkeypatch):
+    monkeypatch.delenv("DRAKE_ALLOW_NETWORK", raising=False)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """Two participants; participant 0's simulation is made to fail."""
+    out = tmp_path_factory.mktemp("sandwich")
+    os.environ[FAULT_ENV] = "0"
+    try:
+        assert cli_main(["study", "sandwich", "--quick", "--out", str(out), "--no-progress"]) == 0
+    finally:
+        del os.environ[FAULT_ENV]
+    return out
+
+
+def test_quick_results_file_has_the_issue_shape(quick_run):
+    r = json.loads((quick_run / "results.json").read_text())
+    assert r["complete"] is True and r["progress"]["done"] == 2 and r["progress"]["failed"] == 1
+    assert r["conditions"] == list(MAIN_CONDITIONS) and r["participants"] == 2
+    assert set(r["measures"]) == set(MEASURES)
+    for m in MEASURES:
+        assert set(r["measures"][m]) == set(CONDITIONS)
+        for c in CONDITIONS:
+            cell = r["measures"][m][c]
+            assert len(cell["values"]) == 1  # the faulted participant is left out
+            assert cell["mean"] == pytest.approx(np.mean(cell["values"]))
+    assert set(r["friedman"]) == set(MEASURES) and set(r["posthoc"]) == set(MEASURES)
+    assert r["wall_time_s"] > 0
+    # One item inside reach, one beyond: both retrieved under just-right, the far one moved.
+    assert r["measures"]["success"]["just-right"]["values"] == [2.0]
+    # always-help moves the bread although it was within reach: over-assistance.
+    assert r["measures"]["over_assistance"]["always-help"]["values"][0] >= 1
+    assert r["measures"]["over_assistance"]["just-right"]["values"] == [0.0]
+    assert (r["measures"]["engagement"]["always-help"]["values"][0]
+            < r["measures"]["engagement"]["just-right"]["values"][0])
+
+
+def test_a_faulted_participant_is_recorded_and_the_study_goes_on(quick_run):
+    r = json.loads((quick_run / "results.json").read_text())
+    assert len(r["failed"]) == 1 and r["failed"][0]["participant"] == 0
+    assert "fault injected" in r["failed"][0]["error"]
+    lines = [json.loads(x) for x in (quick_run / "rows.jsonl").read_text().splitlines()[1:]]
+    rows = {x["key"]: x["row"] for x in lines}
+    assert rows["participant_0"]["failed"] is True
+    assert "measures" in rows["participant_1"]
+
+
+def test_csv_and_chart(quick_run):
+    with open(quick_run / "rows.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(CONDITIONS) * 2  # participant 1: 5 conditions x 2 items
+    assert {r["condition"] for r in rows} == set(CONDITIONS)
+    assert (quick_run / "sandwich.png").stat().st_size > 10_000
+
+
+def test_resume_after_a_kill_gives_the_uninterrupted_rows(quick_run, tmp_path):
+    out = tmp_path / "killed"
+    env = dict(os.environ, **{FAULT_ENV: "0"})
+    env.pop("DRAKE_ALLOW_NETWORK", None)
+    cmd = [sys.executable, "-m", "reach_drake.cli", "study", "sandwich", "--quick", "--out", str(out),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rows_file = out / "rows.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        if rows_file.exists() and len(rows_file.read_text().splitlines()) >= 2:
+            break  # the first row is durable: kill mid-run
+        if proc.poll() is not None:
+            pytest.fail("the run ended before it could be killed")
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial = json.loads((out / "results.json").read_text())
+    assert partial["complete"] is False
+    subprocess.run(cmd + ["--resume"], cwd=REPO, env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+    keys = [json.loads(x)["key"] for x in rows_file.read_text().splitlines()[1:]]
+    assert sorted(keys) == ["participant_0", "participant_1"]  # nothing lost, nothing twice
+    resumed = json.loads((out / "results.json").read_text())
+    uninterrupted = json.loads((quick_run / "results.json").read_text())
+    assert resumed["complete"] is True
+    assert resumed["measures"] == uninterrupted["measures"]
+    assert resumed["friedman"] == uninterrupted["friedman"]
+
+
+def test_counterbalanced_order():
+    rows = [latin_square_order(i)[:4] for i in range(4)]
+    for j in range(4):  # every condition once in every position
+        assert sorted(r[j] for r in rows) == sorted(MAIN_CONDITIONS)
+    assert all(latin_square_order(i)[4] == "conservative" for i in range(4))
+
+
+def test_friedman_and_posthoc_on_a_known_table():
+    from scipy import stats
+
+    X = np.array([[1, 2, 3, 4], [1, 3, 2, 4], [2, 1, 3, 4], [1, 2, 4, 3], [1, 2, 3, 4.0]])
+    f = friedman(X, permutations=2000)
+    expected = stats.friedmanchisquare(*X.T)
+    assert f["chi2"] == pytest.approx(expected.statistic)
+    assert f["p"] == pytest.approx(expected.pvalue)
+    assert 0 < f["p_permutation"] < 0.05 and f["kendall_w"] == pytest.approx(f["chi2"] / (5 * 3))
+    flat = friedman(np.ones((5, 4)), permutations=100)
+    assert flat["chi2"] == 0 and flat["p"] == 1.0
+    holm = posthoc(X, ["a", "b", "c", "d"])
+    assert set(holm) == {"a_vs_b", "a_vs_c", "a_vs_d", "b_vs_c", "b_vs_d", "c_vs_d"}
+    assert all(0 < p <= 1 for p in holm.values())
