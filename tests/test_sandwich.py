@@ -118,12 +118,12 @@ def test_friedman_and_posthoc_on_a_known_table():
     from scipy import stats
 
     X = np.array([[1, 2, 3, 4], [1, 3, 2, 4], [2, 1, 3, 4], [1, 2, 4, 3], [1, 2, 3, 4.0]])
-    f = friedman(X, permutations=2000)
+    f = friedman(X)
     expected = stats.friedmanchisquare(*X.T)
     assert f["chi2"] == pytest.approx(expected.statistic)
     assert f["p"] == pytest.approx(expected.pvalue)
     assert 0 < f["p_permutation"] < 0.05 and f["kendall_w"] == pytest.approx(f["chi2"] / (5 * 3))
-    flat = friedman(np.ones((5, 4)), permutations=100)
+    flat = friedman(np.ones((5, 4)))
     assert flat["chi2"] == 0 and flat["p"] == 1.0
     holm = posthoc(X, ["a", "b", "c", "d"])
     assert set(holm) == {"a_vs_b", "a_vs_c", "a_vs_d", "b_vs_c", "b_vs_d", "c_vs_d"}

@@ -47,29 +47,23 @@ from pathlib import Path
 
 import numpy as np
 
+from ..assistance import Table
+
 MAIN_CONDITIONS = ("under-predict", "over-predict", "always-help", "just-right")
 EXTRA_CONDITIONS = ("conservative",)
 CONDITIONS = MAIN_CONDITIONS + EXTRA_CONDITIONS
 MEASURES = ("success", "over_assistance", "under_assistance", "engagement", "workload")
-#: Bias [rad] added to (over-predict) or taken from (under-predict) the posterior mean
-#: field before just-right's rule: the estimated envelope grown / shrunk by about 8.6 deg.
-PREDICTION_BIAS = 0.15
-#: conservative: the posterior's 0.2 quantile of f over the members carrying 99% of the
-#: mass instead of the mean.
-CONSERVATIVE_QUANTILE = 0.2
-#: x [m] of the table's near edge (table centre 0.75, 0.9 m deep) and how far inside it
-#: the comfortable spot is kept.
-TABLE_NEAR_EDGE_X = 0.30
-COMFORT_EDGE_MARGIN = 0.12
-#: The statistics use at most this many members (the highest-weight ones within 99% of
-#: the posterior mass, renormalised): a cap on the cost with a flat early posterior.
-MAX_MEMBERS = 256
-#: just-right places the item this far [m] inside the estimated boundary.
-INSIDE_MARGIN = 0.03
+#: The posterior statistics use at most this many members (the highest-weight ones
+#: within 99.9% of the mass, renormalised): a cap on the cost of a decision with a flat
+#: early posterior (assistance.py's docstring; ``reach-drake bench assistance``).
+MAX_MEMBERS = 500
 #: Environment variable naming participant indices (comma-separated) whose simulation
 #: is made to fail (for testing the study's failure handling).
 FAULT_ENV = "REACH_DRAKE_SANDWICH_FAULT"
 MAX_SIM_TIME = 2000.0
+#: Where items may be put: the table top less 0.10 m at every edge (the items' footprint,
+#: up to 0.05 m in radius, plus a margin: an item released at the edge can topple off).
+TASK_TABLE = Table(margin=0.10)
 #: --quick: calibration queries and items (one inside, one beyond a typical reach).
 QUICK_QUERIES = 2
 QUICK_ITEMS = ("bread", "mustard")
@@ -94,88 +88,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # ------------------------------------------------------------------ decisions
 def make_decide(model, profile, pool):
-    """The AssistancePlanner's pure decision: ``decide(policy, p_W, weights)``.
-
-    Predicted reachability of a hand goal p: some arm configuration with the hand at p
-    (body.hand_ik, 24 swivel samples x 4 branches, closed form) has statistic(f) >= 0,
-    where the statistic over the posterior's members carrying 99% of the mass is the
-    weighted mean (just-right, always-help), the mean minus / plus PREDICTION_BIAS
-    (under- / over-predict) or the weighted CONSERVATIVE_QUANTILE (conservative). Cost:
-    one field evaluation of the top (<= MAX_MEMBERS) members at <= 96 configurations
-    per point, all points of a line search at once (about 0.1-0.5 s per decision here).
-    """
-    from ..body import hand_ik, hand_positions_np
-    from ..envelopes import top_mass
-    from ..field import evaluate
+    """The AssistancePlanner's pure decision ``decide(condition, p_W, weights)``:
+    :func:`reach_drake.assistance.plan_placement` of the condition's policy on the
+    posterior (:class:`~reach_drake.assistance.PosteriorField` of the bank's decoded
+    fields and the belief's weights, the highest-weight members within 99.9% of the
+    mass, at most :data:`MAX_MEMBERS`), for the participant's body, on the task's table
+    (:data:`TASK_TABLE`)."""
+    from ..assistance import PosteriorField, plan_placement
 
     params = model.decode()
-    body = profile.body
-    p_rest = hand_positions_np(profile.band.rest[None], body=body)[0]
-    swivel = np.linspace(-np.pi, np.pi, 24, endpoint=False)
-    # always-help's spot: in front of the hand at rest, kept COMFORT_EDGE_MARGIN from the
-    # table's near edge (an item put right at the edge can topple off).
-    comfort_xy = np.array([max(p_rest[0], TABLE_NEAR_EDGE_X + COMFORT_EDGE_MARGIN), p_rest[1]])
 
-    def statistic_fn(policy, weights):
-        idx = top_mass(weights, 0.99)[:MAX_MEMBERS]
-        w = weights[idx] / weights[idx].sum()
-        members = params[idx]
-
-        def stat(q):
-            F = np.atleast_2d(evaluate(members, q))  # (n, R)
-            if policy == "conservative":
-                order = np.argsort(F, axis=0)
-                cw = np.cumsum(w[order], axis=0)
-                pick = np.argmax(cw >= CONSERVATIVE_QUANTILE, axis=0)
-                return np.take_along_axis(F, order, axis=0)[pick, np.arange(F.shape[1])]
-            mean = w @ F
-            if policy == "under-predict":
-                return mean - PREDICTION_BIAS
-            if policy == "over-predict":
-                return mean + PREDICTION_BIAS
-            return mean
-
-        return stat
-
-    def predicted_many(stat, points):
-        """Predicted reachability of each point (P, 3), one field evaluation for all."""
-        qs, owner = [], []
-        for i, p in enumerate(points):
-            q, valid = hand_ik(p, body=body, swivel=swivel)
-            qs.append(q[valid])
-            owner.append(np.full(int(valid.sum()), i))
-        out = np.zeros(len(points), dtype=bool)
-        if not any(len(q) for q in qs):
-            return out
-        values = stat(np.concatenate(qs))
-        owner = np.concatenate(owner)
-        np.maximum.at(best := np.full(len(points), -np.inf), owner, values)
-        return best >= 0
-
-    def predicted(stat, p):
-        return bool(predicted_many(stat, [p])[0])
-
-    def decide(policy, p_W, weights):
-        p_W = np.asarray(p_W, dtype=float)
-        comfort = np.array([comfort_xy[0], comfort_xy[1], p_W[2]])
-        stat = statistic_fn(policy, np.asarray(weights, dtype=float))
-        if policy == "always-help":
-            if np.linalg.norm(p_W[:2] - comfort[:2]) < 0.05:
-                return False, p_W, predicted(stat, p_W)
-            return True, comfort, predicted(stat, comfort)
-        if predicted(stat, p_W):
-            return False, p_W, True
-        # Move it along the table toward the person until just inside the estimate.
-        direction = comfort - p_W
-        length = float(np.linalg.norm(direction[:2]))
-        if length < 1e-6:
-            return False, p_W, False
-        steps = np.linspace(0.0, 1.0, 21)[1:]
-        ok = predicted_many(stat, [p_W + s * direction for s in steps])
-        if ok.any():
-            s_in = min(1.0, steps[int(np.argmax(ok))] + INSIDE_MARGIN / length)
-            return True, p_W + s_in * direction, True
-        return True, comfort, predicted(stat, comfort)
+    def decide(condition, p_W, weights):
+        estimate = PosteriorField.from_weights(params, np.asarray(weights, dtype=float),
+                                               max_members=MAX_MEMBERS)
+        placement = plan_placement(condition.replace("-", "_"), np.asarray(p_W, dtype=float), estimate,
+                                   person=profile.body, table=TASK_TABLE)
+        return placement.move, placement.target_p_W, placement.predicted_reachable
 
     return decide
 
@@ -295,109 +223,32 @@ def _model(path):
     return _MODELS[key]
 
 
-def _safe_run(task: dict) -> tuple[str, dict]:
-    try:
-        return task["key"], run_one(task)
-    except Exception as e:  # a failed trial is recorded and the study goes on
-        return task["key"], {"failed": True, "participant": task["spec"],
-                             "error": f"{type(e).__name__}: {e}"}
-
-
-def run_tasks(fn, tasks, *, workers: int = 0, ray_address: str | None = None, on_result=None):
-    """Run ``fn`` over ``tasks`` in-process, in a local process pool or on Ray; calls
-    ``on_result(result)`` as each finishes (in task order). Results do not depend on the
-    executor (each task carries its own seeds)."""
-    try:
-        from ..executor import run_tasks as shared  # the shared executor, when present
-    except ImportError:
-        shared = None
-    if shared is not None:
-        return shared(fn, tasks, workers=workers, ray_address=ray_address, on_result=on_result)
-    results = []
-    if ray_address:
-        import ray
-
-        ray.init(address=None if ray_address == "local" else ray_address, ignore_reinit_error=True,
-                 **({"local_mode": True} if ray_address == "local" else {}))
-        remote = ray.remote(fn)
-        for r in ray.get([remote.remote(t) for t in tasks]):
-            results.append(r)
-            on_result and on_result(r)
-        return results
-    if workers and workers > 0:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for r in pool.imap(fn, tasks):
-                results.append(r)
-                on_result and on_result(r)
-        return results
-    for t in tasks:
-        r = fn(t)
-        results.append(r)
-        on_result and on_result(r)
-    return results
-
-
 # ------------------------------------------------------------------ statistics
-def _holm(pvalues: dict) -> dict:
-    keys = sorted(pvalues, key=lambda k: pvalues[k])
-    m, running, out = len(keys), 0.0, {}
-    for rank, k in enumerate(keys):
-        running = max(running, min(1.0, (m - rank) * pvalues[k]))
-        out[k] = running
-    return out
-
-
-def friedman(X: np.ndarray, *, permutations: int = 10_000, seed: int = 0) -> dict:
-    """Friedman test on X (n participants, k conditions): tie-corrected chi2, p (chi-square
-    with k-1 dof), Kendall's W and a permutation p (condition labels shuffled within
-    each participant; shuffling permutes a row's ranks and keeps its tie correction)."""
-    from scipy import stats
+def friedman(X: np.ndarray, *, seed: int = 0) -> dict:
+    """:func:`reach_drake.stats.friedman` of X (n, k), reduced to the results fields;
+    constant data (no differences at all) is chi2 0, p 1."""
+    from .. import stats
 
     X = np.asarray(X, dtype=float)
-    n, k = X.shape
-    if n < 2:
-        return {"chi2": None, "p": None, "p_permutation": None, "kendall_w": None}
-    R = stats.rankdata(X, axis=1)
-    ties = sum(((np.unique(r, return_counts=True)[1] ** 3).sum() - k) for r in R)
-    denom = 1 - ties / (n * (k**3 - k))
-
-    def chi2_of(rank_sums):
-        if denom <= 1e-12:
-            return np.zeros(rank_sums.shape[:-1])
-        return (12.0 / (n * k * (k + 1)) * (rank_sums**2).sum(axis=-1) - 3 * n * (k + 1)) / denom
-
-    chi2 = float(chi2_of(R.sum(axis=0)))
-    p = float(stats.chi2.sf(chi2, k - 1)) if denom > 1e-12 else 1.0
-    rng = np.random.default_rng(seed)
-    idx = np.argsort(rng.random((permutations, n, k)), axis=2)
-    Rp = np.take_along_axis(np.broadcast_to(R, (permutations, n, k)), idx, axis=2)
-    count = int((chi2_of(Rp.sum(axis=1)) >= chi2 - 1e-9).sum())
-    return {"chi2": chi2, "p": p, "p_permutation": (count + 1) / (permutations + 1),
-            "kendall_w": chi2 / (n * (k - 1))}
+    if np.all(X == X[:1, :1]) or np.all(X == X[:, :1]):
+        n, k = X.shape
+        return {"chi2": 0.0, "p": 1.0, "p_permutation": 1.0, "kendall_w": 0.0}
+    f = stats.friedman(X, seed=seed)
+    return {k: f[k] for k in ("chi2", "p", "p_permutation", "kendall_w", "permutation_method")}
 
 
 def posthoc(X: np.ndarray, names) -> dict:
-    """Wilcoxon signed-rank p for every pair of columns, Holm-corrected."""
-    from scipy import stats
+    """Holm-corrected Wilcoxon p per pair, {"A_vs_B": p_holm} (reach_drake.stats)."""
+    from .. import stats
 
-    raw = {}
-    for a in range(len(names)):
-        for b in range(a + 1, len(names)):
-            d = X[:, a] - X[:, b]
-            if np.all(d == 0) or len(d) < 2:
-                raw[f"{names[a]}_vs_{names[b]}"] = 1.0
-                continue
-            raw[f"{names[a]}_vs_{names[b]}"] = float(stats.wilcoxon(X[:, a], X[:, b]).pvalue)
-    return _holm(raw)
+    return {pair: v["p_holm"] for pair, v in stats.wilcoxon_posthoc(np.asarray(X, dtype=float), names).items()}
 
 
 def summarise(rows: list[dict], *, n_total: int, wall: float, tests: bool = True) -> dict:
     good = [r for r in rows if not r.get("failed")]
     out = {"conditions": list(MAIN_CONDITIONS), "extra_conditions": list(EXTRA_CONDITIONS),
            "participants": n_total, "participants_complete": len(good),
-           "failed": [{"participant": r["participant"]["index"], "error": r["error"]}
+           "failed": [{"participant": r["participant"]["index"], "error": r["error"].splitlines()[0]}
                       for r in rows if r.get("failed")],
            "measures": {}, "friedman": {}, "posthoc": {}, "wall_time_s": wall}
     for m in MEASURES:
@@ -480,6 +331,7 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
+    from ..executor import run_tasks
     from ..results import ResultsRun, UserError, check_writable_file
     from ..task_scenario import DEFAULT_SANDWICH_FILE, load_sandwich_scenario
 
@@ -520,7 +372,9 @@ def _run(args) -> int:
         return results, rows
 
     def on_result(result):
-        key, row = result
+        key = result.key
+        row = result.value if result.ok else {"failed": True, "participant": tasks_by_key[key]["spec"],
+                                               "error": result.error}
         run_.add(key, row)
         write(False)
         if progress is not None:
@@ -530,7 +384,9 @@ def _run(args) -> int:
         print(f"{key}: {status}", file=sys.stderr)
 
     write(False)
-    run_tasks(_safe_run, tasks, workers=args.workers, ray_address=args.ray, on_result=on_result)
+    tasks_by_key = {t["key"]: t for t in tasks}
+    run_tasks(run_one, [(t["key"], t) for t in tasks], workers=args.workers, ray_address=args.ray,
+              progress=False, on_result=on_result)
     results, rows = write(True)
     write_csv(run_.out / "rows.csv", rows)
     if results["participants_complete"]:
