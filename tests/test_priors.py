@@ -159,3 +159,10 @@ def test_calibration_session_starts_from_a_description(tmp_path, monkeypatch):
     plain = run_session(load_scenario(data="session: {num_queries: 2}"), out=tmp_path / "u", model=bank,
                         progress=False, log=lambda *a: None)
     assert plain["text_prior"] is None
+
+
+def test_calibrate_accepts_describe():
+    from reach_drake.cli import build_parser
+
+    args = build_parser().parse_args(["calibrate", "--out", "x", "--describe", "C6 spinal cord injury"])
+    assert args.describe == "C6 spinal cord injury"
