@@ -26,7 +26,7 @@ import numpy as np
 
 from .space import JOINT_NAMES
 
-ANCHOR_TABLE_VERSION = "1.0"
+ANCHOR_TABLE_VERSION = "1.1"
 
 NORKIN = "Norkin & White, Measurement of Joint Motion, Table A.1 (AAOS, AMA, Boone & Azen)"
 
@@ -158,6 +158,119 @@ OOD_CONDITIONS: dict[str, Condition] = {
     ]
 }
 """Conditions held out of training (the out-of-distribution population)."""
+
+
+# ----------------------------------------------------------- coupled joint limits
+# Healthy adults' joint limits are coupled across joints: how far the humerus rotates about
+# its axis depends on how high the arm is, and how high it can be raised depends on the
+# direction (plane) it is raised in. Each fact below carries its source; the population
+# generator (reach_drake.population) draws them with the field's primitives and scales them
+# with a user's (impaired) per-joint limits, so impairments act on the coupled limits too.
+
+
+@dataclass(frozen=True)
+class CoupledFact:
+    """A published coupled-limit figure: a named quantity tabulated at knots (degrees)."""
+
+    name: str
+    knots: tuple[float, ...]
+    values: tuple[float, ...]
+    source: str
+    status: str  # "R" read (number from the source), "E" derived / estimated, as stated
+
+
+COUPLED_LIMITS: dict[str, CoupledFact] = {
+    f.name: f
+    for f in [
+        CoupledFact(
+            # knots: plane of elevation [deg]: 0 = abduction (frontal plane), 90 = flexion
+            # (forward), -90 = extension (behind the body), +-180 = across the body
+            "max_elevation_by_plane",
+            knots=(-180.0, -90.0, -50.0, 0.0, 90.0, 120.0, 140.0, 150.0, 180.0),
+            values=(11.2, 73.3, 108.9, 174.9, 162.3, 145.9, 121.6, 75.9, 11.2),
+            source="Haering, PhD thesis (2015), maximum humeral elevation per plane of "
+            "elevation, union of 16 adults, 1-deg steps (CLINICAL_NOTES: transcribed values); "
+            "-180 is given the +180 value (the plane is periodic). The boundary is the "
+            "shoulder's joint sinus (Engin & Chen, J Biomech Eng 1986 / AAMRL-TR-87-011): a "
+            "closed cone of humerus directions, here parametrised by plane and elevation.",
+            status="R (values) / E (-180 knot)",
+        ),
+        CoupledFact(
+            # knots: humeral elevation [deg]; values: external-rotation limit [deg]
+            "external_rotation_by_elevation",
+            knots=(0.0, 90.0, 180.0),
+            values=(76.5, 98.8, 60.5),
+            source="Vairo et al. 2012 (n = 622, doi 10.1186/1758-2555-4-33): active ER at the "
+            "side 76.5, at 90 abduction 98.8 (R); at 180 (arm vertical): Wang et al. 1998's "
+            "94 deg arc split in Vairo's 90-deg ER:IR ratio 98.8:54.7 (E)",
+            status="R (0, 90) / E (180)",
+        ),
+        CoupledFact(
+            # knots: humeral elevation [deg]; values: internal-rotation limit [deg]
+            "internal_rotation_by_elevation",
+            knots=(0.0, 90.0, 180.0),
+            values=(80.5, 54.7, 33.5),
+            source="Vairo et al. 2012: active IR at 90 abduction 54.7 (R); arm down: Wang et "
+            "al., J Biomech 31:899 (1998), total axial arc ~157 deg, minus Vairo's ER at the "
+            "side 76.5 (E); arm vertical: Wang's ~94 deg arc in Vairo's 90-deg ratio (E). "
+            "Humphries et al., JSES 24:1974 (2015): IR, not ER, is what drops with elevation "
+            "in the sagittal plane (R, qualitative)",
+            status="R (90) / E (0, 180)",
+        ),
+    ]
+}
+"""Coupled limits of the healthy shoulder (degrees), with sources."""
+
+WANG_AXIAL_ARC_DEG = (157.0, 94.0)
+"""Total axial-rotation arc with the arm down and with the arm vertical (Wang et al.,
+J Biomech 31:899, 1998; R via CLINICAL_NOTES). The generator's tests check against it."""
+
+VAIRO_90_ABDUCTION_DEG = (98.8, 54.7)
+"""Active ER and IR at 90 deg abduction (Vairo et al. 2012, n = 622; R)."""
+
+SHULDRD_FILL = 0.515
+"""Share of the shoulder's configuration-space box a healthy person reaches (SHULDRD,
+arXiv 2409.13905; R via CLINICAL_NOTES)."""
+
+
+def coupled_limit(name: str, x) -> np.ndarray:
+    """A coupled-limit fact of :data:`COUPLED_LIMITS` at ``x`` [deg], linear between knots."""
+    fact = COUPLED_LIMITS[name]
+    return np.interp(np.asarray(x, float), fact.knots, fact.values)
+
+
+def humerus_elevation_plane(abduction, flexion) -> tuple[np.ndarray, np.ndarray]:
+    """Humeral elevation and plane of elevation [rad] of (abduction, flexion) [rad].
+
+    This package's shoulder chain (``models/human_arm.sdf``, ``systems/human.py``):
+    abduction about the torso's -x, then flexion about the abducted -y, arm hanging along
+    -z at zero, so the humerus points along d = (sin f, -sin a cos f, -cos a cos f)
+    (x forward, -y lateral for the right arm). Elevation = angle between d and straight
+    down; plane = direction of d's horizontal part, 0 lateral (abduction), +90 forward
+    (flexion), -90 backward, +-180 across the body.
+    """
+    a, f = np.asarray(abduction, float), np.asarray(flexion, float)
+    elev = np.arccos(np.clip(np.cos(a) * np.cos(f), -1.0, 1.0))
+    plane = np.arctan2(np.sin(f), np.sin(a) * np.cos(f))
+    return elev, plane
+
+
+def elevation_margin(abduction, flexion) -> np.ndarray:
+    """Maximum elevation in the posture's plane minus its elevation [rad] (>= 0 reachable
+    by the healthy shoulder of Haering 2015, see :data:`COUPLED_LIMITS`)."""
+    elev, plane = humerus_elevation_plane(abduction, flexion)
+    emax = np.deg2rad(coupled_limit("max_elevation_by_plane", np.rad2deg(plane)))
+    return emax - elev
+
+
+def rotation_margin(elevation, rotation) -> np.ndarray:
+    """Distance [rad] of a rotation (+ internal) inside the elevation-dependent axial arc
+    of :data:`COUPLED_LIMITS` (negative outside). ``elevation`` [rad], >= 0."""
+    e = np.rad2deg(np.abs(np.asarray(elevation, float)))
+    er = np.deg2rad(coupled_limit("external_rotation_by_elevation", e))
+    ir = np.deg2rad(coupled_limit("internal_rotation_by_elevation", e))
+    r = np.asarray(rotation, float)
+    return np.minimum(r + er, ir - r)
 
 
 def all_conditions() -> dict[str, Condition]:
