@@ -16,6 +16,14 @@ Coupling patterns (``couplings``) name joint pairs where the condition restricts
 joint as a function of another -- e.g. the flexor synergy of stroke (loading shoulder
 abduction pulls the elbow into flexion, Dromerick et al. 2008) -- and are rendered by the
 population generator as a subtractive primitive at that corner of the pair.
+
+Coupled limits of the healthy shoulder (:data:`COUPLED_LIMITS`, each figure with its
+source): maximum humeral elevation by plane of elevation (Haering 2015; the shape of the
+shoulder sinus of Engin & Chen 1986) and the axial-rotation arc by elevation (Wang et
+al. 1998, Vairo et al. 2012), mapped into this package's joints by
+:func:`humerus_elevation_plane` (the arm model's own shoulder chain). The generator draws
+them on the joint pairs (abduction, flexion), (abduction, rotation), (flexion, rotation)
+and scales them with each user's limits (:mod:`reach_drake.population`, step 3).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ def test_shipped_model_loads_with_matching_metadata():
     assert m.metadata["config"] == asdict(TrainConfig())
     assert m.metadata["population"]["size"] == TrainConfig().population_size == m.num_embeddings
     assert m.metadata["population"]["seed"] == TrainConfig().population_seed
-    assert m.latent_dim == 16
+    assert m.latent_dim == TrainConfig().latent_dim
 
 
 def test_shipped_model_decodes_plausible_fields():
