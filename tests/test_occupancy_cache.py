@@ -89,3 +89,49 @@ def test_the_cache_is_keyed_by_the_decoded_embeddings(tiny_model, tmp_path):
     # a model with fewer embeddings (e.g. a test's small bank) never shares a file with it
     fewer = LatentModel(decoder=tiny_model.decoder, codes=tiny_model.codes[:10], codec=tiny_model.codec)
     assert PosteriorOccupancy(fewer, n=8, cache_dir=tmp_path, progress=False).cache_file != a.cache_file
+
+
+class _Decoded:
+    """What PosteriorOccupancy needs of a model, without torch (children are forked)."""
+
+    def __init__(self, model):
+        self.params, self.num_embeddings = model.decode(), model.num_embeddings
+
+    def decode(self):
+        return self.params
+
+
+def _worker(model, path, barrier, queue):
+    import time as _time
+
+    est = estimator(model, path, [])
+    compute = est._compute
+
+    def slow_compute(missing):  # long enough for the other process to want the same
+        _time.sleep(1.0)
+        compute(missing)
+
+    est._compute = slow_compute
+    barrier.wait()  # both have looked at the (missing) cache file
+    est.occupancy(np.full(model.num_embeddings, 1.0 / model.num_embeddings))
+    queue.put(est.evaluated)
+
+
+def test_two_processes_compute_the_cache_once(tiny_model, tmp_path):
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    barrier, queue = ctx.Barrier(2), ctx.Queue()
+    path = tmp_path / "occ.npz"
+    decoded = _Decoded(tiny_model)
+    procs = [ctx.Process(target=_worker, args=(decoded, path, barrier, queue)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    try:
+        evaluated = sorted(queue.get(timeout=60) for _ in procs)
+    finally:
+        for p in procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.kill()
+    assert evaluated == [0, tiny_model.num_embeddings]  # one computed, the other loaded
