@@ -157,7 +157,7 @@ def _cli(*argv, timeout=300):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path):
+def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path, capsys):
     import scipy.io
 
     cases = {}
@@ -175,17 +175,23 @@ def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path):
     (text / "ROM_Subject9_healthyR_Active.mat").write_text("not a mat file\n")
     cases["text"] = (text, str(text / "ROM_Subject9_healthyR_Active.mat"))
     cases["missing"] = (tmp_path / "nowhere", str(tmp_path / "nowhere"))
-    for name, (folder, needle) in cases.items():
-        p = _cli("--quick", "--out", str(tmp_path / f"o_{name}"), "--data-dir", str(folder))
-        assert p.returncode == 2, (name, p.stderr)
-        lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in p.stderr, (name, p.stderr)
-        assert "decoded" not in p.stdout  # refused before the expensive work
     (tmp_path / "afile").write_text("x")
-    for out in (tmp_path / "afile", Path("/proc/reach_drake_out")):
-        p = _cli("--quick", "--out", str(out), "--data-dir", str(DATA))
-        assert p.returncode == 2 and str(out) in p.stderr and "Traceback" not in p.stderr, p.stderr
-        assert len(p.stderr.strip().splitlines()) == 1
+    for name, (folder, needle) in cases.items():  # in process: the CLI's exit code and message
+        capsys.readouterr()
+        assert main(["bench", "active", "--quick", "--out", str(tmp_path / f"o_{name}"),
+                     "--data-dir", str(folder)]) == 2, name
+        err = capsys.readouterr()
+        lines = err.err.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (name, err.err)
+        assert "decoded" not in err.out  # refused before the expensive work
+    # as a user runs it: no traceback, exit 2, one line naming the file
+    for argv, needle in ((["--data-dir", str(text)], cases["text"][1]),
+                         (["--out", str(tmp_path / "afile")], str(tmp_path / "afile")),
+                         (["--out", "/proc/reach_drake_out"], "/proc/reach_drake_out")):
+        full = ["--quick", "--out", str(tmp_path / "o"), "--data-dir", str(DATA)] + argv
+        p = _cli(*full)
+        assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1 and "decoded" not in p.stdout
 
 
 def test_killed_run_is_marked_partial_and_resumes_to_the_uninterrupted_result(quick, tmp_path):
