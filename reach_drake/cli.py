@@ -19,6 +19,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
      "Table I: IoU, islands and latent smoothness of Ours, Ours (no reg) and Implicit"),
     ("study", "sandwich", "reach_drake.studies.sandwich",
      "Fig. 6c: simulated sandwich study (calibration + four-item task per assistance condition)"),
+    ("study", "arat", "reach_drake.studies.arat",
+     "Fig. 6e: ARAT-style session whose band tension rises; adaptive vs plain belief"),
     ("bench", "active", "reach_drake.studies.bench_active",
      "Fig. 5: IoU vs number of queries for the active-calibration methods"),
     ("bench", "speed", "reach_drake.studies.bench_speed",
