@@ -128,3 +128,12 @@ def test_friedman_and_posthoc_on_a_known_table():
     holm = posthoc(X, ["a", "b", "c", "d"])
     assert set(holm) == {"a_vs_b", "a_vs_c", "a_vs_d", "b_vs_c", "b_vs_d", "c_vs_d"}
     assert all(0 < p <= 1 for p in holm.values())
+
+
+@pytest.mark.slow  # two more quick studies (~3 CPU-minutes)
+def test_the_process_pool_gives_the_in_process_results(tmp_path):
+    a, b = tmp_path / "inproc", tmp_path / "pool"
+    assert cli_main(["study", "sandwich", "--quick", "--out", str(a), "--no-progress"]) == 0
+    assert cli_main(["study", "sandwich", "--quick", "--out", str(b), "--workers", "2", "--no-progress"]) == 0
+    ra, rb = (json.loads((d / "results.json").read_text()) for d in (a, b))
+    assert ra["measures"] == rb["measures"] and ra["friedman"] == rb["friedman"]
