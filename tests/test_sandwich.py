@@ -41,6 +41,8 @@ def test_quick_results_file_has_the_issue_shape(quick_run):
     r = json.loads((quick_run / "results.json").read_text())
     assert r["complete"] is True and r["progress"]["done"] == 2 and r["progress"]["failed"] == 1
     assert r["conditions"] == list(MAIN_CONDITIONS) and r["participants"] == 2
+    assert set(r) == {"conditions", "participants", "measures", "friedman", "posthoc", "wall_time_s",
+                      "complete", "progress", "config_hash"}
     assert set(r["measures"]) == set(MEASURES)
     for m in MEASURES:
         assert set(r["measures"][m]) == set(CONDITIONS)
@@ -61,8 +63,9 @@ def test_quick_results_file_has_the_issue_shape(quick_run):
 
 def test_a_faulted_participant_is_recorded_and_the_study_goes_on(quick_run):
     r = json.loads((quick_run / "results.json").read_text())
-    assert len(r["failed"]) == 1 and r["failed"][0]["participant"] == 0
-    assert "fault injected" in r["failed"][0]["error"]
+    failures = r["progress"]["failures"]
+    assert len(failures) == 1 and failures[0]["participant"] == 0
+    assert "fault injected" in failures[0]["error"]
     lines = [json.loads(x) for x in (quick_run / "rows.jsonl").read_text().splitlines()[1:]]
     rows = {x["key"]: x["row"] for x in lines}
     assert rows["participant_0"]["failed"] is True

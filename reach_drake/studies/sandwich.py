@@ -246,10 +246,9 @@ def posthoc(X: np.ndarray, names) -> dict:
 
 def summarise(rows: list[dict], *, n_total: int, wall: float, tests: bool = True) -> dict:
     good = [r for r in rows if not r.get("failed")]
-    out = {"conditions": list(MAIN_CONDITIONS), "extra_conditions": list(EXTRA_CONDITIONS),
-           "participants": n_total, "participants_complete": len(good),
-           "failed": [{"participant": r["participant"]["index"], "error": r["error"].splitlines()[0]}
-                      for r in rows if r.get("failed")],
+    # Exactly the issue's keys; conservative (EXTRA_CONDITIONS) appears in "measures"
+    # beside the four "conditions" but not in the tests. Failures: see failures_of.
+    out = {"conditions": list(MAIN_CONDITIONS), "participants": n_total,
            "measures": {}, "friedman": {}, "posthoc": {}, "wall_time_s": wall}
     for m in MEASURES:
         out["measures"][m] = {}
@@ -265,6 +264,12 @@ def summarise(rows: list[dict], *, n_total: int, wall: float, tests: bool = True
             out["friedman"][m] = {"chi2": None, "p": None, "p_permutation": None, "kendall_w": None}
             out["posthoc"][m] = {}
     return out
+
+
+def failures_of(rows: list[dict]) -> list[dict]:
+    """[{"participant", "error"}] of the failed rows (first line of the error)."""
+    return [{"participant": r["participant"]["index"], "error": r["error"].splitlines()[0]}
+            for r in rows if r.get("failed")]
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
@@ -309,7 +314,8 @@ def plot(path: Path, results: dict) -> None:
         if f.get("chi2") is not None:
             title += f"\nFriedman chi2={f['chi2']:.2f} p={f['p']:.3g}"
         ax.set_title(title, fontsize=9)
-    fig.suptitle(f"Simulated sandwich study (n = {results['participants_complete']}); "
+    n = len(results["measures"][MEASURES[0]][CONDITIONS[0]]["values"])
+    fig.suptitle(f"Simulated sandwich study (n = {n}); "
                  "mean and 95% CI; conservative is outside the test", fontsize=10)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
@@ -368,7 +374,9 @@ def _run(args) -> int:
         # The tests only once complete (partial results carry the measures so far).
         results = summarise(rows, n_total=n, wall=time.perf_counter() - start, tests=complete)
         run_.write(results, complete=complete, total=n,
-                   failed=sum(1 for r in rows if r.get("failed")))
+                   failed=sum(1 for r in rows if r.get("failed")),
+                   complete_participants=sum(1 for r in rows if not r.get("failed")),
+                   failures=failures_of(rows))
         return results, rows
 
     def on_result(result):
@@ -389,7 +397,7 @@ def _run(args) -> int:
               progress=False, on_result=on_result)
     results, rows = write(True)
     write_csv(run_.out / "rows.csv", rows)
-    if results["participants_complete"]:
+    if any(not r.get("failed") for r in rows):
         plot(run_.out / "sandwich.png", results)
     if progress is not None:
         progress.close()
