@@ -94,16 +94,25 @@ def load_sandwich_scenario(filename: Path | str | None = None) -> SandwichScenar
 
 
 class _PlantPositions(LeafSystem):
-    """Adapter: item centres (3 K,) and the tcp position (3,) from the plant's body poses."""
+    """Adapter: item centres (3 K,) and the tcp position (3,) from the plant's body poses.
+
+    .. pydrake_system::
+
+        name: _PlantPositions
+        input_ports:
+        - body_poses
+        output_ports:
+        - item_positions
+        - tcp_position
+
+    ``body_poses`` is the plant's body-poses output (exercised by every sandwich run).
+    """
 
     def __init__(self, plant, item_bodies, tcp_frame):
         super().__init__()
-        self._plant = plant
-        self._context = None
         self._indices = [b.index() for b in item_bodies]
         self._tcp_body = tcp_frame.body().index()
         self._X_BT = tcp_frame.GetFixedPoseInBodyFrame()
-        from pydrake.math import RigidTransform  # noqa: F401
 
         self.poses_input = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate())

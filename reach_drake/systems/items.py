@@ -16,11 +16,12 @@ from afar: :class:`~reach_drake.systems.task_coordinator.TaskCoordinator` checks
 is within ``grasp_tolerance`` first) and off once the item is a few millimetres above
 the table, so the item's rest pose is the plant's own contact result, not a teleport.
 
-The weld holds the item at ``X_HandItem`` = the item's pose in the hand frame when the
-hand is at the nominal grasp pose (tcp at the item's centre, approach 45 deg down,
-:func:`nominal_grasp_in_hand`): the item hangs upright when the hand has that
-orientation, and tilts by as much as the hand's orientation differs (the placement
-check in the task coordinator and the unit test measure where it comes to rest).
+The weld holds the item at ``X_HandItem`` (:func:`nominal_grasp_in_hand`): centred on
+the tcp, upright when the gripper points straight down. Drake 1.51 cannot change a weld's
+poses in the Context (only its active status), so the grasp pose is fixed at build time
+and the task's PandaController points the gripper down (``approach_tilt`` = pi/2); the
+item then tilts only by the IK's residual tilt (a soft cost) and settles flat when
+released 2 cm above the table (the unit test measures where it comes to rest).
 
 Collisions filtered (declared by :func:`filter_item_collisions`): items vs the Panda
 (the held item sits between the fingers) and items vs the person's arm (the person's
@@ -34,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
@@ -165,11 +166,6 @@ def add_items(
                    constraints=constraints, start_xy=start_xy)
 
 
-def deactivate_all_by_default(plant: MultibodyPlant, items: ItemSet, plant_context) -> None:
-    """Weld constraints are active by default in a new Context: switch them off."""
-    items.set_grasp(plant, plant_context, None)
-
-
 def filter_item_collisions(plant: MultibodyPlant, scene_graph, items: ItemSet, *, others) -> None:
     """No contact between the items and the bodies of the model instances ``others``
     (the Panda, its target, the person's arm). After ``Finalize``."""
@@ -182,5 +178,5 @@ def filter_item_collisions(plant: MultibodyPlant, scene_graph, items: ItemSet, *
 
 __all__ = [
     "ITEM_NAMES", "ITEM_HALF_HEIGHT", "ITEM_START_XY", "PLATE_XY", "ItemSet", "add_items",
-    "filter_item_collisions", "item_rest_position", "nominal_grasp_in_hand", "RollPitchYaw",
+    "filter_item_collisions", "item_rest_position", "nominal_grasp_in_hand",
 ]
