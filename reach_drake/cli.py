@@ -30,6 +30,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
      "Table I: IoU, islands and latent smoothness of Ours, Ours (no reg) and Implicit"),
     ("study", "sandwich", "reach_drake.studies.sandwich",
      "Fig. 6c: simulated sandwich study (calibration + four-item task per assistance condition)"),
+    ("study", "arat", "reach_drake.studies.arat",
+     "Fig. 6e: ARAT-style session whose band tension rises; adaptive vs plain belief"),
     ("study", "rom-text", "reach_drake.studies.rom_text",
      "Table III: ROM bounds predicted from text descriptions vs ground truth (MSE per joint bound)"),
     ("study", "prior", "reach_drake.studies.prior",

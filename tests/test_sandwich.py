@@ -41,6 +41,8 @@ def test_quick_results_file_has_the_issue_shape(quick_run):
     r = json.loads((quick_run / "results.json").read_text())
     assert r["complete"] is True and r["progress"]["done"] == 2 and r["progress"]["failed"] == 1
     assert r["conditions"] == list(MAIN_CONDITIONS) and r["participants"] == 2
+    assert set(r) == {"conditions", "participants", "measures", "friedman", "posthoc", "wall_time_s",
+                      "complete", "progress", "config_hash"}
     assert set(r["measures"]) == set(MEASURES)
     for m in MEASURES:
         assert set(r["measures"][m]) == set(CONDITIONS)
@@ -61,8 +63,9 @@ def test_quick_results_file_has_the_issue_shape(quick_run):
 
 def test_a_faulted_participant_is_recorded_and_the_study_goes_on(quick_run):
     r = json.loads((quick_run / "results.json").read_text())
-    assert len(r["failed"]) == 1 and r["failed"][0]["participant"] == 0
-    assert "fault injected" in r["failed"][0]["error"]
+    failures = r["progress"]["failures"]
+    assert len(failures) == 1 and failures[0]["participant"] == 0
+    assert "fault injected" in failures[0]["error"]
     lines = [json.loads(x) for x in (quick_run / "rows.jsonl").read_text().splitlines()[1:]]
     rows = {x["key"]: x["row"] for x in lines}
     assert rows["participant_0"]["failed"] is True
@@ -128,3 +131,12 @@ def test_friedman_and_posthoc_on_a_known_table():
     holm = posthoc(X, ["a", "b", "c", "d"])
     assert set(holm) == {"a_vs_b", "a_vs_c", "a_vs_d", "b_vs_c", "b_vs_d", "c_vs_d"}
     assert all(0 < p <= 1 for p in holm.values())
+
+
+@pytest.mark.slow  # two more quick studies (~3 CPU-minutes)
+def test_the_process_pool_gives_the_in_process_results(tmp_path):
+    a, b = tmp_path / "inproc", tmp_path / "pool"
+    assert cli_main(["study", "sandwich", "--quick", "--out", str(a), "--no-progress"]) == 0
+    assert cli_main(["study", "sandwich", "--quick", "--out", str(b), "--workers", "2", "--no-progress"]) == 0
+    ra, rb = (json.loads((d / "results.json").read_text()) for d in (a, b))
+    assert ra["measures"] == rb["measures"] and ra["friedman"] == rb["friedman"]
