@@ -13,4 +13,6 @@ $rd bench speed --out out/speed
 # subject out of them)
 $rd references --data-dir "$data" --out out/references.npz
 $rd bench active --data-dir "$data" --out out/active --references out/references.npz
+$rd study rom-text --data-dir "$data" --out out/rom_text
+$rd study prior --data-dir "$data" --out out/prior
 $rd calibrate --out out/calibration --record out/calibration/session.html
