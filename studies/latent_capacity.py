@@ -1,0 +1,28 @@
+"""Held-out decoded IoU of a TrainConfig variant, on generated users only.
+
+    .venv/bin/python studies/latent_capacity.py users=2000 held=200 epochs=30 latent_dim=32
+
+Generates USERS + HELD users (seed 0), trains on the first USERS with TrainConfig(**rest,
+threads=1), infers codes for the held-out users (``latent.train.infer_codes``) and prints
+one JSON line: held-out and training-embedding IoU on the 16^4 grid and times. Any other
+KEY=VALUE sets that TrainConfig field. Never uses real arms (choices are made on these).
+"""
+import sys, time, json
+import numpy as np
+from reach_drake.population import generate
+from reach_drake.latent.train import TrainConfig, train, infer_codes
+from reach_drake.field import occupancy_grid
+from reach_drake.envelopes import iou
+args = dict(a.split("=") for a in sys.argv[1:])
+users = int(args.pop("users", 2000)); held = int(args.pop("held", 200))
+cfg = TrainConfig(population_size=users, threads=1, **{k: type(getattr(TrainConfig(), k))(v) for k, v in args.items()})
+t = time.time()
+pop = generate(users + held, seed=0)
+tr = type(pop)(params=pop.params[:users], conditions=pop.conditions[:users], severity=pop.severity[:users], seed=0, kind=pop.kind)
+res = train(tr, cfg, progress=False)
+tt = time.time() - t
+z = infer_codes(res.model, pop.params[users:], threads=1)
+pred = occupancy_grid(res.model.decode(z)); truth = occupancy_grid(pop.params[users:])
+ious = [iou(a, b) for a, b in zip(pred, truth)]
+tp = occupancy_grid(res.model.decode(res.model.codes[:200])); tt2 = occupancy_grid(tr.params[:200])
+print(json.dumps({"args": sys.argv[1:], "heldout_iou": float(np.mean(ious)), "train_iou": float(np.mean([iou(a, b) for a, b in zip(tp, tt2)])), "train_s": tt, "total_s": time.time() - t}), flush=True)
