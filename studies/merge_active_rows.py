@@ -26,8 +26,12 @@ def main(dest, *sources):
         lines = (Path(src) / "rows.jsonl").read_text().splitlines()
         h = json.loads(lines[0])
         header = header or h
-        if h["config"] != header["config"]:
-            diff = sorted(k for k in h["config"] if h["config"][k] != header["config"].get(k))
+        diff = sorted(k for k in h["config"] if h["config"][k] != header["config"].get(k))
+        src_rows = [json.loads(l) for l in lines[1:] if l.strip().endswith("}")]
+        uses_refs = any("references" in o["key"] for o in src_rows)
+        # a run without the reference methods recorded no references file (before the hash
+        # was made independent of --methods); its rows do not depend on it
+        if diff and not (diff == ["references"] and h["config"]["references"] is None and not uses_refs):
             raise SystemExit(f"{src}: another configuration (differs in {diff})")
         for line in lines[1:]:
             try:
