@@ -37,7 +37,6 @@ benchmark has nothing to resume: run it again.
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
