@@ -153,18 +153,24 @@ class ArmRig:
     def time(self) -> float:
         return self.context.get_time()
 
-    def attempt(self, q_target, *, reach_time: float = 1.6, hold: float = 0.4, rest_time: float = 1.2) -> np.ndarray:
+    def attempt(self, q_target, *, hold: float = 0.4, settle: float = 0.6, rest_time: float = 1.2,
+                peak_speed: float = 3.0, min_duration: float = 0.4) -> np.ndarray:
         """Back to rest, then reach for q_target; returns the mean measured posture of the
-        last ``hold`` seconds."""
-        self._src(self.target).set_value(self.profile.band.rest.copy())
+        last ``hold`` seconds of the planned reach duration (the motor controller's
+        minimum-jerk timing, max(min_duration, 1.875 max|dq| / peak_speed)) plus
+        ``settle`` -- the calibration coordinator's judging rule."""
+        rest = self.profile.band.rest
+        self._src(self.target).set_value(rest.copy())
         self.simulator.AdvanceTo(self.time + rest_time)
-        self._src(self.target).set_value(np.asarray(q_target, dtype=float))
+        q_target = np.asarray(q_target, dtype=float)
+        self._src(self.target).set_value(q_target)
+        duration = max(min_duration, 1.875 * float(np.max(np.abs(q_target - rest))) / peak_speed)
         samples = []
         sensor_context = self.sensor.GetMyContextFromRoot(self.context)
-        end = self.time + reach_time
+        end = self.time + max(duration + settle, hold)
         while self.time < end - 1e-9:
             self.simulator.AdvanceTo(min(end, self.time + 0.04))
-            if self.time > end - hold:
+            if self.time > end - hold - 1e-9:
                 samples.append(self.sensor.measured_q_output.Eval(sensor_context).copy())
         return np.mean(samples, axis=0)
 
