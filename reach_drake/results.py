@@ -82,12 +82,23 @@ def to_json(data: Any) -> str:
     return json.dumps(_clean(data), indent=2, default=_json_default, allow_nan=False)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of files written here: what open() would give (0666 less the process's umask).
+_FILE_MODE = 0o666 & ~_umask()
+
+
 def atomic_write_bytes(path: Path | str, data: bytes) -> Path:
     """Write ``data`` to ``path`` so that a reader sees the old file or the new one,
     never half of one (temporary file in the same folder, fsync, ``os.replace``)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, _FILE_MODE)  # mkstemp makes 0600; results are meant to be read by others
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

@@ -68,3 +68,10 @@ def test_atomic_json_leaves_no_temporaries(tmp_path):
     atomic_write_json(tmp_path / "r.json", {"a": float("inf"), "b": [1, 2]})
     assert json.loads((tmp_path / "r.json").read_text()) == {"a": None, "b": [1, 2]}
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+def test_atomic_files_get_the_mode_open_would_give(tmp_path):
+    path = atomic_write_json(tmp_path / "r.json", {})
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask
