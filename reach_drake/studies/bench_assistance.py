@@ -55,7 +55,7 @@ def run(args) -> int:
     from ..field import evaluate
     from ..latent import load_model
     from ..population import generate
-    from ..scenario import TEST_POPULATION_SEED
+    from ..population import TEST_POPULATION_SEED
 
     for name in ("users", "queries"):
         if getattr(args, name) < 1:
