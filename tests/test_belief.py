@@ -321,7 +321,7 @@ def test_bench_speed_quick_run_writes_the_results(tmp_path):
 
     out = tmp_path / "speed"
     assert main(["bench", "speed", "--out", str(out), "--n", "500", "--m", "256",
-                 "--cycles", "50", "--quiet"]) == 0
+                 "--cycles", "50", "--quiet", "--extra-banks", ""]) == 0  # shipped banks: test_bench_speed
     res = json.loads((out / "results.json").read_text())
     assert {"fast_hz", "dense_hz", "same_choice_fraction"} <= set(res)
     assert res["fast_hz"] > 0 and res["dense_hz"] > 0
