@@ -735,7 +735,8 @@ def _plot(results, settings, path):
     x = results["queries"]
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
-            (line,) = ax.plot(x, c, label=m, ls="--" if m.startswith("oracle") else "-")
+            color = plt.cm.tab10(METHODS.index(m) % 10) if m in METHODS else None  # one colour per method
+            (line,) = ax.plot(x, c, label=m, color=color, ls="--" if m.startswith("oracle") else "-")
             ci = results.get("ci95", {}).get(setting, {}).get(m)
             if ci is not None and not m.startswith("oracle"):
                 lo, hi = np.asarray(ci, dtype=float).T
@@ -745,7 +746,11 @@ def _plot(results, settings, path):
         ax.set_ylabel("IoU (bands: 95% CI)")
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    handles = {}
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    axes[0][-1].legend(handles.values(), handles.keys(), fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
