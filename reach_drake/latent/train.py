@@ -45,10 +45,7 @@ class AnchorSet:
 @dataclass
 class TrainConfig:
     """Training configuration; defaults are the paper's values where it gives them
-    (3 residual blocks of 512, sigma = 10 deg, margin 0.5, 10,000 users), except the
-    latent size: 32, not the paper's 16, because the population with coupled joint limits
-    (reach_drake.population, step 3) needs more than 16 numbers per user (README,
-    "Latent model"; chosen on generated held-out users, never on real arms)."""
+    (latent 16, 3 residual blocks of 512, sigma = 10 deg, margin 0.5, 10,000 users)."""
 
     population_size: int = 10_000
     population_seed: int = 0
@@ -59,7 +56,7 @@ class TrainConfig:
     lr_codes: float = 1e-2
     code_init_std: float = 0.3
     code_init: str = "pca"  # "pca": principal components of the targets; "random": N(0, std^2)
-    latent_dim: int = 32
+    latent_dim: int = 16
     hidden: int = 512
     blocks: int = 3
     w_box: float = 1.0
