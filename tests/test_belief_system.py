@@ -8,7 +8,7 @@ from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
 
 from reach_drake.belief import Belief, BeliefConfig, CandidatePool
 from reach_drake.field import evaluate
-from reach_drake.population import generate
+from reach_drake.population import GeneratorConfig, generate
 from reach_drake.space import SPACE
 from reach_drake.systems.belief_system import BeliefSystem, PredictiveEnvelope, make_observation
 from reach_drake.systems.planners import QueryPlanner
@@ -19,8 +19,9 @@ PERIOD = 0.04
 
 @pytest.fixture(scope="module")
 def bank():
-    """40 generated users as the embeddings, evaluated on 60 uniform candidates."""
-    params = generate(40, seed=11).params
+    """40 generated users as the embeddings, evaluated on 60 uniform candidates (box-like
+    users without the coupled limits: the trials below need members feasible at q[42])."""
+    params = generate(40, seed=11, config=GeneratorConfig(coupled_limits=False)).params
     q = SPACE.sample_uniform(np.random.default_rng(3), 60)
     F = evaluate(params, q)
     return params, CandidatePool(q, F, field_fn=lambda qs: evaluate(params, np.atleast_2d(qs)))
