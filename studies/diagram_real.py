@@ -15,7 +15,8 @@ after each query and their 95% CIs::
      "paired_difference": {"mean": d, "ci95": [lo, hi]}, ...}
 
     .venv/bin/python studies/diagram_real.py --out OUT [--seeds 5] [--queries 20]
-        [--data-dir DIR] [--arms A,B] [--variants latent,references] [--resume]
+        [--first-seed 0] [--data-dir DIR] [--arms A,B] [--variants latent,references]
+        [--resume]
 
 A failed session is recorded with its error and left out of the means.
 """
@@ -100,7 +101,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO_FILE)
-    ap.add_argument("--seeds", type=int, default=5, help="sensor seeds 0..N-1 (default: %(default)s)")
+    ap.add_argument("--seeds", type=int, default=5, help="number of sensor seeds (default: %(default)s)")
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds FIRST..FIRST+N-1 (default: %(default)s)")
     ap.add_argument("--queries", type=int, default=20)
     ap.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR)
     ap.add_argument("--arms", default=None, help="comma-separated recordings (default: every *_Active.mat)")
@@ -118,7 +120,7 @@ def main(argv=None) -> int:
     arms = a.arms.split(",") if a.arms else sorted(p.stem for p in a.data_dir.glob("*_Active.mat"))
     if not arms:
         raise SystemExit(f"diagram_real: error: no *_Active.mat recordings in {a.data_dir}")
-    seeds = list(range(a.seeds))
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     base = load_scenario(filename=a.scenario)
     config = {"scenario": str(a.scenario), "queries": a.queries, "arms": arms, "seeds": seeds,
               "variants": list(variants), "model": base.model, "data_dir": str(a.data_dir)}
