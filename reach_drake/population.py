@@ -8,8 +8,10 @@ A generated user is a compositional field (:mod:`reach_drake.field`) built in fo
 3. the healthy shoulder's coupled limits (:data:`reach_drake.anchors.COUPLED_LIMITS`:
    maximum elevation by plane of elevation, Haering 2015; the axial-rotation arc by
    elevation, Wang et al. 1998 / Vairo et al. 2012) as subtractive primitives on the
-   pairs (abduction, flexion), (abduction, rotation) and (flexion, rotation): two per
-   pair, fitted once (deterministically, :func:`coupled_templates`) to the published
+   pairs (abduction, flexion), (abduction, rotation) and (flexion, rotation): 2, 3 and 3
+   of each pair's subtractive slots (:data:`COUPLED_PER_PAIR`), fitted once
+   (deterministically, :func:`fit_coupled_templates`, shipped in
+   ``data/coupled_templates.json``) to the published
    limit surfaces for the healthy box, then scaled per user about the neutral posture by
    the user's own per-joint limits relative to the healthy ones -- so an impairment that
    halves abduction also halves the elevation at which axial rotation is lost, instead of
