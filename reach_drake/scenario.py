@@ -317,7 +317,7 @@ def load_scenario(*, filename=None, data: str | None = None,
     where = str(filename) if filename is not None else "scenario data"
     if filename is not None:
         data = _read_text(Path(filename))
-    defaults = Scenario() if defaults is None else defaults
+    defaults = Scenario() if defaults is None else defaults  # a Scenario subclass: its schema
     try:
         raw = yaml_load(data=data) if data.strip() else None
     except yaml.YAMLError as e:
@@ -331,7 +331,8 @@ def load_scenario(*, filename=None, data: str | None = None,
         raise ScenarioError(f"{where}: the scenario must be a mapping of Scenario fields; got "
                             f"{_short(raw)}")
     try:
-        scenario = yaml_load_typed(schema=Scenario, data=yaml_dump(raw), defaults=copy.deepcopy(defaults))
+        scenario = yaml_load_typed(schema=type(defaults), data=yaml_dump(raw),
+                                   defaults=copy.deepcopy(defaults))
     except Exception as e:  # Drake's loader: name the key it rejected
         raise ScenarioError(f"{where}: {_explain(raw, defaults, e)}") from None
     if filename is not None:
@@ -399,12 +400,12 @@ def _explain(raw: dict, defaults: Scenario, error: Exception) -> str:
         for key in reversed(path):
             value = {key: value}
         try:
-            yaml_load_typed(schema=Scenario, data=yaml_dump(value), defaults=copy.deepcopy(defaults))
+            yaml_load_typed(schema=type(defaults), data=yaml_dump(value), defaults=copy.deepcopy(defaults))
         except Exception as e:
             return e
         return None
 
-    schema, node, path, found = Scenario, raw, [], None
+    schema, node, path, found = type(defaults), raw, [], None
     while isinstance(node, dict):
         fields = _field_types(schema)
         for key, value in node.items():

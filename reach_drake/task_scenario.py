@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from pydrake.common.yaml import yaml_load, yaml_load_typed
 from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
@@ -33,11 +32,11 @@ from . import scenario as sc
 from .systems.assistance_planner import AssistancePlanner
 from .systems.human import add_human_arm, add_participant, add_table, hand_positions_np
 from .systems.items import ITEM_HALF_HEIGHT, ITEM_NAMES, PLATE_XY, add_items, filter_item_collisions
-from .systems.panda import PandaController, add_panda
+from .systems.panda import PandaController, PandaControllerConfig, add_panda
 from .systems.sensors import PoseSensor
 from .systems.task_coordinator import TaskConfig, TaskCoordinator
 
-DEFAULT_SANDWICH_FILE = sc.DIAGRAMS_DIR / "sandwich.yaml"
+DEFAULT_SANDWICH_FILE = sc.DIAGRAMS_DIR / "sandwich.yaml"  # the installed diagrams/
 
 
 def _sandwich_plant_config() -> MultibodyPlantConfig:
@@ -45,13 +44,10 @@ def _sandwich_plant_config() -> MultibodyPlantConfig:
     return MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged")
 
 
-def _sandwich_panda() -> sc.PandaSettings:
+def _sandwich_panda() -> PandaControllerConfig:
     # Gripper straight down (items hang upright from the weld); a held item (up to
     # 0.25 kg, not in the controller's model) makes the tcp sag ~1.5 cm: arrival within 3 cm.
-    return sc.PandaSettings(approach_tilt=float(np.pi / 2), arrival_tolerance=0.03)
-
-
-TaskSettings = sc._resolved_dataclass(TaskConfig)
+    return PandaControllerConfig(approach_tilt=float(np.pi / 2), arrival_tolerance=0.03)
 
 
 @dataclass
@@ -60,7 +56,7 @@ class SandwichScenario(sc.Scenario):
     the task (``task``)."""
 
     # The task phase (TaskCoordinator).
-    task: TaskSettings = field(default_factory=TaskSettings)
+    task: TaskConfig = field(default_factory=TaskConfig)
 
 
 def default_sandwich_scenario() -> SandwichScenario:
@@ -68,28 +64,22 @@ def default_sandwich_scenario() -> SandwichScenario:
 
 
 def load_sandwich_scenario(filename: Path | str | None = None) -> SandwichScenario:
-    """Read ``filename`` (default: diagrams/sandwich.yaml) over the sandwich defaults;
-    an unknown key or a wrong type is a ValueError naming it."""
+    """Read ``filename`` (default: the installed diagrams/sandwich.yaml) over the sandwich
+    defaults with :func:`reach_drake.scenario.load_scenario` (the one loader: errors are
+    one-line ``ScenarioError``s naming the file and key; relative paths are relative to
+    the file's folder), then check the task settings and that the plant uses SAP."""
     filename = Path(filename) if filename is not None else DEFAULT_SANDWICH_FILE
     where = str(filename)
-    if not filename.is_file():
-        raise ValueError(f"{where}: no such scenario file")
-    raw = yaml_load(filename=str(filename)) or {}
-    sc._check_schema(raw, SandwichScenario, "", where)
+    scenario = sc.load_scenario(filename=filename, defaults=default_sandwich_scenario())
     try:
-        scenario = yaml_load_typed(schema=SandwichScenario, filename=str(filename),
-                                   defaults=default_sandwich_scenario())
-    except Exception as e:
-        raise ValueError(f"{where}: {type(e).__name__}: {e}") from None
-    try:
-        scenario.validate()
         scenario.task.validate()
     except ValueError as e:
-        raise ValueError(f"{where}: {e}") from None
+        raise sc.ScenarioError(f"{where}: {e}") from None
     if scenario.plant_config.discrete_contact_approximation not in ("lagged", "similar", "sap"):
-        raise ValueError(f"{where}: plant_config.discrete_contact_approximation must be a SAP "
-                         "approximation (lagged, similar or sap): the grasp welds need it; got "
-                         f"{scenario.plant_config.discrete_contact_approximation!r}")
+        raise sc.ScenarioError(
+            f"{where}: plant_config.discrete_contact_approximation must be a SAP "
+            "approximation (lagged, similar or sap): the grasp welds need it; got "
+            f"{scenario.plant_config.discrete_contact_approximation!r}")
     return scenario
 
 

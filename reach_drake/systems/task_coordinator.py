@@ -38,7 +38,6 @@ the attempts of sum_j (tau_j / tau_max_j)^2, tau_max the strength limit in the t
 direction, from the motor controller's actuation).
 """
 
-from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Callable, Sequence
