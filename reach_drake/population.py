@@ -94,7 +94,12 @@ class GeneratorConfig:
     require_connected: bool = True  # redraw users whose 16^4 envelope is in several pieces
     primitive_gain: float = 1.0  # OOD users use 1.5
     active_fraction: float = 0.2  # chance that a generic primitive is present
-    coupled_limits: bool = True  # the healthy shoulder's coupled limits (step 3)
+    # The healthy shoulder's coupled limits (step 3). Off by default until a latent model
+    # trained on them ships: the shipped model (data/default_model.pt) was trained on the
+    # population without them, and 'in distribution' (bench active, the studies'
+    # generated participants) must mean its training distribution. Turn on and retrain:
+    # GeneratorConfig(coupled_limits=True).
+    coupled_limits: bool = False
 
 
 @dataclass

@@ -88,7 +88,7 @@ from reach_drake.population import coupled_templates, fill_ratio  # noqa: E402
 @pytest.fixture(scope="module")
 def healthy():
     """A healthy user without noise or generic primitives: only the box + coupled limits."""
-    cfg = GeneratorConfig(bound_noise_deg=0.0, active_fraction=0.0, normal_fraction=1.0)
+    cfg = GeneratorConfig(bound_noise_deg=0.0, active_fraction=0.0, normal_fraction=1.0, coupled_limits=True)
     return generate(1, seed=0, config=cfg).params[0]
 
 
@@ -182,7 +182,7 @@ def test_templates_fit_the_published_surfaces():
 
 def test_coupled_limits_lower_the_fill_ratio():
     box_like = generate(150, seed=11, config=GeneratorConfig(coupled_limits=False))
-    coupled = generate(150, seed=11)
+    coupled = generate(150, seed=11, config=GeneratorConfig(coupled_limits=True))
     f0 = fill_ratio(occupancy_grid(box_like.params))
     f1 = fill_ratio(occupancy_grid(coupled.params))
     assert np.median(f1) < np.median(f0) - 0.04
