@@ -74,8 +74,10 @@ def test_missing_ray_is_a_clear_error(monkeypatch):
         run_tasks(noisy_sum, TASKS, ray_address="local", progress=False)
 
 
+@pytest.mark.ray
 def test_ray_local_cluster_gives_the_same_results():
-    ray = pytest.importorskip("ray")  # optional extra: runs only where Ray is installed
+    import ray  # optional extra: pip install '.[ray]', then python -m pytest -m ray
+
     try:
         results = run_tasks(noisy_sum, TASKS, ray_address="local", workers=2, progress=False)
     finally:
