@@ -541,6 +541,23 @@ class CalibrationDiagram:
     reachability_visualizer: Any = None
 
 
+def add_participant_and_sensor(builder: DiagramBuilder, *, plant, human, scenario: Scenario):
+    """Add the participant of ``scenario`` (band at its tension, motor controller) and the
+    pose sensor watching ``human``; returns (profile, about, ParticipantSystems, sensor).
+    Shared by every study Diagram (calibration here, the sandwich task's)."""
+    session = scenario.session
+    profile, about = make_participant(scenario.participant)
+    parts = add_participant(builder, plant=plant, instance=human, profile=profile,
+                            peak_speed=session.peak_speed, min_duration=session.min_duration)
+    tension = builder.AddNamedSystem("band_tension", ConstantVectorSource([scenario.participant.band_tension]))
+    builder.Connect(tension.get_output_port(), parts.band.tension_input)
+    s = scenario.sensor
+    sensor = builder.AddNamedSystem("pose_sensor", PoseSensor(
+        period=1.0 / s.rate, noise_std_deg=s.noise_std_deg, latency=s.latency, seed=s.seed))
+    builder.Connect(plant.get_state_output_port(human), sensor.state_input)
+    return profile, about, parts, sensor
+
+
 def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = None,
                   profiler=None) -> CalibrationDiagram:
     """Build the calibration-study Diagram of ``scenario`` (fixed order: module docstring).
@@ -580,18 +597,9 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeBetween(human_geometries, panda_geometries))
 
-    # The participant.
-    profile, about = make_participant(scenario.participant)
-    parts = add_participant(builder, plant=plant, instance=human, profile=profile,
-                            peak_speed=session.peak_speed, min_duration=session.min_duration)
-    tension = builder.AddNamedSystem("band_tension", ConstantVectorSource([scenario.participant.band_tension]))
-    builder.Connect(tension.get_output_port(), parts.band.tension_input)
-
-    # Sensing.
-    s = scenario.sensor
-    sensor = builder.AddNamedSystem("pose_sensor", PoseSensor(
-        period=1.0 / s.rate, noise_std_deg=s.noise_std_deg, latency=s.latency, seed=s.seed))
-    builder.Connect(plant.get_state_output_port(human), sensor.state_input)
+    # The participant and the sensing.
+    profile, about, parts, sensor = add_participant_and_sensor(
+        builder, plant=plant, human=human, scenario=scenario)
 
     # Belief and queries.
     if model is None:

@@ -15,7 +15,6 @@ coordinator's ``scene`` output asks of the plant Context (switch a weld, put a
 retrieved item on the plate, set the table again).
 """
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -26,14 +25,12 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource
 
 from . import scenario as sc
 from .systems.assistance_planner import AssistancePlanner
-from .systems.human import add_human_arm, add_participant, add_table, hand_positions_np
+from .systems.human import add_human_arm, add_table, hand_positions_np
 from .systems.items import ITEM_HALF_HEIGHT, ITEM_NAMES, PLATE_XY, add_items, filter_item_collisions
 from .systems.panda import PandaController, PandaControllerConfig, add_panda
-from .systems.sensors import PoseSensor
 from .systems.task_coordinator import TaskConfig, TaskCoordinator
 
 DEFAULT_SANDWICH_FILE = sc.DIAGRAMS_DIR / "sandwich.yaml"  # the installed diagrams/
@@ -175,16 +172,8 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
         CollisionFilterDeclaration().ExcludeBetween(human_geometries, panda_geometries))
     filter_item_collisions(plant, scene_graph, items, others=[panda, target_instance, human])
 
-    profile, about = sc.make_participant(scenario.participant)
-    parts = add_participant(builder, plant=plant, instance=human, profile=profile,
-                            peak_speed=session.peak_speed, min_duration=session.min_duration)
-    tension = builder.AddNamedSystem("band_tension", ConstantVectorSource([scenario.participant.band_tension]))
-    builder.Connect(tension.get_output_port(), parts.band.tension_input)
-
-    s = scenario.sensor
-    sensor = builder.AddNamedSystem("pose_sensor", PoseSensor(
-        period=1.0 / s.rate, noise_std_deg=s.noise_std_deg, latency=s.latency, seed=s.seed))
-    builder.Connect(plant.get_state_output_port(human), sensor.state_input)
+    profile, about, parts, sensor = sc.add_participant_and_sensor(
+        builder, plant=plant, human=human, scenario=scenario)
 
     if model is None:
         model = load_model(scenario.model)
