@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
-from pydrake.multibody.parsing import Parser
+from .systems.parsing import make_parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -153,8 +153,7 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
     session = scenario.session
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    parser = Parser(plant)
-    parser.package_map().Remove("drake_models")
+    parser = make_parser(plant)
     human = add_human_arm(plant, parser=parser)
     add_table(plant, parser=parser)
     panda = add_panda(plant, parser=parser)

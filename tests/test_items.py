@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from pydrake.math import RollPitchYaw
-from pydrake.multibody.parsing import Parser
+from reach_drake.systems.parsing import make_parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -21,8 +21,7 @@ def _scene():
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged"), builder)
-    parser = Parser(plant)
-    parser.package_map().Remove("drake_models")
+    parser = make_parser(plant)
     human = add_human_arm(plant, parser=parser)
     add_table(plant, parser=parser)
     panda = add_panda(plant, parser=parser)

@@ -4,7 +4,7 @@ as the task coordinator judges retrieval attempts."""
 
 import numpy as np
 import pytest
-from pydrake.multibody.parsing import Parser
+from reach_drake.systems.parsing import make_parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -22,8 +22,7 @@ def _attempt(profile, q_target, seconds=2.0):
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.004,
                                                       discrete_contact_approximation="lagged"), builder)
-    parser = Parser(plant)
-    parser.package_map().Remove("drake_models")
+    parser = make_parser(plant)
     human = add_human_arm(plant, parser=parser)
     add_table(plant, parser=parser)
     plant.Finalize()

@@ -89,7 +89,7 @@ class ArmRig:
     def __init__(self, profile, *, seed: int, meshcat=None):
         from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
         from pydrake.math import RigidTransform
-        from pydrake.multibody.parsing import Parser
+        from ..systems.parsing import make_parser
         from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
         from pydrake.systems.analysis import Simulator
         from pydrake.systems.framework import DiagramBuilder
@@ -101,8 +101,7 @@ class ArmRig:
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(
             MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged"), builder)
-        parser = Parser(plant)
-        parser.package_map().Remove("drake_models")
+        parser = make_parser(plant)
         register_models(parser)
         human = add_human_arm(plant, parser=parser)
         add_table(plant, parser=parser)
