@@ -28,7 +28,9 @@ and scales them with each user's limits (:mod:`reach_drake.population`, step 3).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -301,6 +303,29 @@ def anchor_vectors(
             rows.append(np.concatenate([b[:, 0], b[:, 1]]))
             names.append(c.name)
     return np.asarray(rows), names
+
+
+BIOMECH_ANCHORS_FILE = Path(__file__).resolve().parent / "data" / "biomech_anchors.json"
+"""Biomechanical anchors simulated with the Drake arm (:mod:`reach_drake.biomech_anchors`,
+which writes this file: ``python -m reach_drake.biomech_anchors --write``), shipped so
+that training reads them without building a Drake plant."""
+
+
+def biomechanical_anchor_vectors(path: Path | str = BIOMECH_ANCHORS_FILE) -> tuple[np.ndarray, list[str]]:
+    """(K, 8) biomechanical anchor vectors (degrees, the layout of :func:`anchor_vectors`)
+    and the muscle group of each row, read from the shipped file."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+        vectors = np.asarray(data["vectors"], float)
+        labels = [str(x) for x in data["labels"]]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"biomechanical anchor file {path} is unreadable ({e}); rewrite it with "
+                         "`python -m reach_drake.biomech_anchors --write`") from e
+    if vectors.ndim != 2 or vectors.shape[1] != 2 * len(JOINT_NAMES) or len(labels) != len(vectors):
+        raise ValueError(f"biomechanical anchor file {path}: expected (K, {2 * len(JOINT_NAMES)}) vectors "
+                         f"and K labels; got {vectors.shape} and {len(labels)}")
+    return vectors, labels
 
 
 def _check_table():

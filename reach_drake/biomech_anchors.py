@@ -26,9 +26,12 @@ are monotone in severity by construction (a smaller capacity can only cut the ho
 run shorter), which the tests check on the simulated values.
 
 :func:`biomechanical_anchor_set` returns the anchors as a
-:class:`reach_drake.latent.train.AnchorSet` of kind ``"biomechanical"``, which
-``train(population, config, anchor_sets=[clinical, biomechanical])`` weighs with
-``TrainConfig.w_biomech``. The shipped default model is not retrained here.
+:class:`reach_drake.latent.train.AnchorSet` of kind ``"biomechanical"``. Training reads
+them from the shipped ``reach_drake/data/biomech_anchors.json``
+(:func:`reach_drake.anchors.biomechanical_anchor_vectors`, no Drake needed), which
+``python -m reach_drake.biomech_anchors --write`` rewrites from this module (a test
+checks the file equals a fresh simulation); ``latent.train.default_anchor_sets`` gives
+``train`` both kinds, the biomechanical triplet weighed by ``TrainConfig.w_biomech``.
 
 Imports pydrake (through systems.human): not a pure module.
 """
@@ -163,3 +166,47 @@ def table(severities=SEVERITIES, *, tension: float = 1.0) -> str:
             lines.append(f"{group:<14} {s:<6.2f} " + "  ".join(f"{v[j]:6.0f}..{v[4 + j]:<6.0f}" for j in range(4)))
             k += 1
     return "\n".join(lines)
+
+
+def write_anchor_file(path=None, severities=SEVERITIES, *, tension: float = 1.0):
+    """Simulate the anchors and write them where training reads them
+    (``reach_drake.anchors.BIOMECH_ANCHORS_FILE`` by default), atomically."""
+    from .anchors import BIOMECH_ANCHORS_FILE
+    from .results import atomic_write_json
+
+    vectors, labels, healthy = biomechanical_anchors(severities, tension=tension)
+    data = {
+        "description": "ROM bounds [deg] of single-DoF movements from anatomical neutral of the "
+                       "Drake human arm under muscle-group weakness (reach_drake.biomech_anchors); "
+                       "rows: lower bounds then upper bounds in reach_drake.space.JOINT_NAMES order",
+        "joints": list(JOINT_NAMES),
+        "severities": [float(s) for s in severities],
+        "muscle_groups": {g: {f"{j},{d}": share for (j, d), share in m.items()} for g, m in MUSCLE_GROUPS.items()},
+        "tension": float(tension),
+        "sweep_steps": SWEEP_STEPS,
+        "healthy": np.asarray(healthy).tolist(),
+        "labels": list(labels),
+        "vectors": np.round(np.asarray(vectors), 6).tolist(),
+    }
+    path = BIOMECH_ANCHORS_FILE if path is None else path
+    atomic_write_json(path, data)
+    return path
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m reach_drake.biomech_anchors",
+                                description="Print the biomechanical anchors simulated with the Drake arm; "
+                                            "--write also rewrites the shipped file training reads.")
+    p.add_argument("--write", action="store_true", help="rewrite reach_drake/data/biomech_anchors.json")
+    p.add_argument("--tension", type=float, default=1.0, help="band tension (default: %(default)s)")
+    args = p.parse_args(argv)
+    print(table(tension=args.tension))
+    if args.write:
+        print(f"wrote {write_anchor_file(tension=args.tension)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -5,19 +5,23 @@
 Generates USERS + HELD users (seed 0), trains on the first USERS with TrainConfig(**rest,
 threads=1), infers codes for the held-out users (``latent.train.infer_codes``) and prints
 one JSON line: held-out and training-embedding IoU on the 16^4 grid and times. Any other
-KEY=VALUE sets that TrainConfig field. Never uses real arms (choices are made on these).
+KEY=VALUE sets that TrainConfig field; ``coupled=0`` / ``coupled=1`` draws the users
+without / with the generator's coupled joint limits (default: the generator's default).
+Never uses real arms (choices are made on these).
 """
 import sys, time, json
 import numpy as np
-from reach_drake.population import generate
+from reach_drake.population import GeneratorConfig, generate
 from reach_drake.latent.train import TrainConfig, train, infer_codes
 from reach_drake.field import occupancy_grid
 from reach_drake.envelopes import iou
 args = dict(a.split("=") for a in sys.argv[1:])
 users = int(args.pop("users", 2000)); held = int(args.pop("held", 200))
+coupled = args.pop("coupled", None)
+gcfg = GeneratorConfig() if coupled is None else GeneratorConfig(coupled_limits=bool(int(coupled)))
 cfg = TrainConfig(population_size=users, threads=1, **{k: type(getattr(TrainConfig(), k))(v) for k, v in args.items()})
 t = time.time()
-pop = generate(users + held, seed=0)
+pop = generate(users + held, seed=0, config=gcfg)
 tr = type(pop)(params=pop.params[:users], conditions=pop.conditions[:users], severity=pop.severity[:users], seed=0, kind=pop.kind)
 res = train(tr, cfg, progress=False)
 tt = time.time() - t

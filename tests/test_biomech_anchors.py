@@ -48,3 +48,30 @@ def test_anchor_set_plugs_into_the_triplet_loss(statics):
     assert a.kind == "biomechanical" and a.vectors.shape == (2 * len(MUSCLE_GROUPS), 8)
     assert sorted(set(a.labels)) == sorted(MUSCLE_GROUPS)
     assert np.all(a.vectors[:, :4] < a.vectors[:, 4:])
+
+
+def test_the_shipped_anchor_file_is_a_fresh_simulation(tmp_path):
+    from reach_drake.anchors import BIOMECH_ANCHORS_FILE, biomechanical_anchor_vectors
+    from reach_drake.biomech_anchors import biomechanical_anchors, write_anchor_file
+
+    shipped, labels = biomechanical_anchor_vectors()
+    fresh, fresh_labels, _ = biomechanical_anchors()
+    np.testing.assert_allclose(shipped, fresh, atol=1e-5)
+    assert labels == fresh_labels
+    # the writer round-trips, and a damaged file is an error naming it
+    out = write_anchor_file(tmp_path / "a.json", severities=(1.0,))
+    v, lab = biomechanical_anchor_vectors(out)
+    assert v.shape == (len(MUSCLE_GROUPS), 8) and lab == list(MUSCLE_GROUPS)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"vectors": [[1, 2]], "labels": ["x"]}')
+    with pytest.raises(ValueError, match="bad.json"):
+        biomechanical_anchor_vectors(bad)
+    assert BIOMECH_ANCHORS_FILE.name == "biomech_anchors.json"
+
+
+def test_training_uses_both_anchor_kinds_by_default():
+    from reach_drake.latent.train import TrainConfig, default_anchor_sets
+
+    kinds = [a.kind for a in default_anchor_sets()]
+    assert kinds == ["clinical", "biomechanical"]
+    assert [a.kind for a in default_anchor_sets(TrainConfig(w_biomech=0.0))] == ["clinical"]

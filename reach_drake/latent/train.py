@@ -5,7 +5,7 @@ Loss = w_box L_box + w_prim L_prim                      (Eq. 8, smooth-L1)
      + w_dist L_dist                                    (Eq. 9, Hamming geometry)
      + w_cov L_cov + w_prior L_prior                    (collapse / prior)
      + w_triplet L_triplet(clinical anchors)            (Eq. 10 + triplet)
-     + w_biomech L_triplet(biomechanical anchors)       (same path; none shipped yet)
+     + w_biomech L_triplet(biomechanical anchors)       (same path, Drake-arm anchors)
 
 The geometric term compares mean-normalised latent distances with mean-normalised
 Hamming distances of 16^4 occupancy signatures. Only grid cells whose occupancy varies
@@ -127,6 +127,22 @@ def _signatures(occ: np.ndarray, cells: int, rng: np.random.Generator) -> np.nda
     return occ[:, varying].astype(np.uint8)
 
 
+def default_anchor_sets(cfg: "TrainConfig | None" = None) -> list[AnchorSet]:
+    """The anchor sets ``train`` uses by default: the clinical ROM table
+    (:func:`reach_drake.anchors.anchor_vectors`) and, unless ``cfg.w_biomech == 0``, the
+    shipped biomechanical anchors simulated with the Drake arm
+    (:func:`reach_drake.anchors.biomechanical_anchor_vectors`)."""
+    from ..anchors import anchor_vectors, biomechanical_anchor_vectors
+
+    cfg = cfg or TrainConfig()
+    a, labels = anchor_vectors()
+    sets = [AnchorSet(a, labels, "clinical")]
+    if cfg.w_biomech > 0:
+        b, blabels = biomechanical_anchor_vectors()
+        sets.append(AnchorSet(b, blabels, "biomechanical"))
+    return sets
+
+
 def _anchor_terms(bounds, anchor_sets, cfg):
     """Per anchor set: (labels (N,), confident (N,)) from the soft assignment (Eq. 10)."""
     from .losses import soft_assignment
@@ -148,7 +164,6 @@ def train(population, config: TrainConfig | None = None, *, anchor_sets: list[An
     import torch
     from tqdm.auto import tqdm
 
-    from ..anchors import anchor_vectors
     from ..field import occupancy_grid, rom_bounds
     from .codec import ParamCodec
     from .losses import covariance_loss, geometric_loss, hamming, prior_loss, recon_loss, triplet_loss
@@ -165,8 +180,7 @@ def train(population, config: TrainConfig | None = None, *, anchor_sets: list[An
     y_true = torch.as_tensor(codec.encode(params), dtype=torch.float32)
 
     if anchor_sets is None:
-        a, labels = anchor_vectors()
-        anchor_sets = [AnchorSet(a, labels, "clinical")]
+        anchor_sets = default_anchor_sets(cfg)
     if geometric:
         occ = occupancy_grid(params, cfg.grid_n)
         sig = torch.as_tensor(_signatures(occ, cfg.geo_cells, rng))
