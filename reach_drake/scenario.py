@@ -584,7 +584,7 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     parser = make_parser(plant)  # offline; the project's packages (systems/parsing.py)
     human = add_human_arm(plant, parser=parser)
     table = add_table(plant, parser=parser)
-    panda = add_panda(plant, parser=parser)
+    panda = add_panda(plant, parser=parser, X_WBase=scenario.panda.base_pose())
     plant.Finalize()
     # The participant's hand closes on the target between the Panda's fingers:
     # contact between person and robot is not simulated (the IK keeps the robot clear

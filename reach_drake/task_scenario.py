@@ -156,7 +156,7 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
     parser = make_parser(plant)
     human = add_human_arm(plant, parser=parser)
     add_table(plant, parser=parser)
-    panda = add_panda(plant, parser=parser)
+    panda = add_panda(plant, parser=parser, X_WBase=scenario.panda.base_pose())
     hand = plant.GetBodyByName("panda_hand", panda)
     tcp = plant.GetFrameByName("tcp", panda)
     items = add_items(plant, parser=parser, hand_body=hand, X_HandTcp=tcp.GetFixedPoseInBodyFrame(),

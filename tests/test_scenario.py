@@ -314,3 +314,20 @@ def test_build_diagram_builds_and_simulates(tiny_model):
     assert built.coordinator.phase(cc) in ("present", "attempt")
     q_human = built.plant.GetPositions(built.plant.GetMyContextFromRoot(simulator.get_context()), built.human)
     np.testing.assert_allclose(q_human, built.profile.band.rest, atol=np.deg2rad(5))
+
+
+def test_the_panda_base_pose_is_a_scenario_key():
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from reach_drake.systems.panda import X_W_PANDA_BASE_DEFAULT, add_panda
+
+    assert Scenario().panda.base_pose().IsExactlyEqualTo(X_W_PANDA_BASE_DEFAULT)
+    scenario = load_scenario(data="panda: {base_xyz: [0.9, -0.3, 0.72], base_yaw: 3.0}")
+    plant = MultibodyPlant(0.0)
+    panda = add_panda(plant, X_WBase=scenario.panda.base_pose(), with_target=False)
+    plant.Finalize()
+    X = plant.GetFrameByName("panda_link0", panda).CalcPoseInWorld(plant.CreateDefaultContext())
+    np.testing.assert_allclose(X.translation(), [0.9, -0.3, 0.72])
+    np.testing.assert_allclose(X.rotation().ToRollPitchYaw().yaw_angle(), 3.0)
+    with pytest.raises(ScenarioError, match="base_xyz"):
+        load_scenario(data="panda: {base_xyz: [0.9, -0.3]}")

@@ -70,8 +70,11 @@ Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi 
 #: default scene). An IK initial guess besides :data:`Q_READY` and the current posture.
 Q_REACH = np.array([0.0, 0.1, 0.0, -2.26, 0.0, 3.09, np.pi / 4])
 
-#: The scene's Panda base pose: on the table, facing the person (yaw = pi).
-X_W_PANDA_BASE_DEFAULT = RigidTransform(RollPitchYaw(0.0, 0.0, np.pi), [1.10, -0.20, TABLE_TOP_Z])
+#: The scene's default Panda base position [m] in W (on the table top) and yaw [rad]
+#: (pi: facing the person). A scenario's ``panda.base_xyz`` / ``panda.base_yaw`` move it.
+PANDA_BASE_XYZ_DEFAULT = (1.10, -0.20, TABLE_TOP_Z)
+PANDA_BASE_YAW_DEFAULT = np.pi
+X_W_PANDA_BASE_DEFAULT = RigidTransform(RollPitchYaw(0.0, 0.0, PANDA_BASE_YAW_DEFAULT), list(PANDA_BASE_XYZ_DEFAULT))
 
 #: Robot points kept clear of the person and the table: (frame, p_FP) pairs.
 _CLEARANCE_POINTS: tuple[tuple[str, tuple[float, float, float]], ...] = (
@@ -172,6 +175,15 @@ class PandaControllerConfig:
     table_clearance: float = 0.08
     # Samples per trajectory segment checked against the clearance constraints.
     num_path_checks: int = 20
+    # Where the scene welds the Panda's base (panda_link0): position [m] in W and yaw
+    # [rad] about W's z (build_diagram reads these; the controller reads the pose back
+    # from the plant). The default stands at the far side of the table facing the person.
+    base_xyz: list[float] = field(default_factory=lambda: list(PANDA_BASE_XYZ_DEFAULT))
+    base_yaw: float = PANDA_BASE_YAW_DEFAULT
+
+    def base_pose(self) -> RigidTransform:
+        """X_WBase from ``base_xyz`` and ``base_yaw``."""
+        return RigidTransform(RollPitchYaw(0.0, 0.0, float(self.base_yaw)), [float(v) for v in self.base_xyz])
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
@@ -196,6 +208,10 @@ class PandaControllerConfig:
             raise ValueError(
                 f"PandaControllerConfig.speed_fraction must be <= 1; got {self.speed_fraction!r}"
             )
+        if len(self.base_xyz) != 3 or not np.all(np.isfinite(self.base_xyz)) or not np.isfinite(self.base_yaw):
+            raise ValueError(
+                f"PandaControllerConfig.base_xyz must be 3 finite numbers and base_yaw finite; "
+                f"got {self.base_xyz!r}, {self.base_yaw!r}")
         if len(self.person_axis_xy) != 2 or not np.all(np.isfinite(self.person_axis_xy)):
             raise ValueError(
                 "PandaControllerConfig.person_axis_xy must be 2 finite numbers; "
