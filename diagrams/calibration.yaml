@@ -53,6 +53,9 @@ references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
   # perturbations of them, added to the latent model's embeddings in the belief's bank.
   enabled: false
+  # ... and whenever the participant is a real recording (source: real), even with
+  # enabled: false (measured to help real arms; README "Reference users").
+  for_real_participants: true
   file: null                # relative: to this file's folder; null = the shipped
                             # reach_drake/data/references.npz
   per_reference: 500

@@ -155,8 +155,12 @@ class ReferenceSettings:
     """Reference users in the belief's bank (reach_drake.references)."""
 
     # Add perturbed compositional fits of real envelopes to the latent model's
-    # embeddings (prior uniform over all members).
+    # embeddings (prior uniform over all members), for every participant.
     enabled: bool = False
+    # Add them whenever the participant is a real recording (participant.source: real),
+    # even with enabled: false: measured to help real arms and to cost a little on
+    # generated users (README, "Reference users").
+    for_real_participants: bool = True
     # References file (.npz from `reach-drake references`); null = the shipped one. A
     # relative path in a scenario file is relative to that file.
     file: str | None = None
@@ -167,6 +171,13 @@ class ReferenceSettings:
     # Subjects whose references are left out; a "real" participant's own subject is
     # always left out too.
     exclude_subjects: list[str] = field(default_factory=list)
+
+
+def refs_in_bank(scenario) -> bool:
+    """Whether the belief's bank gets the reference users: ``references.enabled``, or
+    ``references.for_real_participants`` with a real participant."""
+    refs = scenario.references
+    return bool(refs.enabled or (refs.for_real_participants and scenario.participant.source == "real"))
 
 
 @dataclass
@@ -605,7 +616,7 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     if model is None:
         model = load_model(scenario.model)
     refs = scenario.references
-    if refs.enabled:
+    if refs_in_bank(scenario):
         from .references import with_references
 
         exclude = set(refs.exclude_subjects) | ({about["subject"]} if "subject" in about else set())

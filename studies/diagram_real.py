@@ -137,7 +137,8 @@ def main(argv=None) -> int:
                                              data_dir=str(a.data_dir))
         sc.sensor = dataclasses.replace(sc.sensor, seed=s)
         sc.session = dataclasses.replace(sc.session, num_queries=a.queries)
-        sc.references = dataclasses.replace(sc.references, enabled=(v == "references"), seed=s)
+        sc.references = dataclasses.replace(sc.references, enabled=(v == "references"),
+                                            for_real_participants=(v == "references"), seed=s)
         try:
             sc.validate()
             res = run_session(sc, out=a.out / "sessions" / v / f"{arm}_seed{s}", model=model,

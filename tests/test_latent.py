@@ -162,3 +162,21 @@ def test_train_quick_reduces_loss():
     assert res.history[-1]["total"] < res.history[0]["total"]
     assert res.model.num_embeddings == 300
     assert res.model.metadata["config"]["epochs"] == 4
+    assert res.model.metadata["anchor_sets"] == ["clinical", "biomechanical"]
+    assert "triplet_biomechanical" in res.history[-1]
+
+
+def test_heldout_evaluation_scores_unseen_users_against_their_truth():
+    from reach_drake.envelopes import iou
+    from reach_drake.field import occupancy_grid
+    from reach_drake.latent import load_model
+    from reach_drake.latent.train import evaluate_heldout
+
+    held = generate(6, seed=99)
+    m = evaluate_heldout(load_model(), held, threads=1)
+    assert m["heldout_users"] == 6 and m["heldout_seed"] == 99
+    assert 0.0 < m["heldout_iou"] <= 1.0 and m["heldout_islands"] >= 1.0
+    # decoded users match their own truth better than another user's truth matches them
+    occ = occupancy_grid(held.params)
+    shuffled = float(np.mean([iou(occ[i], occ[(i + 1) % 6]) for i in range(6)]))
+    assert m["heldout_iou"] > shuffled + 0.1

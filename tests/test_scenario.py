@@ -331,3 +331,17 @@ def test_the_panda_base_pose_is_a_scenario_key():
     np.testing.assert_allclose(X.rotation().ToRollPitchYaw().yaw_angle(), 3.0)
     with pytest.raises(ScenarioError, match="base_xyz"):
         load_scenario(data="panda: {base_xyz: [0.9, -0.3]}")
+
+
+def test_real_participants_get_the_reference_users_by_default():
+    from reach_drake.scenario import refs_in_bank
+
+    generated = load_scenario(filename=DEFAULT_SCENARIO_FILE)
+    assert not refs_in_bank(generated)
+    real = load_scenario(filename=DEFAULT_SCENARIO_FILE)
+    real.participant = parse_participant("real:ROM_Subject0_impairedR_Active", real.participant)
+    assert refs_in_bank(real)
+    assert refs_in_bank(load_scenario(data="references: {enabled: true}"))
+    off = load_scenario(data="references: {for_real_participants: false}")
+    off.participant = real.participant
+    assert not refs_in_bank(off)

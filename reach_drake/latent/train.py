@@ -50,7 +50,9 @@ class TrainConfig:
     population_size: int = 10_000
     population_seed: int = 0
     seed: int = 0
-    epochs: int = 60
+    # 150 epochs (5,850 steps on 10,000 users): the codes converge slowly (each is
+    # updated once per epoch); see README "Latent model" for the sweep.
+    epochs: int = 150
     batch_size: int = 256
     lr_decoder: float = 1e-3
     lr_codes: float = 1e-2
@@ -289,6 +291,21 @@ def infer_codes(model, params, *, steps: int = 300, lr: float = 0.05, w_prior: f
     return z.detach()
 
 
+def evaluate_heldout(model, population, *, threads: int = 2, seed: int = 0) -> dict:
+    """IoU and islands of held-out users decoded through the frozen decoder: codes by
+    :func:`infer_codes` (the auto-decoder's inference for unseen users), occupancy on the
+    16^4 grid against the users' true envelopes (Table I's protocol for one model)."""
+    from ..envelopes import count_islands_batch, iou
+    from ..field import occupancy_grid
+
+    z = infer_codes(model, population.params, seed=seed, threads=threads)
+    pred = occupancy_grid(model.decode(z))
+    truth = occupancy_grid(population.params)
+    ious = np.array([iou(a, b) for a, b in zip(pred, truth)])
+    return {"heldout_iou": float(ious.mean()), "heldout_islands": float(count_islands_batch(pred).mean()),
+            "heldout_users": int(len(ious)), "heldout_seed": int(population.seed)}
+
+
 def evaluate_model(model, population, *, sample: int = 500, seed: int = 0) -> dict:
     """Reconstruction IoU and islands of decoded training embeddings vs ground truth."""
     from ..envelopes import count_islands_batch, iou
@@ -362,13 +379,19 @@ def run(args) -> int:
     pop = generate(cfg.population_size, seed=cfg.population_seed)
     res = train(pop, cfg, progress=not args.no_progress)
     metrics = evaluate_model(res.model, pop, sample=min(500, len(pop)))
+    # held-out users from the test population's seed (never a training seed)
+    from ..population import TEST_POPULATION_SEED
+
+    held = generate(min(200, cfg.population_size), seed=TEST_POPULATION_SEED)
+    metrics.update(evaluate_heldout(res.model, held, threads=cfg.threads))
     res.model.metadata["metrics"] = metrics
     res.model.metadata["wall_time_s"] = time.time() - t0
     path = save_checkpoint(res.model, out)
     final = res.model.metadata["final_losses"]
     print("final losses: " + ", ".join(f"{k}={v:.4f}" for k, v in sorted(final.items())))
     print(f"train IoU {metrics['train_iou']:.3f}, islands {metrics['train_islands']:.2f} "
-          f"on {metrics['evaluated_users']} users")
+          f"on {metrics['evaluated_users']} users; held-out IoU {metrics['heldout_iou']:.3f}, "
+          f"islands {metrics['heldout_islands']:.2f} on {metrics['heldout_users']} test users")
     print(f"wall time {time.time() - t0:.1f} s; wrote checkpoint {path} "
           f"({path.stat().st_size / 1e6:.1f} MB) and {path.with_suffix('.json')}")
     return 0

@@ -64,10 +64,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="record the session in Meshcat and save it as one self-contained HTML file")
     p.add_argument("--model", type=Path, default=None, metavar="CKPT",
                    help="latent model checkpoint (overrides the scenario's; default: shipped model)")
-    p.add_argument("--references", action="store_true",
-                   help="add reference users (fits of real envelopes, reach_drake.references) to "
-                        "the belief's bank; a real participant's own subject is left out "
-                        "(same as references.enabled in the scenario)")
+    refs = p.add_mutually_exclusive_group()
+    refs.add_argument("--references", action="store_true",
+                      help="add reference users (fits of real envelopes, reach_drake.references) to "
+                           "the belief's bank for any participant; a real participant's own subject "
+                           "is left out (same as references.enabled in the scenario). A real "
+                           "participant gets them by default (references.for_real_participants)")
+    refs.add_argument("--no-references", action="store_true",
+                      help="the latent model's embeddings only, also for a real participant "
+                           "(references.enabled and references.for_real_participants false)")
     p.add_argument("--describe", default=None, metavar="TEXT",
                    help="describe the participant's condition in words; the session starts from the "
                         "text prior (sets participant.description)")
@@ -594,6 +599,9 @@ def run(args) -> int:
             scenario.model = str(args.model)
         if args.references:
             scenario.references = dataclasses.replace(scenario.references, enabled=True)
+        if getattr(args, "no_references", False):
+            scenario.references = dataclasses.replace(scenario.references, enabled=False,
+                                                      for_real_participants=False)
         if args.describe is not None:
             scenario.participant = dataclasses.replace(scenario.participant, description=args.describe)
         try:
