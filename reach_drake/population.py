@@ -69,7 +69,7 @@ from .field import (
 )
 from .space import SPACE, JointSpace
 
-POPULATION_VERSION = "1.1"
+POPULATION_VERSION = "1.2"
 
 #: Seed of the generated test users (calibrate's participants, bench active's test
 #: populations): never a training population's seed (0 by default).
@@ -94,12 +94,11 @@ class GeneratorConfig:
     require_connected: bool = True  # redraw users whose 16^4 envelope is in several pieces
     primitive_gain: float = 1.0  # OOD users use 1.5
     active_fraction: float = 0.2  # chance that a generic primitive is present
-    # The healthy shoulder's coupled limits (step 3). Off by default until a latent model
-    # trained on them ships: the shipped model (data/default_model.pt) was trained on the
-    # population without them, and 'in distribution' (bench active, the studies'
-    # generated participants) must mean its training distribution. Turn on and retrain:
-    # GeneratorConfig(coupled_limits=True).
-    coupled_limits: bool = False
+    # The healthy shoulder's coupled limits (step 3). On by default: the shipped model
+    # (data/default_model.pt) is trained on this population, and 'in distribution'
+    # (bench active, the studies' generated participants) means its training
+    # distribution. coupled_limits=False gives the box-only population of version 1.0.
+    coupled_limits: bool = True
 
 
 @dataclass

@@ -1,5 +1,6 @@
 """The model shipped with the package."""
 
+import json
 from dataclasses import asdict
 
 import numpy as np
@@ -8,6 +9,7 @@ from reach_drake.envelopes import count_islands_batch
 from reach_drake.field import occupancy_grid
 from reach_drake.latent import DEFAULT_CHECKPOINT, load_model
 from reach_drake.latent.train import TrainConfig
+from reach_drake.population import POPULATION_VERSION, GeneratorConfig
 
 
 def test_shipped_model_loads_with_matching_metadata():
@@ -19,6 +21,12 @@ def test_shipped_model_loads_with_matching_metadata():
     assert m.metadata["population"]["size"] == TrainConfig().population_size == m.num_embeddings
     assert m.metadata["population"]["seed"] == TrainConfig().population_seed
     assert m.latent_dim == TrainConfig().latent_dim
+    # ... on the default generated population (so "in distribution" means its training
+    # distribution): same generator settings and version, coupled limits included
+    pop = m.metadata["population"]
+    assert pop["generator"] == json.loads(json.dumps(asdict(GeneratorConfig())))
+    assert pop["population_version"] == POPULATION_VERSION and pop["generator"]["coupled_limits"]
+    assert m.metadata["anchor_sets"] == ["clinical", "biomechanical"]
 
 
 def test_shipped_model_decodes_plausible_fields():

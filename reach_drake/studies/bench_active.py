@@ -117,6 +117,10 @@ _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_referenc
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--threads", type=int, default=2, choices=(1, 2),
+                   help="torch threads (default: %(default)s; 1 when other jobs share a 2-core "
+                        "machine: two threads that wait for each other slow down many times "
+                        "when a core is taken). Not part of the run's configuration")
     from ..envelopes import DEFAULT_DATA_DIR
 
     p.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
@@ -437,7 +441,7 @@ def run(args) -> int:
 
     t_start = time.time()
     prepare_out_dir(args.out)  # an unwritable --out fails before any work
-    torch.set_num_threads(2)
+    torch.set_num_threads(getattr(args, "threads", 2))
     settings = [s for s in args.settings.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
     cfg = belief_config(args)
