@@ -94,9 +94,8 @@ def summarise(rows: dict, arms, seeds, variants) -> dict:
 def main(argv=None) -> int:
     from reach_drake.envelopes import DEFAULT_DATA_DIR
     from reach_drake.latent import load_model
-    from reach_drake.latent.model import DEFAULT_CHECKPOINT
     from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-    from reach_drake.studies.calibrate import occupancy_cache_file, run_session
+    from reach_drake.studies.calibrate import occupancy_cache_dir, run_session
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
@@ -126,7 +125,7 @@ def main(argv=None) -> int:
               "variants": list(variants), "model": base.model, "data_dir": str(a.data_dir)}
     run = ResultsRun(a.out, command="studies/diagram_real.py", config=config, resume="always" if a.resume else "never")
     model = load_model(base.model)
-    cache = occupancy_cache_file(base.model or DEFAULT_CHECKPOINT)
+    cache = occupancy_cache_dir()  # keyed by the bank's content: latent and reference banks apart
     keys = [(v, arm, s) for s in seeds for arm in arms for v in variants]
     for v, arm, s in keys:
         key = f"{v}/{arm}/{s}"
