@@ -336,3 +336,45 @@ def test_handler_times_go_to_an_explicit_profiler(bank):
     planner.ExecuteForcedEvents(pc)
     assert len(profiler.samples("belief_update")) == 2 and len(profiler.samples("planner_select")) == 1
     assert profiler.median_ms("belief_update") >= 0 and profiler.median_ms("nothing") is None
+
+
+def test_forgetting_in_the_context_matches_the_library_belief(bank):
+    """BeliefConfig.forgetting inside the Diagram: the same observations give the library
+    Belief's log-weights with forgetting, and plain accumulation when it is off; the
+    factor is a Context parameter that can change mid-session (state stays in the Context)."""
+    params, pool = bank
+    obs = [(5, 1), (17, 0), (42, 1), (8, 0), (23, 1)]
+    prior = np.linspace(-1.0, 0.0, pool.n_fields)  # an informed prior: forgetting tempers to it
+    forgetful = BeliefRig(pool, BeliefConfig(forgetting=0.7))
+    plain = BeliefRig(pool)
+    for rig in (forgetful, plain):
+        rig.belief.set_log_weights(rig.belief.GetMyMutableContextFromRoot(rig.context), prior)
+    lib_forget = Belief(pool, BeliefConfig(forgetting=0.7), prior_logits=prior)
+    lib_plain = Belief(pool, BeliefConfig(), prior_logits=prior)
+    assert forgetful.belief.forgetting(forgetful.belief_context) == 0.7
+    for trial_id, (j, y) in enumerate(obs, start=1):
+        for rig in (forgetful, plain):
+            rig.observe(pool.configs[j], y, trial_id)
+        lib_forget.update(j, y)
+        lib_plain.update(j, y)
+        np.testing.assert_allclose(forgetful.belief.log_weights(forgetful.belief_context), lib_forget.logits,
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(plain.belief.log_weights(plain.belief_context), lib_plain.logits)
+    # forgetting really changed something (the two differ)
+    assert np.max(np.abs(lib_forget.logits - lib_plain.logits)) > 0.1
+    # Switched on mid-session: plain for the first two observations, then lambda = 0.5,
+    # l <- l_0 + 0.5 (l - l_0) + eta log p(y | q, z) with l_0 the uniform prior.
+    rig = BeliefRig(pool)
+    lib = Belief(pool, BeliefConfig())
+    for trial_id, (j, y) in enumerate(obs, start=1):
+        before = rig.belief.log_weights(rig.belief_context)
+        if trial_id >= 3:
+            rig.belief.set_forgetting(rig.belief.GetMyMutableContextFromRoot(rig.context), 0.5)
+            expected = 0.5 * before + lib.config.eta * lib.log_likelihood(pool.F[:, j], y)
+        else:
+            lib.update(j, y)
+            expected = lib.logits
+        rig.observe(pool.configs[j], y, trial_id)
+        np.testing.assert_allclose(rig.belief.log_weights(rig.belief_context), expected, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="forgetting must be in"):
+        rig.belief.set_forgetting(rig.belief.GetMyMutableContextFromRoot(rig.context), 1.5)

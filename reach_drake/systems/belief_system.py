@@ -9,7 +9,10 @@ cloud that :class:`~reach_drake.systems.visualization.ReachabilityVisualizer` dr
 State and caches. Everything the system needs between events is in its Context: the
 log-weights l (N,) (abstract state, a numpy array: ``Value[object]`` deep-copies it on
 every unrestricted update, drake#18655, which for N = 10,000 is an 80 kB copy) and the
-id of the last applied observation (discrete). The large tables (the pool's field
+id of the last applied observation (discrete); the forgetting factor lambda (numeric
+parameter, ``BeliefConfig.forgetting`` by default) and the prior l_0 that forgetting
+tempers toward (abstract parameter: parameters are not copied on every update as state
+is). The large tables (the pool's field
 values, the fast engine's sigmoid tables) are constants of the system, pure functions of
 its construction arguments. A :class:`~reach_drake.belief.Belief` object is kept beside
 the state only as a workspace for the pool predictive: each evaluation resets it to the
@@ -22,11 +25,13 @@ EventProfiler` passed in explicitly (write-only for the system).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from ..belief import Belief, BeliefConfig, CandidatePool
+from ..belief import Belief, BeliefConfig, CandidatePool, updated_logits
 from ..space import NUM_JOINTS
 from .planners import cache_config, check_event_id, check_event_system_args
 from .profiling import EventProfiler, timed
@@ -78,9 +83,17 @@ class BeliefSystem(LeafSystem):
     writes nothing back and invalidates no cache: an idle tick measured ~0.015 ms). A
     forced unrestricted update does the same on ``ExecuteForcedEvents``.
 
+    Forgetting: lambda is a numeric parameter of the Context (initially
+    ``config.forgetting``; :meth:`set_forgetting` changes it, e.g. plain accumulation
+    while calibrating and forgetting once the person may change) and l_0 an abstract
+    parameter (the construction's prior; :meth:`set_log_weights` with ``as_prior=True``
+    replaces it too). The same observations give the same log-weights as a library
+    ``Belief(pool, config with forgetting = lambda, prior_logits=l_0)``.
+
     Attributes:
         pool: the :class:`~reach_drake.belief.CandidatePool`.
-        config: the :class:`~reach_drake.belief.BeliefConfig`.
+        config: the :class:`~reach_drake.belief.BeliefConfig` (its ``forgetting`` is
+            the Context's initial lambda).
         prior_logits: (N,) initial log-weights (read-only copy).
         profiler: the optional :class:`~reach_drake.systems.profiling.EventProfiler`
             that receives the wall-clock duration of each applied update (handler body
@@ -114,6 +127,8 @@ class BeliefSystem(LeafSystem):
         self.observation_input = self.DeclareVectorInputPort("observation", OBSERVATION_SIZE)
         self._log_weights = self.DeclareAbstractState(AbstractValue.Make(self.prior_logits.copy()))
         self._applied = self.DeclareDiscreteState(1)
+        self._forgetting = self.DeclareNumericParameter(BasicVector([float(self.config.forgetting)]))
+        self._prior = self.DeclareAbstractParameter(AbstractValue.Make(self.prior_logits.copy()))
         state = {self.abstract_state_ticket(self._log_weights)}
         self.posterior_output = self.DeclareVectorOutputPort(
             "posterior", pool.n_fields, self._calc_posterior, prerequisites_of_calc=state
@@ -134,14 +149,33 @@ class BeliefSystem(LeafSystem):
         """The posterior weights softmax(l) (N,) in ``context``."""
         return _softmax(context.get_abstract_state(self._log_weights).get_value())
 
-    def set_log_weights(self, context, logits) -> None:
-        """Replace the belief in ``context`` (e.g. an informed prior); clears nothing else."""
+    def set_log_weights(self, context, logits, *, as_prior: bool = True) -> None:
+        """Replace the belief in ``context`` (e.g. an informed prior); clears nothing else.
+        With ``as_prior`` (default) the logits also become the prior l_0 that forgetting
+        tempers toward."""
         logits = np.array(logits, dtype=float)
         if logits.shape != (self.pool.n_fields,):
             raise ValueError(f"logits must have shape ({self.pool.n_fields},); got {logits.shape}")
         if np.isnan(logits).any() or np.isposinf(logits).any() or not np.isfinite(logits).any():
             raise ValueError("logits must be finite or -inf, with at least one finite entry")
         context.get_mutable_abstract_state(self._log_weights).set_value(logits)
+        if as_prior:
+            context.get_mutable_abstract_parameter(self._prior).set_value(logits.copy())
+
+    def forgetting(self, context) -> float:
+        """The forgetting factor lambda in ``context`` (1 = plain accumulation)."""
+        return float(context.get_numeric_parameter(self._forgetting).GetAtIndex(0))
+
+    def set_forgetting(self, context, value: float) -> None:
+        """Use forgetting factor ``value`` in (0, 1] for later observations in ``context``."""
+        value = float(value)
+        if not (np.isfinite(value) and 0 < value <= 1):
+            raise ValueError(f"BeliefSystem: forgetting must be in (0, 1]; got {value!r}")
+        context.get_mutable_numeric_parameter(self._forgetting).SetAtIndex(0, value)
+
+    def prior(self, context) -> np.ndarray:
+        """The prior log-weights l_0 in ``context`` (a copy): where forgetting tempers to."""
+        return np.array(context.get_abstract_parameter(self._prior).get_value(), copy=True)
 
     def applied_id(self, context) -> int:
         """Id of the last applied observation in ``context`` (0 before any)."""
@@ -152,8 +186,11 @@ class BeliefSystem(LeafSystem):
 
         A fresh object (its own history is empty): use it to query the posterior
         (``predictive``, ``mean_field``, ``lower_bound`` ...) outside the Diagram.
+        Its config carries ``context``'s forgetting factor (it tempers toward the
+        context's log-weights, its own prior).
         """
-        return Belief(self.pool, self.config, prior_logits=self.log_weights(context))
+        config = dataclasses.replace(self.config, forgetting=self.forgetting(context))
+        return Belief(self.pool, config, prior_logits=self.log_weights(context))
 
     # ----------------------------------------------------------------- events
     def _poll(self, context, state):
@@ -166,7 +203,11 @@ class BeliefSystem(LeafSystem):
             return EventStatus.DidNothing()
         with timed(self.profiler, "belief_update"):
             l = context.get_abstract_state(self._log_weights).get_value()
-            new = l + self.config.eta * self._log_likelihood(obs[:NUM_JOINTS], obs[NUM_JOINTS])
+            lam = self.forgetting(context)
+            config = self.config if lam == self.config.forgetting else \
+                dataclasses.replace(self.config, forgetting=lam)
+            prior = context.get_abstract_parameter(self._prior).get_value() if lam != 1.0 else None
+            new = updated_logits(l, self._log_likelihood(obs[:NUM_JOINTS], obs[NUM_JOINTS]), config, prior)
             state.get_mutable_abstract_state(self._log_weights).set_value(new)
             state.get_mutable_discrete_state(self._applied).set_value([trial_id])
         return EventStatus.Succeeded()
