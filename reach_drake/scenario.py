@@ -362,9 +362,13 @@ def _resolve_paths(scenario: Scenario, base: Path) -> None:
             return value
         return str(base / value)
 
-    scenario.model = resolved(scenario.model)
-    scenario.participant.data_dir = resolved(scenario.participant.data_dir)
-    scenario.references.file = resolved(scenario.references.file)
+    # (a study's own scenario dataclass, e.g. studies/arat.py's, may lack some of them)
+    if hasattr(scenario, "model"):
+        scenario.model = resolved(scenario.model)
+    if hasattr(scenario, "participant"):
+        scenario.participant.data_dir = resolved(scenario.participant.data_dir)
+    if hasattr(scenario, "references"):
+        scenario.references.file = resolved(scenario.references.file)
 
 
 def _short(value, limit: int = 60) -> str:

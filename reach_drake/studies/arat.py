@@ -1,280 +1,808 @@
 """``reach-drake study arat``: ARAT-style adaptation to a person whose reach contracts (Fig. 6e analog).
 
-A shelf (``models/shelf.sdf``, 0.37 m above the table as in the Action Research Arm
-Test) and the table carry candidate cube positions (:func:`candidate_goals`: a grid on
-both surfaces). The simulated person (generated test user 1 at strength 0.7) sits at the
-table in a Drake Diagram (plant with the arm, table, shelf and a free 5 cm cube;
-ResistanceBand with a tension input; HumanMotorController; PoseSensor). The band
-tension follows a schedule that rises during the session (``--quick``: 1.0 then 4.0;
-default: 1.0, 3.0, 4.5); the true envelope contracts with it (``truth_volume`` in the
-results: the static ground truth on the 8^4 grid at each trial's tension, and the
-attempts themselves).
+Scene and schedule come from ``diagrams/arat.yaml`` (:class:`AratScenario`, loaded with
+the project's one loader :func:`reach_drake.scenario.load_scenario`; ``--scenario FILE``
+for another). Per participant one Drake Diagram (:func:`build_arat_diagram`): plant with
+the arm, table, the shelf (``models/shelf.sdf``, 0.37 m above the table as in the Action
+Research Arm Test) and a free 5 cm cube; ResistanceBand with a tension input;
+HumanMotorController; PoseSensor; BeliefSystem and QueryPlanner (the belief lives in the
+Diagram's Context; the study loop writes observations and query requests to source
+ports, as the calibration coordinator does, and reads the posterior back).
 
-Session: ``calibration`` active queries at the first tension (uniform prior), then per
-trial: the cube is put at the estimated boundary -- the predicted-reachable candidate
-(assistance.predicted_reachable on the posterior mean) farthest from the shoulder -- and
-the person, choosing a posture within their TRUE capability at the current tension
-(body.choose_posture), tries to take it; success is judged from the PoseSensor (FK of the
-mean measured posture within 5 cm of the hand goal). The outcome updates the belief at
-the configuration the estimate predicted for that spot. On a failure the robot asks
-``queries_on_failure`` active queries (the person attempts each query posture; judged
-within 3 deg as calibration trials), updates, and repositions the cube to the
-predicted-reachable candidate nearest to the failed spot, which the person tries at once.
-The robot's placement of the cube is not simulated here (the cube is set at the chosen
-spot; the Panda's pick-and-place is the sandwich study's).
+Participants: the scenario's generated test users (population indices, strength scale),
+independent rows run through :func:`reach_drake.executor.run_tasks` (``--workers``,
+``--ray``). The band tension follows ``schedule`` (default 1.0 for 4 trials, then 6.0
+for 8 trials).
 
-Methods, on the same schedule, participant, sensor seed and query rules: ``plain``
-(BeliefConfig.forgetting = 1, evidence accumulates) and ``adaptive`` (forgetting 0.8:
-stabilised forgetting, belief.py; old evidence weighs 0.8^t).
+Cube spots (:func:`select_spots`, from the participant's own geometry, never from real
+subjects): a grid on the table top and on the shelf board; the study's truth of a spot
+at a tension is the one the simulation *realises*: the static truth
+(``body.choose_posture`` at that tension: a posture within the person's envelope and
+static strength) AND a simulated attempt of that posture from rest that ends with the
+hand within ``reach_tolerance`` (why: the motor controller reaches along a straight
+joint-space path from rest, and from rest every shelf reach passes the forearm through
+the board's underside, so shelf spots the static truth calls reachable are never reached
+in the simulation -- contact, not a controller bug; with the shelf's collision filtered
+out the same reaches arrive within 1 mm). Chosen: up to ``spots.n_contracting`` spots
+realised reachable at the first tension and not at the last (farthest-point order from
+the spot nearest the hand at rest), and for each its nearest spot realised reachable at
+every tension. Both truths of every chosen spot at every tension are in the results.
 
-``OUT/results.json``: ``{"schedule": [tension per trial], "truth_volume": [...],
-"methods": {NAME: {"trials": [...], "volume": [...], "iou": [...], "failures": int,
-"time_to_readapt_s": float}}}``: ``volume`` is the estimated envelope's share of the 8^4
-grid (posterior predictive >= 0.5) after each trial, ``iou`` its IoU with the truth at
-that trial's tension, ``failures`` the failed cube attempts after the first tension rise,
-``time_to_readapt_s`` the simulated seconds from each tension rise to the next
-successful cube retrieval, summed over the rises (None if one never recovers).
+Session: ``calibration_queries`` active queries at the first tension (uniform prior,
+plain accumulation; the person attempts each query posture, reached when the mean
+measured posture is within ``query_tolerance_deg`` of it). The calibrated Context is then
+cloned once per method, so both start from the same posterior, Diagram state, sensor
+noise stream and schedule. Per trial: the cube goes to the predicted-reachable spot
+(``assistance.predicted_reachable`` on the posterior mean field) *nearest the estimated
+boundary* (the smallest predicted margin); the person chooses a posture within their
+TRUE capability at the current tension (``body.choose_posture``) and reaches; success is
+judged from the PoseSensor (FK of the mean measured posture within ``reach_tolerance``).
+A success updates the belief with y = 1 at the measured posture; a failure with y = 0 at
+the posture the estimate predicted for the spot, then ``queries_on_failure`` active
+queries, and the cube is moved to the predicted-reachable spot nearest the failed one
+(possibly the same spot, if the belief still predicts it reachable), up to
+``max_attempts`` attempts per trial. No spot predicted reachable: the best-scored one.
+
+Methods (same participants, calibration, schedule and sensor seeds): ``plain``
+(forgetting 1: evidence accumulates) and ``adaptive`` (``BeliefSystem.set_forgetting``
+to ``forgetting`` after calibration: stabilised forgetting, belief.py; evidence t updates
+old weighs lambda^t).
+
+``OUT/results.json``: ``{"schedule": [tension per trial], "methods": {NAME: {"trials":
+[...], "volume": [...], "iou": [...], "failures": int, "time_to_readapt_s": float}}}``
+with ``trials`` every participant's trial records (each with its ``participant``),
+``volume`` / ``iou`` the per-trial means over participants of the estimated envelope's
+share of the pool grid (posterior predictive >= 0.5) and its IoU with the static truth at
+that trial's tension, ``failures`` the failed cube attempts after the tension rise summed
+over participants, ``time_to_readapt_s`` the mean over participants of the simulated
+seconds from the rise to the next successful retrieval (censored at the session's end
+when none: ``readapted`` says which). Added: ``per_participant`` lists, ``truth_volume``,
+``comparison`` (paired adaptive - plain differences: mean, 95% t interval, Wilcoxon p),
+``participants`` (spots and their truths), ``wall_time_s`` and the ResultsRun markers.
 ``OUT/arat.png``: estimated volumes of both methods beside the true one, and IoU.
 """
 
-from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlantConfig
 
-SHELF_P_W = np.array([0.55, -0.25, 0.72])
-SHELF_TOP_Z = 0.72 + 0.37
+#: Environment variable naming participant indices (comma-separated) whose simulation
+#: is made to fail (for testing the study's failure handling).
+FAULT_ENV = "REACH_DRAKE_ARAT_FAULT"
 CUBE_HALF = 0.025
-HAND_ABOVE = 0.03
-REACH_TOLERANCE = 0.05
-QUERY_TOLERANCE_DEG = 3.0
-PARTICIPANT = {"index": 1, "strength_scale": 0.7}
-METHODS = {"plain": 1.0, "adaptive": 0.8}
+METHODS = ("plain", "adaptive")
+MAX_MEMBERS = 500  # posterior members used for placement decisions (as the sandwich study)
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--quick", action="store_true", help="a short session (7 trials, one tension rise)")
-    p.add_argument("--record", type=Path, default=None, metavar="FILE.html",
-                   help="record the adaptive method's session in Meshcat as one HTML file")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    p.add_argument("--no-progress", action="store_true", help="(accepted for symmetry; prints per trial)")
+# ------------------------------------------------------------------ scenario
+@dataclass
+class AratSpots:
+    """Candidate cube spots: grids (start, stop, step) [m, world] on the table and shelf."""
+
+    # Table top grid: x and y ranges (start, stop inclusive, step).
+    table_x: list[float] = field(default_factory=lambda: [0.25, 0.85, 0.05])
+    table_y: list[float] = field(default_factory=lambda: [-0.80, 0.30, 0.05])
+    # Shelf board grid (the board spans x 0.40-0.70, y -0.65-0.15 at the default pose).
+    shelf_x: list[float] = field(default_factory=lambda: [0.42, 0.68, 0.04])
+    shelf_y: list[float] = field(default_factory=lambda: [-0.62, 0.12, 0.05])
+    # Spots realised reachable at the first tension and not at the last (at most).
+    n_contracting: int = 6
+    # Candidates tried (realised) per category before giving up.
+    max_tries: int = 24
+    # Hand goal above the cube's top [m].
+    hand_above: float = 0.03
 
 
-def schedule(quick: bool) -> list[float]:
+@dataclass
+class AratSchedule:
+    """Band tension per block of trials."""
+
+    tensions: list[float] = field(default_factory=lambda: [1.0, 6.0])
+    trials: list[int] = field(default_factory=lambda: [4, 8])
+
+
+@dataclass
+class AratQuick:
+    """What ``--quick`` changes (a cheap run for the test suite)."""
+
+    participants: list[int] = field(default_factory=lambda: [1])
+    bank_stride: int = 20
+    calibration_queries: int = 8
+    trials: list[int] = field(default_factory=lambda: [2, 3])
+    n_contracting: int = 2
+    max_tries: int = 8
+    spot_step: float = 0.10
+
+
+@dataclass
+class AratScenario:
+    """The ARAT study: scene, participants, belief and schedule (diagrams/arat.yaml)."""
+
+    # Drake's MultibodyPlant settings.
+    plant_config: MultibodyPlantConfig = field(default_factory=lambda: MultibodyPlantConfig(
+        time_step=0.004, discrete_contact_approximation="lagged"))
+    # Latent model checkpoint; null = the shipped default. Relative to the file.
+    model: str | None = None
+    # Generated test users (population indices of population_seed).
+    participants: list[int] = field(default_factory=lambda: [0, 1, 3, 4, 6, 7])
+    population_seed: int = 1000003
+    strength_scale: float = 0.7
+    # Shelf model frame (on the table, under the board's centre) [m, world].
+    shelf_position: list[float] = field(default_factory=lambda: [0.55, -0.25, 0.72])
+    # Contact between the arm and the shelf. Off by default: the motor controller
+    # reaches along a straight joint-space path from rest, which cannot go around the
+    # board (at shoulder height in front of the person); with contact on, no shelf spot
+    # is ever reached and most forward reaches stop at the board (module docstring).
+    arm_shelf_contact: bool = False
+    spots: AratSpots = field(default_factory=AratSpots)
+    schedule: AratSchedule = field(default_factory=AratSchedule)
+    # Pose sensor.
+    sensor_rate: float = 30.0
+    sensor_noise_deg: float = 2.5
+    sensor_latency: float = 0.1
+    # Belief: candidate grid (grid_n^4 of the joint space), every bank_stride-th
+    # embedding of the model, engine method.
+    pool_grid_n: int = 8
+    bank_stride: int = 1
+    belief_method: str = "fast"
+    calibration_queries: int = 20
+    queries_on_failure: int = 3
+    max_attempts: int = 3
+    # The adaptive method's forgetting factor lambda (after calibration).
+    forgetting: float = 0.8
+    # Judging (as the calibration and sandwich studies).
+    reach_tolerance: float = 0.05
+    query_tolerance_deg: float = 3.0
+    hold_time: float = 0.4
+    settle_time: float = 0.6
+    rest_time: float = 1.2
+    peak_speed: float = 3.0
+    min_duration: float = 0.4
+    quick: AratQuick = field(default_factory=AratQuick)
+
+    def validate(self) -> None:
+        from ..scenario import _check
+
+        _check(len(self.participants) >= 1 and all(i >= 0 for i in self.participants), "participants",
+               "must be a non-empty list of indices >= 0", self.participants)
+        _check(np.isfinite(self.strength_scale) and self.strength_scale > 0, "strength_scale", "must be > 0",
+               self.strength_scale)
+        s = self.schedule
+        _check(len(s.tensions) == len(s.trials) and len(s.tensions) >= 2, "schedule",
+               "needs as many trials as tensions, at least two blocks", dataclasses.asdict(s))
+        _check(all(np.isfinite(t) and t >= 0 for t in s.tensions), "schedule.tensions", "must be >= 0", s.tensions)
+        _check(all(b > a for a, b in zip(s.tensions, s.tensions[1:])), "schedule.tensions",
+               "must rise block by block", s.tensions)
+        for name in ("trials",):
+            _check(all(int(n) >= 1 for n in getattr(s, name)), f"schedule.{name}", "must be >= 1", getattr(s, name))
+        _check(all(int(n) >= 1 for n in self.quick.trials) and len(self.quick.trials) == len(s.tensions),
+               "quick.trials", "must have one entry >= 1 per tension", self.quick.trials)
+        for name in ("table_x", "table_y", "shelf_x", "shelf_y"):
+            v = getattr(self.spots, name)
+            _check(len(v) == 3 and v[2] > 0 and v[1] >= v[0], f"spots.{name}", "must be [start, stop, step > 0]", v)
+        _check(len(self.shelf_position) == 3, "shelf_position", "must be [x, y, z]", self.shelf_position)
+        for name in ("calibration_queries", "queries_on_failure"):
+            _check(getattr(self, name) >= 0, name, "must be >= 0", getattr(self, name))
+        for name in ("max_attempts", "bank_stride", "pool_grid_n"):
+            _check(getattr(self, name) >= 1, name, "must be >= 1", getattr(self, name))
+        _check(0 < self.forgetting <= 1, "forgetting", "must be in (0, 1]", self.forgetting)
+        _check(self.belief_method in ("fast", "dense"), "belief_method", "must be fast or dense", self.belief_method)
+        for name in ("reach_tolerance", "query_tolerance_deg", "hold_time", "peak_speed", "min_duration",
+                     "sensor_rate"):
+            _check(np.isfinite(getattr(self, name)) and getattr(self, name) > 0, name, "must be > 0",
+                   getattr(self, name))
+        _check(self.plant_config.time_step > 0, "plant_config.time_step", "must be > 0", self.plant_config.time_step)
+
+
+def default_arat_scenario() -> AratScenario:
+    return AratScenario()
+
+
+def default_file() -> Path:
+    from ..scenario import DIAGRAMS_DIR
+
+    return DIAGRAMS_DIR / "arat.yaml"
+
+
+def load_arat_scenario(filename: Path | str | None = None, *, quick: bool = False) -> AratScenario:
+    """Read ``filename`` (default: the installed diagrams/arat.yaml) over the defaults with
+    :func:`reach_drake.scenario.load_scenario` (one-line ``ScenarioError`` naming the
+    file and key; relative paths against the file's folder); ``quick`` applies the file's
+    ``quick`` section."""
+    from ..scenario import load_scenario
+
+    filename = Path(filename) if filename is not None else default_file()
+    scenario = load_scenario(filename=filename, defaults=default_arat_scenario())
     if quick:
-        return [1.0] * 3 + [4.0] * 4
-    return [1.0] * 6 + [3.0] * 6 + [4.5] * 6
+        q = scenario.quick
+        scenario.participants = list(q.participants)
+        scenario.bank_stride = q.bank_stride
+        scenario.calibration_queries = q.calibration_queries
+        scenario.schedule = AratSchedule(tensions=list(scenario.schedule.tensions), trials=list(q.trials))
+        sp = scenario.spots
+        scenario.spots = dataclasses.replace(
+            sp, n_contracting=q.n_contracting, max_tries=q.max_tries,
+            table_x=[sp.table_x[0], sp.table_x[1], q.spot_step], table_y=[sp.table_y[0], sp.table_y[1], q.spot_step],
+            shelf_x=[sp.shelf_x[0], sp.shelf_x[1], q.spot_step], shelf_y=[sp.shelf_y[0], sp.shelf_y[1], q.spot_step])
+    return scenario
 
 
-def candidate_goals() -> np.ndarray:
-    """Hand goals (C, 3) of the cube spots: a 4 x 5 grid on the shelf and on the table."""
-    xs = np.array([0.42, 0.50, 0.58, 0.66])
-    ys = np.array([-0.55, -0.42, -0.29, -0.16, -0.03])
-    out = []
-    for z in (SHELF_TOP_Z, 0.72):
-        for x in xs:
-            for y in ys:
-                out.append([x, y, z + 2 * CUBE_HALF + HAND_ABOVE])
-    return np.array(out)
+def schedule_of(scenario: AratScenario) -> list[float]:
+    s = scenario.schedule
+    return [float(t) for t, n in zip(s.tensions, s.trials) for _ in range(int(n))]
 
 
-class ArmRig:
-    """The person at the table as a Drake Diagram, driven trial by trial."""
+def _grid(r) -> np.ndarray:
+    start, stop, step = r
+    return np.arange(start, stop + 1e-9, step)
 
-    def __init__(self, profile, *, seed: int, meshcat=None):
-        from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
-        from pydrake.math import RigidTransform
-        from ..systems.parsing import make_parser
-        from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-        from pydrake.systems.analysis import Simulator
-        from pydrake.systems.framework import DiagramBuilder
-        from pydrake.systems.primitives import ConstantVectorSource
 
-        from ..systems.human import PACKAGE_NAME, add_human_arm, add_participant, add_table, register_models
-        from ..systems.sensors import PoseSensor
+def candidate_goals(scenario: AratScenario) -> tuple[np.ndarray, np.ndarray]:
+    """Hand goals (C, 3) of the candidate cube spots and whether each is on the shelf."""
+    from ..body import TABLE_TOP_Z
 
-        builder = DiagramBuilder()
-        plant, scene_graph = AddMultibodyPlant(
-            MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged"), builder)
-        parser = make_parser(plant)
-        register_models(parser)
-        human = add_human_arm(plant, parser=parser)
-        add_table(plant, parser=parser)
-        (shelf,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/shelf.sdf")
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("shelf", shelf), RigidTransform(SHELF_P_W))
-        (cube,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/cube.sdf")
-        plant.Finalize()
-        self.cube_body = plant.GetBodyByName("cube", cube)
+    sp = scenario.spots
+    lift = 2 * CUBE_HALF + sp.hand_above
+    shelf_top = scenario.shelf_position[2] + shelf_board_top()
+    table = [[x, y, TABLE_TOP_Z + lift] for x in _grid(sp.table_x) for y in _grid(sp.table_y)]
+    shelf = [[x, y, shelf_top + lift] for x in _grid(sp.shelf_x) for y in _grid(sp.shelf_y)]
+    goals = np.array(table + shelf, dtype=float)
+    return goals, np.r_[np.zeros(len(table), bool), np.ones(len(shelf), bool)]
+
+
+def shelf_board_top() -> float:
+    """Height of the board's top above the shelf model frame [m] (models/shelf.sdf)."""
+    return 0.37
+
+
+# ------------------------------------------------------------------ truth
+def static_reachable(profile, goals: np.ndarray, tension: float) -> np.ndarray:
+    """``body.choose_posture(...).reachable`` for each goal, without its fallback search:
+    some :func:`~reach_drake.body.hand_ik` solution is truly reachable at ``tension``."""
+    from ..body import hand_ik, reachable_ground_truth
+
+    out = np.zeros(len(goals), dtype=bool)
+    for k, g in enumerate(goals):
+        q, valid = hand_ik(g, body=profile.body)
+        if valid.any():
+            out[k] = bool(reachable_ground_truth(profile, q[valid], tension=tension).any())
+    return out
+
+
+# ------------------------------------------------------------------ diagram
+@dataclass
+class AratDiagram:
+    diagram: Any
+    plant: Any
+    human: Any
+    cube_body: Any
+    profile: Any
+    tension: Any
+    target: Any
+    observation: Any
+    request: Any
+    sensor: Any
+    belief: Any
+    planner: Any
+    pool: Any
+    visualizer: Any = None
+
+
+def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, meshcat=None) -> AratDiagram:
+    """The participant at the table with the shelf and the cube, the belief and the
+    query planner, in one Diagram (module docstring)."""
+    from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from ..systems.belief_system import OBSERVATION_SIZE, BeliefSystem
+    from ..systems.human import PACKAGE_NAME, add_human_arm, add_participant, add_table, register_models
+    from ..systems.parsing import make_parser
+    from ..systems.planners import QueryPlanner
+    from ..systems.sensors import PoseSensor
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    parser = make_parser(plant)
+    register_models(parser)
+    human = add_human_arm(plant, parser=parser)
+    add_table(plant, parser=parser)
+    (shelf,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/shelf.sdf")
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("shelf", shelf),
+                     RigidTransform(np.asarray(scenario.shelf_position, dtype=float)))
+    (cube,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/cube.sdf")
+    plant.Finalize()
+    cube_body = plant.GetBodyByName("cube", cube)
+    # The hand closes on the cube: hand-cube contact is not simulated (success is judged
+    # from the hand's position, as in the sandwich study).
+    arm = plant.CollectRegisteredGeometries([plant.get_body(b) for b in plant.GetBodyIndices(human)])
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeBetween(
+        arm, plant.CollectRegisteredGeometries([cube_body])))
+    if not scenario.arm_shelf_contact:
         scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeBetween(
-            plant.CollectRegisteredGeometries([plant.get_body(b) for b in plant.GetBodyIndices(human)]),
-            plant.CollectRegisteredGeometries([self.cube_body])))
-        parts = add_participant(builder, plant=plant, instance=human, profile=profile)
-        self.tension = builder.AddSystem(ConstantVectorSource([profile.band.tension]))
-        builder.Connect(self.tension.get_output_port(), parts.band.tension_input)
-        self.target = builder.AddSystem(ConstantVectorSource(profile.band.rest.copy()))
-        builder.Connect(self.target.get_output_port(), parts.controller.target_input)
-        self.sensor = builder.AddSystem(PoseSensor(period=1 / 30, noise_std_deg=2.5, latency=0.1, seed=seed))
-        builder.Connect(plant.get_state_output_port(human), self.sensor.state_input)
-        self.visualizer = None
-        if meshcat is not None:
-            self.visualizer = MeshcatVisualizer.AddToBuilder(
-                builder, scene_graph, meshcat,
-                MeshcatVisualizerParams(publish_period=0.1, role=Role.kIllustration, prefix="illustration"))
-        self.diagram = builder.Build()
-        self.plant, self.profile = plant, profile
-        self.simulator = Simulator(self.diagram)
-        self.context = self.simulator.get_mutable_context()
-        self.plant_context = plant.GetMyMutableContextFromRoot(self.context)
-        plant.SetPositions(self.plant_context, human, profile.band.rest)
-        self.place_cube(candidate_goals()[0])
-        if self.visualizer is not None:
-            self.visualizer.StartRecording(set_transforms_while_recording=False)
+            arm, plant.CollectRegisteredGeometries([plant.GetBodyByName("shelf", shelf)])))
+    parts = add_participant(builder, plant=plant, instance=human, profile=profile,
+                            peak_speed=scenario.peak_speed, min_duration=scenario.min_duration)
+    tension = builder.AddNamedSystem("band_tension", ConstantVectorSource([profile.band.tension]))
+    builder.Connect(tension.get_output_port(), parts.band.tension_input)
+    target = builder.AddNamedSystem("human_target", ConstantVectorSource(profile.band.rest.copy()))
+    builder.Connect(target.get_output_port(), parts.controller.target_input)
+    sensor = builder.AddNamedSystem("pose_sensor", PoseSensor(
+        period=1.0 / scenario.sensor_rate, noise_std_deg=scenario.sensor_noise_deg,
+        latency=scenario.sensor_latency, seed=0))
+    builder.Connect(plant.get_state_output_port(human), sensor.state_input)
+    period = 0.04
+    belief = builder.AddNamedSystem("belief", BeliefSystem(pool=pool, config=belief_config,
+                                                           period=period, offset=0.5 * period))
+    planner = builder.AddNamedSystem("query_planner", QueryPlanner(pool=pool, config=belief_config,
+                                                                   period=period, offset=0.5 * period))
+    observation = builder.AddNamedSystem("observation", ConstantVectorSource(np.zeros(OBSERVATION_SIZE)))
+    request = builder.AddNamedSystem("query_request", ConstantVectorSource([0.0]))
+    builder.Connect(observation.get_output_port(), belief.observation_input)
+    builder.Connect(request.get_output_port(), planner.request_input)
+    builder.Connect(belief.posterior_output, planner.posterior_input)
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, scene_graph, meshcat,
+            MeshcatVisualizerParams(publish_period=0.1, role=Role.kIllustration, prefix="illustration"))
+    diagram = builder.Build()
+    diagram.set_name("arat")
+    return AratDiagram(diagram=diagram, plant=plant, human=human, cube_body=cube_body, profile=profile,
+                       tension=tension, target=target, observation=observation, request=request,
+                       sensor=sensor, belief=belief, planner=planner, pool=pool, visualizer=visualizer)
+
+
+class Session:
+    """One Simulator on a Context of an :class:`AratDiagram`, driven trial by trial."""
+
+    def __init__(self, built: AratDiagram, scenario: AratScenario, context=None, *, seed: int = 0):
+        from pydrake.systems.analysis import Simulator
+
+        self.built, self.scenario = built, scenario
+        if context is None:
+            self.simulator = Simulator(built.diagram)
+            self.context = self.simulator.get_mutable_context()
+            plant_context = built.plant.GetMyMutableContextFromRoot(self.context)
+            built.plant.SetPositions(plant_context, built.human, built.profile.band.rest)
+            built.sensor.set_seed(built.sensor.GetMyMutableContextFromRoot(self.context), seed)
+        else:
+            self.simulator = Simulator(built.diagram, context)
+            self.context = self.simulator.get_mutable_context()
         self.simulator.Initialize()
+        self._ids = int(built.belief.applied_id(self.belief_context))
 
-    def _src(self, system):
-        return system.get_mutable_source_value(system.GetMyMutableContextFromRoot(self.context))
-
-    def set_tension(self, value: float) -> None:
-        self._src(self.tension).set_value([float(value)])
-
-    def place_cube(self, goal) -> None:
-        from pydrake.math import RigidTransform
-
-        p = np.asarray(goal, dtype=float) - [0.0, 0.0, CUBE_HALF + HAND_ABOVE]
-        self.plant.SetFreeBodyPose(self.plant_context, self.cube_body, RigidTransform(p))
-
+    # ---- access
     @property
     def time(self) -> float:
         return self.context.get_time()
 
-    def attempt(self, q_target, *, hold: float = 0.4, settle: float = 0.6, rest_time: float = 1.2,
-                peak_speed: float = 3.0, min_duration: float = 0.4) -> np.ndarray:
-        """Back to rest, then reach for q_target; returns the mean measured posture of the
-        last ``hold`` seconds of the planned reach duration (the motor controller's
-        minimum-jerk timing, max(min_duration, 1.875 max|dq| / peak_speed)) plus
-        ``settle`` -- the calibration coordinator's judging rule."""
-        rest = self.profile.band.rest
-        self._src(self.target).set_value(rest.copy())
-        self.simulator.AdvanceTo(self.time + rest_time)
+    @property
+    def belief_context(self):
+        return self.built.belief.GetMyContextFromRoot(self.context)
+
+    def _src(self, system):
+        return system.get_mutable_source_value(system.GetMyMutableContextFromRoot(self.context))
+
+    def weights(self) -> np.ndarray:
+        return self.built.belief.weights(self.belief_context)
+
+    def predictive(self) -> np.ndarray:
+        return self.built.belief.predictive_output.Eval(self.belief_context)
+
+    def set_forgetting(self, value: float) -> None:
+        self.built.belief.set_forgetting(self.built.belief.GetMyMutableContextFromRoot(self.context), value)
+
+    def set_tension(self, value: float) -> None:
+        self._src(self.built.tension).set_value([float(value)])
+
+    def place_cube(self, goal) -> None:
+        from pydrake.math import RigidTransform
+
+        p = np.asarray(goal, dtype=float) - [0.0, 0.0, CUBE_HALF + self.scenario.spots.hand_above]
+        plant = self.built.plant
+        plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(self.context), self.built.cube_body,
+                              RigidTransform(p))
+
+    # ---- the loop's steps
+    def _advance_until(self, done, what: str, limit: float = 2.0) -> None:
+        end = self.time + limit
+        while not done():
+            if self.time > end:
+                raise RuntimeError(f"arat: {what} did not happen within {limit} s")
+            self.simulator.AdvanceTo(self.time + 0.04)
+
+    def observe(self, q, y) -> None:
+        """Write observation (q, y) with a new id and advance until the BeliefSystem applied it."""
+        from ..space import SPACE
+        from ..systems.belief_system import make_observation
+
+        q = np.clip(np.asarray(q, dtype=float), SPACE.lower, SPACE.upper)
+        self._ids += 1
+        self._src(self.built.observation).set_value(make_observation(q, y, self._ids))
+        ident = self._ids
+        self._advance_until(lambda: self.built.belief.applied_id(self.belief_context) == ident, "belief update")
+
+    def next_query(self) -> np.ndarray:
+        """Request the QueryPlanner's next query and advance until it answers."""
+        self._ids += 1
+        ident = self._ids
+        self._src(self.built.request).set_value([float(ident)])
+        planner = self.built.planner
+        pc = planner.GetMyContextFromRoot(self.context)
+        self._advance_until(lambda: planner.query_id_output.Eval(pc)[0] == ident, "query")
+        return planner.query_output.Eval(pc).copy()
+
+    def attempt(self, q_target) -> np.ndarray:
+        """Back to rest, then reach for q_target; the mean measured posture of the last
+        ``hold_time`` s of the planned reach (minimum-jerk duration) plus ``settle_time``."""
+        sc = self.scenario
+        rest = self.built.profile.band.rest
+        self._src(self.built.target).set_value(rest.copy())
+        self.simulator.AdvanceTo(self.time + sc.rest_time)
         q_target = np.asarray(q_target, dtype=float)
-        self._src(self.target).set_value(q_target)
-        duration = max(min_duration, 1.875 * float(np.max(np.abs(q_target - rest))) / peak_speed)
+        self._src(self.built.target).set_value(q_target)
+        duration = max(sc.min_duration, 1.875 * float(np.max(np.abs(q_target - rest))) / sc.peak_speed)
         samples = []
-        sensor_context = self.sensor.GetMyContextFromRoot(self.context)
-        end = self.time + max(duration + settle, hold)
+        sensor = self.built.sensor
+        sensor_context = sensor.GetMyContextFromRoot(self.context)
+        end = self.time + max(duration + sc.settle_time, sc.hold_time)
         while self.time < end - 1e-9:
             self.simulator.AdvanceTo(min(end, self.time + 0.04))
-            if self.time > end - hold - 1e-9:
-                samples.append(self.sensor.measured_q_output.Eval(sensor_context).copy())
+            if self.time > end - sc.hold_time - 1e-9:
+                samples.append(sensor.measured_q_output.Eval(sensor_context).copy())
         return np.mean(samples, axis=0)
 
-    def recording_html(self, meshcat) -> str:
-        self.visualizer.StopRecording()
-        self.visualizer.PublishRecording()
-        return meshcat.StaticHtml()
+    def reach_for(self, goal, tension: float) -> dict:
+        """The person reaches for hand goal ``goal`` with a posture within their TRUE
+        capability at ``tension``; judged from the sensor."""
+        from ..body import choose_posture, hand_positions_np
+
+        profile = self.built.profile
+        self.place_cube(goal)
+        choice = choose_posture(profile, goal, q_from=profile.band.rest, tension=tension)
+        measured = self.attempt(choice.q)
+        hand = hand_positions_np(measured[None], body=profile.body)[0]
+        error = float(np.linalg.norm(hand - np.asarray(goal)))
+        return {"y": int(error <= self.scenario.reach_tolerance), "hand_error_m": error,
+                "static_reachable": bool(choice.reachable), "measured_q": measured, "t": self.time}
 
 
-def run_method(name: str, forgetting: float, *, quick: bool, seed: int, model, pool_parts, meshcat=None,
-               log=print) -> dict:
+# ------------------------------------------------------------------ spots
+def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on_shelf: np.ndarray) -> dict:
+    """The participant's cube spots (module docstring) and both truths of each, from
+    simulated attempts in ``session`` (a throwaway clone: its time and state are used up)."""
+    from ..body import hand_positions_np
+
+    profile = session.built.profile
+    tensions = [float(t) for t in scenario.schedule.tensions]
+    t1, tl = tensions[0], tensions[-1]
+    st1, stl = static_reachable(profile, goals, t1), static_reachable(profile, goals, tl)
+    cache: dict = {}
+
+    def realised(k, t):
+        if (k, t) not in cache:
+            session.set_tension(t)
+            cache[(k, t)] = session.reach_for(goals[k], t)["y"] == 1
+        return cache[(k, t)]
+
+    p_rest = hand_positions_np(profile.band.rest[None], body=profile.body)[0]
+    contracting_pool = np.flatnonzero(st1 & ~stl)
+    chosen: list[int] = []
+    tries = 0
+    remaining = list(contracting_pool)
+    if remaining:
+        first = min(remaining, key=lambda k: (np.linalg.norm(goals[k] - p_rest), k))
+        order = [first]
+        rest_ = [k for k in remaining if k != first]
+        while rest_:  # farthest-point order
+            d = [min(np.linalg.norm(goals[k] - goals[j]) for j in order) for k in rest_]
+            order.append(rest_.pop(int(np.argmax(d))))
+        for k in order:
+            if len(chosen) >= scenario.spots.n_contracting or tries >= scenario.spots.max_tries:
+                break
+            tries += 1
+            if realised(k, t1) and not realised(k, tl):
+                chosen.append(int(k))
+    staying: list[int] = []
+    staying_pool = np.flatnonzero(stl & st1)
+    for k in chosen:
+        near = sorted(staying_pool, key=lambda j: (np.linalg.norm(goals[j] - goals[k]), j))
+        for j in near[: scenario.spots.max_tries]:
+            if int(j) in staying:
+                continue
+            if realised(j, tl) and realised(j, t1):
+                staying.append(int(j))
+                break
+    spots = chosen + staying
+    truth = {}
+    for t in tensions:
+        stat = static_reachable(profile, goals[spots], t) if spots else np.zeros(0, bool)
+        truth[str(t)] = {"static": stat.tolist(), "realised": [bool(realised(k, t)) for k in spots]}
+    return {"indices": spots, "goals": goals[spots].tolist(), "on_shelf": on_shelf[spots].tolist(),
+            "contracting": chosen, "staying": staying, "truth": truth,
+            "grid": {"spots": int(len(goals)), "shelf_spots": int(on_shelf.sum()),
+                     "static_reachable_first": int(st1.sum()), "static_reachable_last": int(stl.sum()),
+                     "shelf_static_reachable_first": int((st1 & on_shelf).sum()),
+                     "shelf_realised_tried": int(sum(1 for (k, t) in cache if on_shelf[k])),
+                     "shelf_realised_reached": int(sum(1 for (k, t), v in cache.items() if on_shelf[k] and v))}}
+
+
+# ------------------------------------------------------------------ one participant
+def clear_of_scene(q, scenario: AratScenario, body) -> np.ndarray:
+    """Configurations q (M, 4) whose elbow, wrist and hand are 3 cm above the table top
+    (and, with ``arm_shelf_contact``, 5 cm clear of the shelf's board) (the query pool: a query
+    posture inside the furniture is not an attempt at the person's reach)."""
+    from ..body import TABLE_TOP_Z, _chain, hand_positions_np
+
+    ch = _chain(np.asarray(q, dtype=float), body)
+    pts = np.stack([ch.p_WElbow, ch.p_WWrist, hand_positions_np(q, body=body)], axis=1)  # (M, 3, 3)
+    c = np.asarray(scenario.shelf_position, dtype=float)
+    lo = c + [-0.15 - 0.05, -0.40 - 0.05, shelf_board_top() - 0.02 - 0.05]
+    hi = c + [0.15 + 0.05, 0.40 + 0.05, shelf_board_top() + 0.05]
+    in_shelf = np.all((pts >= lo) & (pts <= hi), axis=2).any(axis=1) if scenario.arm_shelf_contact \
+        else np.zeros(len(pts), dtype=bool)
+    above_table = np.all(pts[:, :, 2] >= TABLE_TOP_Z + 0.03, axis=1)
+    return above_table & ~in_shelf
+
+
+def path_clear(q, scenario: AratScenario, body, rest=None, steps: int = 16) -> np.ndarray:
+    """Configurations q (M, 4) whose straight joint-space path from the band's rest
+    posture (the motor controller's path) stays :func:`clear_of_scene` at ``steps``
+    points: the robot asks only for postures the person can reach without hitting the
+    furniture (it knows the scene), so query outcomes are about the person's capability."""
+    from ..body import DEFAULT_REST_POSTURE
+
+    q = np.asarray(q, dtype=float)
+    rest = DEFAULT_REST_POSTURE if rest is None else np.asarray(rest, dtype=float)
+    ok = np.ones(len(q), dtype=bool)
+    for s in np.linspace(0.0, 1.0, steps)[1:]:
+        ok &= clear_of_scene(rest + s * (q - rest), scenario, body)
+    return ok
+
+
+def _bank(scenario: AratScenario, body):
+    """(pool, bank_params): the pool grid's configurations clear of the scene
+    (:func:`clear_of_scene`) and every bank_stride-th embedding."""
+    from ..belief import CandidatePool
+    from ..field import evaluate, evaluate_grid
+    from ..space import SPACE
+
+    model = _model(scenario.model)
+    params = model.decode()
+    idx = np.arange(0, model.num_embeddings, int(scenario.bank_stride))
+    bank = params[idx]
+    n = int(scenario.pool_grid_n)
+    grid = SPACE.grid(n)
+    keep = path_clear(grid, scenario, body)
+    F = np.concatenate([evaluate_grid(bank[s:s + 1000], n)[:, keep]
+                        for s in range(0, len(idx), 1000)]).astype(np.float32)
+    pool = CandidatePool(grid[keep], F, field_fn=lambda qs: evaluate(bank, np.atleast_2d(qs)))
+    return pool, bank
+
+
+_MODELS: dict = {}
+
+
+def _model(path):
+    from ..latent import load_model
+
+    key = str(path)
+    if key not in _MODELS:
+        _MODELS[key] = load_model(path)
+    return _MODELS[key]
+
+
+def run_participant(task: dict) -> dict:
+    """One participant: spots, calibration, then both methods on clones of the
+    calibrated Context. Pure data out; raises on failure."""
     from ..assistance import PosteriorField, predicted_reachable
-    from ..belief import Belief, BeliefConfig
-    from ..body import P_WSHOULDER, choose_posture, hand_positions_np, reachable_ground_truth
+    from ..belief import BeliefConfig
+    from ..body import reachable_ground_truth
     from ..scenario import ParticipantConfig, make_participant
 
-    pool, params = pool_parts
-    profile, _ = make_participant(ParticipantConfig(source="population", **PARTICIPANT))
-    rig = ArmRig(profile, seed=seed, meshcat=meshcat)
-    belief = Belief(pool, BeliefConfig(forgetting=forgetting, method="dense"))
-    tol = np.deg2rad(QUERY_TOLERANCE_DEG)
-    goals = candidate_goals()
-    sched = schedule(quick)
-    body = profile.body
+    index = int(task["participant"])
+    faults = [s.strip() for s in os.environ.get(FAULT_ENV, "").split(",") if s.strip()]
+    if str(index) in faults:
+        raise RuntimeError(f"fault injected for participant {index} ({FAULT_ENV})")
+    scenario = load_arat_scenario(task["scenario"], quick=task["quick"])
+    sched = schedule_of(scenario)
+    tensions = [float(t) for t in scenario.schedule.tensions]
+    profile, about = make_participant(ParticipantConfig(
+        source="population", index=index, seed=scenario.population_seed,
+        strength_scale=scenario.strength_scale, band_tension=tensions[0]))
+    pool, bank = _bank(scenario, profile.body)
+    config = BeliefConfig(method=scenario.belief_method, forgetting=1.0)
+    meshcat = None
+    if task.get("record"):
+        from ..systems.visualization import start_meshcat
 
-    def query(kind):
-        _, q = belief.next_query()
-        measured = rig.attempt(q)
+        meshcat = start_meshcat()
+    built = build_arat_diagram(scenario, profile, pool, config, meshcat=meshcat)
+    seed = int(task["seed"]) * 100003 + index  # the sensor noise of this participant's key
+    start = Session(built, scenario, seed=seed)
+    initial = start.context.Clone()
+    goals, on_shelf = candidate_goals(scenario)
+    spots = select_spots(Session(built, scenario, initial.Clone()), scenario, goals, on_shelf)
+    if not spots["indices"]:
+        raise RuntimeError(f"participant {index}: no spot is realised reachable at tension {tensions[0]} "
+                           f"and not at {tensions[-1]}: nothing to test")
+    G = np.asarray(spots["goals"])
+    if built.visualizer is not None:
+        built.visualizer.StartRecording(set_transforms_while_recording=False)
+    tol = np.deg2rad(scenario.query_tolerance_deg)
+
+    def query(session, kind):
+        q = session.next_query()
+        if not np.all(np.isfinite(q)):
+            return {"kind": kind, "q": None, "y": None, "t": session.time}
+        measured = session.attempt(q)
         y = int(np.max(np.abs(measured - q)) <= tol)
-        belief.update(q, y)
-        return {"kind": kind, "q": q.tolist(), "y": y, "t": rig.time}
+        session.observe(q, y)
+        return {"kind": kind, "q": q.tolist(), "y": y, "t": session.time}
 
-    def estimate():
-        return PosteriorField.from_weights(params, belief.weights, max_members=500)
-
-    def boundary_goal(est, near=None):
-        ok, best_q, score = predicted_reachable(goals, est, body=body)
-        if not ok.any():
-            return None, None
-        idx = np.flatnonzero(ok)
-        if near is None:
-            k = idx[np.argmax(np.linalg.norm(goals[idx] - P_WSHOULDER, axis=1))]
-        else:
-            k = idx[np.argmin(np.linalg.norm(goals[idx] - near, axis=1))]
-        return int(k), best_q[k]
-
-    def cube_attempt(k, q_pred, tension, trial):
-        rig.place_cube(goals[k])
-        choice = choose_posture(profile, goals[k], q_from=profile.band.rest, tension=tension)
-        measured = rig.attempt(choice.q)
-        hand = hand_positions_np(measured[None], body=body)[0]
-        error = float(np.linalg.norm(hand - goals[k]))
-        y = int(error <= REACH_TOLERANCE)
-        belief.update(np.asarray(q_pred, dtype=float), y)
-        return {"kind": "cube", "trial": trial, "spot": k, "goal": goals[k].tolist(), "y": y,
-                "hand_error_m": error, "truly_reachable": bool(choice.reachable), "t": rig.time}
-
-    events = [query("calibration") for _ in range(4 if quick else 10)]
+    calib = Session(built, scenario, initial)
+    calib.set_tension(tensions[0])
+    calibration = [query(calib, "calibration") for _ in range(int(scenario.calibration_queries))]
+    calibrated = calib.context.Clone()
     truth_grid = pool.configs
-    trials, volume, iou, truth_volume = [], [], [], []
-    failures = 0
-    rises = [i for i in range(1, len(sched)) if sched[i] > sched[i - 1]]
-    rise_time, readapt, pending = {}, [], None
-    for i, tension in enumerate(sched):
-        rig.set_tension(tension)
-        if i in rises:
-            rise_time[i] = rig.time
-            pending = i
-        k, q_pred = boundary_goal(estimate())
-        record = {"trial": i, "tension": tension, "attempts": []}
-        if k is None:
-            record["note"] = "no candidate predicted reachable"
-        else:
-            a = cube_attempt(k, q_pred, tension, i)
-            record["attempts"].append(a)
-            if not a["y"]:
-                if i >= (rises[0] if rises else len(sched)):
+    truth_by_t = {t: reachable_ground_truth(profile, truth_grid, tension=t) for t in tensions}
+
+    def run_method(name):
+        s = Session(built, scenario, calibrated.Clone())
+        if name == "adaptive":
+            s.set_forgetting(scenario.forgetting)
+
+        def decide(near=None):
+            est = PosteriorField.from_weights(bank, s.weights(), max_members=MAX_MEMBERS)
+            ok, best_q, score = predicted_reachable(G, est, body=profile.body)
+            if not ok.any():
+                k = int(np.argmax(score))
+            elif near is None:  # nearest the estimated boundary: the smallest margin
+                idx = np.flatnonzero(ok)
+                k = int(idx[np.argmin(score[idx])])
+            else:
+                idx = np.flatnonzero(ok)
+                k = int(idx[np.argmin(np.linalg.norm(G[idx] - near, axis=1))])
+            q = best_q[k] if np.all(np.isfinite(best_q[k])) else profile.band.rest
+            return k, q, bool(ok[k]), float(score[k])
+
+        trials, volume, iou, truth_volume = [], [], [], []
+        rise = next(i for i in range(1, len(sched)) if sched[i] > sched[i - 1])
+        failures = failures_before = 0
+        rise_time = readapt = None
+        failures_to_readapt = None
+        for i, tension in enumerate(sched):
+            s.set_tension(tension)
+            if i == rise:
+                rise_time = s.time
+            record = {"participant": index, "trial": i, "tension": tension, "attempts": []}
+            k, q_pred, predicted, score = decide()
+            for attempt in range(int(scenario.max_attempts)):
+                a = s.reach_for(G[k], tension)
+                record["attempts"].append({
+                    "spot": k, "goal": G[k].tolist(), "y": a["y"], "hand_error_m": a["hand_error_m"],
+                    "static_reachable": a["static_reachable"],
+                    "realised_reachable": bool(spots["truth"][str(tension)]["realised"][k]),
+                    "predicted_reachable": predicted, "predicted_margin": score, "t": a["t"]})
+                if a["y"]:
+                    s.observe(a["measured_q"], 1)
+                    if i >= rise and readapt is None:
+                        readapt = a["t"] - rise_time
+                        failures_to_readapt = failures
+                    break
+                if i >= rise:
                     failures += 1
-                record["queries"] = [query("on_failure") for _ in range(3)]
-                k2, q2 = boundary_goal(estimate(), near=goals[k])
-                if k2 is not None:
-                    a2 = cube_attempt(k2, q2, tension, i)
-                    record["attempts"].append(a2)
-                    if not a2["y"] and i >= (rises[0] if rises else len(sched)):
-                        failures += 1
-            if pending is not None and any(x["y"] for x in record["attempts"]):
-                readapt.append(record["attempts"][-1]["t"] - rise_time[pending])
-                pending = None
-        truth = reachable_ground_truth(profile, truth_grid, tension=tension)
-        est = belief.predictive() >= 0.5
-        inter, union = np.sum(truth & est), np.sum(truth | est)
-        volume.append(float(est.mean()))
-        truth_volume.append(float(truth.mean()))
-        iou.append(float(inter / union) if union else 1.0)
-        record.update(volume=volume[-1], truth_volume=truth_volume[-1], iou=iou[-1])
-        trials.append(record)
-        log(f"{name} trial {i} tension {tension}: "
-            + ", ".join(f"spot {x['spot']} {'ok' if x['y'] else 'FAIL'}" for x in record["attempts"])
-            + f" | volume {volume[-1]:.3f} (true {truth_volume[-1]:.3f}) IoU {iou[-1]:.3f}")
-    html = rig.recording_html(meshcat) if meshcat is not None else None
-    complete = len(readapt) == len(rises)
-    return {"trials": trials, "volume": volume, "iou": iou, "failures": failures,
-            "time_to_readapt_s": float(sum(readapt)) if complete else None,
-            "truth_volume": truth_volume, "calibration": events, "forgetting": forgetting,
-            "sim_time_s": rig.time, "_html": html}
+                else:
+                    failures_before += 1
+                s.observe(q_pred, 0)
+                record.setdefault("queries", []).extend(
+                    query(s, "on_failure") for _ in range(int(scenario.queries_on_failure)))
+                k, q_pred, predicted, score = decide(near=G[k])
+            truth = truth_by_t[tension]
+            est = s.predictive() >= 0.5
+            inter, union = np.sum(truth & est), np.sum(truth | est)
+            volume.append(float(est.mean()))
+            truth_volume.append(float(truth.mean()))
+            iou.append(float(inter / union) if union else 1.0)
+            record.update(volume=volume[-1], truth_volume=truth_volume[-1], iou=iou[-1])
+            trials.append(record)
+        html = None
+        if name == "adaptive" and built.visualizer is not None:
+            built.visualizer.StopRecording()
+            built.visualizer.PublishRecording()
+            html = meshcat.StaticHtml()
+        readapted = readapt is not None
+        return {"trials": trials, "volume": volume, "iou": iou, "truth_volume": truth_volume,
+                "failures": failures, "failures_before_rise": failures_before,
+                "failures_to_readapt": failures_to_readapt if readapted else failures,
+                "time_to_readapt_s": float(readapt) if readapted else float(s.time - rise_time),
+                "readapted": readapted, "sim_time_s": s.time}, html
+
+    wall = time.perf_counter()
+    methods, html = {}, None
+    for name in ("adaptive", "plain"):  # adaptive first: the recording is of its session
+        methods[name], h = run_method(name)
+        html = html or h
+    if html is not None:
+        from ..results import atomic_write_text
+
+        atomic_write_text(task["record"], html)
+    return {"participant": index, "about": about, "spots": spots,
+            "calibration": {"queries": len(calibration), "reached": int(sum(c["y"] or 0 for c in calibration)),
+                            "events": calibration},
+            "methods": {n: methods[n] for n in METHODS}, "wall_time_s": time.perf_counter() - wall}
+
+
+# ------------------------------------------------------------------ results
+def paired(a, b) -> dict:
+    """Paired differences b - a: mean, 95% t interval, Wilcoxon signed-rank p."""
+    from scipy import stats
+
+    d = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+    out = {"n": int(d.size), "mean_difference": float(d.mean()) if d.size else None,
+           "ci95": [None, None], "wilcoxon_p": None}
+    if d.size >= 2:
+        half = float(stats.t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
+        out["ci95"] = [float(d.mean() - half), float(d.mean() + half)]
+        if np.any(d != 0):
+            out["wilcoxon_p"] = float(stats.wilcoxon(d).pvalue)
+        else:
+            out["wilcoxon_p"] = 1.0
+    return out
+
+
+def summarise(rows: list[dict], sched: list[float], wall: float) -> dict:
+    good = [r for r in rows if not r.get("failed")]
+    results = {"schedule": sched, "methods": {}, "participants": [], "wall_time_s": wall}
+    for name in METHODS:
+        ms = [r["methods"][name] for r in good]
+        results["methods"][name] = {
+            "trials": [t for m in ms for t in m["trials"]],
+            "volume": np.mean([m["volume"] for m in ms], axis=0).tolist() if ms else [],
+            "iou": np.mean([m["iou"] for m in ms], axis=0).tolist() if ms else [],
+            "failures": int(sum(m["failures"] for m in ms)),
+            "time_to_readapt_s": float(np.mean([m["time_to_readapt_s"] for m in ms])) if ms else None,
+            "per_participant": {k: [m[k] for m in ms] for k in (
+                "failures", "failures_before_rise", "failures_to_readapt", "time_to_readapt_s", "readapted",
+                "volume", "iou")},
+        }
+    if good:
+        results["truth_volume"] = np.mean([r["methods"]["plain"]["truth_volume"] for r in good], axis=0).tolist()
+    pl, ad = results["methods"]["plain"]["per_participant"], results["methods"]["adaptive"]["per_participant"]
+    results["comparison"] = {k: paired(pl[k], ad[k]) for k in ("failures", "time_to_readapt_s", "failures_before_rise")}
+    results["comparison"]["note"] = "differences are adaptive - plain, paired by participant"
+    for r in good:
+        results["participants"].append({"participant": r["participant"], "about": r["about"],
+                                        "spots": r["spots"], "calibration": {k: r["calibration"][k]
+                                                                             for k in ("queries", "reached")}})
+    return results
+
+
+# ------------------------------------------------------------------ command
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--quick", action="store_true",
+                   help="a short run (the scenario's quick section: 1 participant, a small bank)")
+    p.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default diagrams/arat.yaml)")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.html",
+                   help="record the first participant's calibration and adaptive session in Meshcat")
+    p.add_argument("--seed", type=int, default=0, help="study seed (sensor noise)")
+    p.add_argument("--workers", type=int, default=0, help="local worker processes (0: in-process)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="run participants on a Ray cluster")
+    p.add_argument("--resume", action="store_true", help="continue the rows in OUT")
+    p.add_argument("--no-progress", action="store_true", help="(accepted; per-participant lines go to stderr)")
 
 
 def run(args) -> int:
@@ -288,52 +816,66 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from ..latent import load_model
-    from ..results import ResultsRun, atomic_write_text, check_writable_file
-    from ..scenario import PoolConfig, make_pool
+    from ..executor import run_tasks
+    from ..results import ResultsRun, UserError, check_writable_file
 
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0; got {args.workers}")
+    scenario_file = Path(args.scenario) if args.scenario is not None else default_file()
+    scenario = load_arat_scenario(scenario_file, quick=args.quick)  # ScenarioError is a UserError
     if args.record is not None:
         check_writable_file(args.record, option="--record")
+    sched = schedule_of(scenario)
+    config = {"quick": bool(args.quick), "seed": args.seed, "scenario": scenario_file.read_text()}
+    run_ = ResultsRun(args.out, command="study arat", config=config, resume="always" if args.resume else "auto")
+    keys = [f"participant_{i}" for i in scenario.participants]
+    tasks = [(k, {"participant": i, "scenario": str(scenario_file), "quick": bool(args.quick), "seed": args.seed,
+                  "record": str(args.record) if (args.record is not None and n == 0) else None})
+             for n, (k, i) in enumerate(zip(keys, scenario.participants)) if not run_.done(k)]
     start = time.perf_counter()
-    config = {"quick": bool(args.quick), "seed": args.seed, "methods": METHODS, "participant": PARTICIPANT}
-    run_ = ResultsRun(args.out, command="study arat", config=config, resume="auto")
-    model = load_model(None)
-    pool, _ = make_pool(model, config=PoolConfig(grid_n=8, presentable_only=False), p_WShoulder=np.zeros(3))
-    params = model.decode()
-    meshcat = None
-    results = {"schedule": schedule(args.quick), "methods": {}}
-    for name, forgetting in METHODS.items():
-        if run_.done(name):
-            results["methods"][name] = run_.get(name)
-            continue
-        if args.record is not None and name == "adaptive":
-            from ..systems.visualization import start_meshcat
+    by_key = dict(tasks)
 
-            meshcat = start_meshcat()
-        out = run_method(name, forgetting, quick=args.quick, seed=args.seed, model=model,
-                         pool_parts=(pool, params), meshcat=meshcat if name == "adaptive" else None,
-                         log=lambda s: print(s, file=sys.stderr))
-        html = out.pop("_html")
-        if html is not None:
-            atomic_write_text(args.record, html)
-        run_.add(name, out)
-        results["methods"][name] = out
-        results["truth_volume"] = out["truth_volume"]
-        run_.write(results, complete=False, total=len(METHODS))
-    results["truth_volume"] = next(iter(results["methods"].values()))["truth_volume"]
-    results["wall_time_s"] = time.perf_counter() - start
-    run_.write(results, complete=True, total=len(METHODS))
-    plot(run_.out / "arat.png", results)
+    def write(complete):
+        rows = [run_.rows[k] for k in keys if run_.done(k)]
+        results = summarise(rows, sched, time.perf_counter() - start)
+        failures = [{"participant": r["participant"], "error": r["error"].splitlines()[0]}
+                    for r in rows if r.get("failed")]
+        run_.write(results, complete=complete, total=len(keys), failed=len(failures), failures=failures)
+        return results
+
+    def on_result(result):
+        row = result.value if result.ok else {"failed": True, "participant": by_key[result.key]["participant"],
+                                               "error": result.error}
+        run_.add(result.key, row)
+        write(False)
+        if row.get("failed"):
+            print(f"{result.key}: FAILED: {row['error'].splitlines()[0]}", file=sys.stderr)
+        else:
+            print(f"{result.key}: " + ", ".join(
+                f"{n} failures {row['methods'][n]['failures']} readapt {row['methods'][n]['time_to_readapt_s']:.1f} s"
+                for n in METHODS) + f" ({row['wall_time_s']:.0f} s wall)", file=sys.stderr)
+
+    write(False)
+    run_tasks(run_participant, tasks, workers=args.workers, ray_address=args.ray, progress=False,
+              on_result=on_result)
+    results = write(True)
+    if any(not r.get("failed") for r in run_.rows.values()):
+        plot(run_.out / "arat.png", results)
     for name, m in results["methods"].items():
-        print(f"{name}: failures {m['failures']}, time to re-adapt {m['time_to_readapt_s']} s, "
-              f"final IoU {m['iou'][-1]:.3f}, final volume {m['volume'][-1]:.3f} "
-              f"(true {results['truth_volume'][-1]:.3f})")
+        if m["time_to_readapt_s"] is None:
+            continue
+        print(f"{name}: failures after the rise {m['failures']} (per participant "
+              f"{m['per_participant']['failures']}), mean time to re-adapt {m['time_to_readapt_s']:.1f} s, "
+              f"final IoU {m['iou'][-1]:.3f}")
+    c = results["comparison"]["failures"]
+    if c["mean_difference"] is not None:
+        print(f"adaptive - plain failures: {c['mean_difference']:+.2f} (95% CI {c['ci95'][0]}, {c['ci95'][1]}; "
+              f"Wilcoxon p {c['wilcoxon_p']})")
+    print(f"wall time {results['wall_time_s']:.1f} s; results in {run_.out / 'results.json'}")
     return 0
 
 
 def plot(path: Path, results: dict) -> None:
-    import os
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -341,16 +883,17 @@ def plot(path: Path, results: dict) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
     t = np.arange(len(results["schedule"]))
-    a.plot(t, results["truth_volume"], "k-", lw=2, label="true envelope")
+    a.plot(t, results["truth_volume"], "k-", lw=2, label="true envelope (static)")
     for name, m in results["methods"].items():
-        a.plot(t, m["volume"], "o-", label=f"{name} (failures {m['failures']})")
+        a.plot(t, m["volume"], "o-", label=f"{name} (failures after the rise {m['failures']})")
         b.plot(t, m["iou"], "o-", label=name)
     for ax in (a, b):
         for i in range(1, len(t)):
             if results["schedule"][i] != results["schedule"][i - 1]:
                 ax.axvline(i - 0.5, color="grey", ls=":")
-        ax.set_xlabel("trial (band tension rises at the dotted lines)")
-    a.set_ylabel("envelope volume (share of the 8^4 grid)")
+        ax.set_xlabel("trial (band tension rises at the dotted line)")
+    n = len(results["participants"])
+    a.set_ylabel(f"envelope volume (share of the grid), mean of {n}")
     b.set_ylabel("IoU with the true envelope")
     a.legend(fontsize=8)
     b.legend(fontsize=8)

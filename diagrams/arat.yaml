@@ -1,0 +1,70 @@
+# The ARAT study (reach_drake.studies.arat.AratScenario): `reach-drake study arat` reads
+# this file by default (--scenario FILE for another). Every key is optional; an unknown
+# key or a wrong type is an error naming the key. Lengths in m (world frame), angles of
+# the clinical edge in degrees, tensions as multipliers of the default band.
+
+plant_config:
+  time_step: 0.004
+  discrete_contact_approximation: lagged
+
+model: null                  # the shipped latent model
+
+# Generated test users (population indices of population_seed), all at one strength.
+participants: [0, 1, 3, 4, 6, 7]
+population_seed: 1000003
+strength_scale: 0.7
+
+# The shelf (models/shelf.sdf: board 0.37 m above the table, 0.30 x 0.80 m), welded here.
+shelf_position: [0.55, -0.25, 0.72]
+# Arm-shelf contact: off (the straight joint-space reach from rest cannot go around the
+# board, which is at shoulder height in front of the person; with it on, no shelf spot
+# is reached and most forward reaches stop at the board).
+arm_shelf_contact: false
+
+# Candidate cube spots: grids [start, stop, step] on the table top and the shelf board;
+# per participant up to n_contracting spots realised reachable at the first tension and
+# not at the last, each with its nearest spot reachable at every tension.
+spots:
+  table_x: [0.25, 0.85, 0.05]
+  table_y: [-0.80, 0.30, 0.05]
+  shelf_x: [0.42, 0.68, 0.04]
+  shelf_y: [-0.62, 0.12, 0.05]
+  n_contracting: 6
+  max_tries: 24
+  hand_above: 0.03           # hand goal above the cube's top
+
+# Band tension per block of trials (it must rise).
+schedule:
+  tensions: [1.0, 6.0]
+  trials: [4, 8]
+
+sensor_rate: 30.0            # Hz
+sensor_noise_deg: 2.5
+sensor_latency: 0.1          # s
+
+# The belief: pool_grid_n^4 candidate queries, every bank_stride-th embedding.
+pool_grid_n: 8
+bank_stride: 1
+belief_method: fast
+calibration_queries: 20      # at the first tension, from a uniform prior
+queries_on_failure: 3
+max_attempts: 3              # cube attempts per trial
+forgetting: 0.8              # the adaptive method's lambda (after calibration)
+
+reach_tolerance: 0.05        # m, hand (FK of the mean measured posture) to goal
+query_tolerance_deg: 3.0
+hold_time: 0.4
+settle_time: 0.6
+rest_time: 1.2
+peak_speed: 3.0
+min_duration: 0.4
+
+# --quick (the test suite's run): one participant, a 500-member bank, short schedule.
+quick:
+  participants: [1]
+  bank_stride: 20
+  calibration_queries: 8
+  trials: [2, 3]
+  n_contracting: 2
+  max_tries: 8
+  spot_step: 0.10
