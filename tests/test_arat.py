@@ -1,12 +1,24 @@
-"""``reach-drake study arat --quick``: the results file, the true envelope contracting."""
+"""``reach-drake study arat``: the scenario file, a --quick run's results (the envelope
+contracts, failures agree with the trials), a faulted participant, resume after a kill."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from reach_drake.cli import main as cli_main
-from reach_drake.studies.arat import candidate_goals, schedule
+from reach_drake.scenario import ScenarioError
+from reach_drake.studies.arat import (
+    FAULT_ENV, METHODS, clear_of_scene, default_file, load_arat_scenario, path_clear, schedule_of,
+)
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(autouse=True)
@@ -14,29 +26,151 @@ def network_unrestricted(monkeypatch):
     monkeypatch.delenv("DRAKE_ALLOW_NETWORK", raising=False)
 
 
-def test_schedule_rises_and_candidates_span_shelf_and_table():
-    s = schedule(True)
-    assert s[0] < s[-1] and all(b >= a for a, b in zip(s, s[1:]))
-    goals = candidate_goals()
-    assert len(np.unique(np.round(goals[:, 2], 3))) == 2  # shelf and table
+def quick_scenario(tmp_path: Path) -> Path:
+    """diagrams/arat.yaml with a second --quick participant (0) that the tests fault."""
+    text = default_file().read_text().replace("  participants: [1]\n", "  participants: [0, 1]\n")
+    assert "participants: [0, 1]" in text
+    path = tmp_path / "arat.yaml"
+    path.write_text(text)
+    return path
 
 
-@pytest.mark.slow  # ~2.5 min of CPU (two sessions of the 10,000-member belief)
-def test_quick_arat_results(tmp_path):
-    assert cli_main(["study", "arat", "--quick", "--out", str(tmp_path)]) == 0
-    r = json.loads((tmp_path / "results.json").read_text())
-    assert r["complete"] is True and r["schedule"] == schedule(True)
-    assert set(r["methods"]) == {"plain", "adaptive"}
-    # The band's rising tension really contracts the true envelope (static truth).
-    tv = r["truth_volume"]
-    assert tv[-1] < 0.5 * tv[0]
-    for m in r["methods"].values():
-        assert len(m["trials"]) == len(m["volume"]) == len(m["iou"]) == len(r["schedule"])
-        assert isinstance(m["failures"], int)
-        assert all(0 <= v <= 1 for v in m["iou"])
-        # attempts agree with the truth they were judged against: a spot the person truly
-        # could not reach was never retrieved
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """--quick with participants 0 (faulted: its simulation raises) and 1."""
+    base = tmp_path_factory.mktemp("arat")
+    scenario = quick_scenario(base)
+    out = base / "out"
+    os.environ[FAULT_ENV] = "0"
+    try:
+        assert cli_main(["study", "arat", "--quick", "--scenario", str(scenario), "--out", str(out)]) == 0
+    finally:
+        del os.environ[FAULT_ENV]
+    return out, scenario
+
+
+def test_the_scenario_file_loads_and_bad_keys_are_named(tmp_path):
+    s = load_arat_scenario()
+    sched = schedule_of(s)
+    assert sched[0] < sched[-1] and all(b >= a for a, b in zip(sched, sched[1:]))
+    assert s.calibration_queries == 20 and 0 < s.forgetting < 1
+    q = load_arat_scenario(quick=True)
+    assert q.participants == [1] and len(schedule_of(q)) < len(sched)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("schedule:\n  tensons: [1.0, 2.0]\n")
+    with pytest.raises(ScenarioError, match=r"bad.yaml: unknown key 'schedule.tensons'"):
+        load_arat_scenario(bad)
+    bad.write_text("schedule:\n  tensions: [3.0, 1.0]\n  trials: [2, 2]\n")
+    with pytest.raises(ScenarioError, match=r"schedule.tensions must rise"):
+        load_arat_scenario(bad)
+    assert cli_main(["study", "arat", "--scenario", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_query_pool_keeps_the_arm_above_the_table():
+    s = load_arat_scenario()
+    under = np.deg2rad([[10.0, 40.0, 0.0, 0.0]])  # straight arm forward and down: hand in the table
+    reach = np.deg2rad([[10.0, 60.0, 0.0, 30.0]])  # forward at shoulder height
+    from reach_drake.body import DEFAULT_BODY, hand_positions_np
+
+    assert hand_positions_np(under)[0, 2] < 0.72 and not clear_of_scene(under, s, DEFAULT_BODY)[0]
+    assert clear_of_scene(reach, s, DEFAULT_BODY)[0] and path_clear(reach, s, DEFAULT_BODY)[0]
+
+
+def test_quick_results_have_the_issue_shape_and_the_envelope_contracts(quick_run):
+    out, _ = quick_run
+    r = json.loads((out / "results.json").read_text())
+    assert r["complete"] is True and r["progress"]["done"] == 2 and r["progress"]["failed"] == 1
+    sched = r["schedule"]
+    assert sched == schedule_of(load_arat_scenario(quick=True))
+    assert set(r["methods"]) == set(METHODS)
+    rise = next(i for i in range(1, len(sched)) if sched[i] > sched[i - 1])
+    for name, m in r["methods"].items():
+        assert {"trials", "volume", "iou", "failures", "time_to_readapt_s"} <= set(m)
+        assert isinstance(m["failures"], int) and isinstance(m["time_to_readapt_s"], float)
+        assert len(m["trials"]) == len(m["volume"]) == len(m["iou"]) == len(sched)  # one participant left
+        assert all(0 <= v <= 1 for v in m["iou"] + m["volume"])
+        # failures after the rise are the failed cube attempts of those trials
+        assert m["failures"] == sum(1 - a["y"] for t in m["trials"][rise:] for a in t["attempts"])
         for t in m["trials"]:
             for a in t["attempts"]:
-                assert not (a["y"] == 1 and not a["truly_reachable"])
-    assert (tmp_path / "arat.png").stat().st_size > 10_000
+                # the realised truth: an attempt succeeds exactly at spots the person
+                # reached in the simulation at that tension (same motion, same judge)
+                assert a["y"] == int(a["realised_reachable"])
+                assert not (a["y"] == 1 and not a["static_reachable"])
+    # The band's rising tension contracts the true envelope: in the static truth ...
+    tv = r["truth_volume"]
+    assert tv[-1] < 0.5 * tv[0]
+    # ... and in attempts: the contracting spots were reached at the first tension and
+    # not at the last, in the simulation and in the static truth.
+    (p,) = r["participants"]
+    spots, t1, tl = p["spots"], str(sched[0]), str(sched[-1])
+    assert spots["contracting"] and len(spots["indices"]) == len(spots["goals"])
+    for k in range(len(spots["contracting"])):
+        assert spots["truth"][t1]["realised"][k] and not spots["truth"][tl]["realised"][k]
+        assert spots["truth"][t1]["static"][k] and not spots["truth"][tl]["static"][k]
+    c = r["comparison"]["failures"]
+    assert c["n"] == 1 and c["mean_difference"] == (r["methods"]["adaptive"]["failures"]
+                                                   - r["methods"]["plain"]["failures"])
+    assert (out / "arat.png").stat().st_size > 10_000
+
+
+def test_a_faulted_participant_is_recorded_and_the_study_goes_on(quick_run):
+    out, _ = quick_run
+    r = json.loads((out / "results.json").read_text())
+    (failure,) = r["progress"]["failures"]
+    assert failure["participant"] == 0 and "fault injected" in failure["error"]
+    rows = {x["key"]: x["row"] for x in map(json.loads, (out / "rows.jsonl").read_text().splitlines()[1:])}
+    assert rows["participant_0"]["failed"] is True and "methods" in rows["participant_1"]
+
+
+def test_resume_after_a_kill_gives_the_uninterrupted_results(quick_run, tmp_path):
+    done, scenario = quick_run
+    out = tmp_path / "killed"
+    env = dict(os.environ, **{FAULT_ENV: "0"})
+    env.pop("DRAKE_ALLOW_NETWORK", None)
+    cmd = [sys.executable, "-m", "reach_drake.cli", "study", "arat", "--quick", "--scenario", str(scenario),
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rows_file = out / "rows.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        if rows_file.exists() and len(rows_file.read_text().splitlines()) >= 2:
+            break  # participant 0's (failed) row is durable; participant 1 is running: kill
+        if proc.poll() is not None:
+            pytest.fail("the run ended before it could be killed")
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert json.loads((out / "results.json").read_text())["complete"] is False
+    subprocess.run(cmd + ["--resume"], cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL, timeout=600)
+    keys = [json.loads(x)["key"] for x in rows_file.read_text().splitlines()[1:]]
+    assert sorted(keys) == ["participant_0", "participant_1"]  # nothing lost, nothing twice
+    resumed = json.loads((out / "results.json").read_text())
+    uninterrupted = json.loads((done / "results.json").read_text())
+    assert resumed["complete"] is True
+    for name in METHODS:  # the same seed gives the same results (participant 1 ran again)
+        a, b = resumed["methods"][name], uninterrupted["methods"][name]
+        assert a["trials"] == b["trials"] and a["failures"] == b["failures"] and a["iou"] == b["iou"]
+
+
+@pytest.mark.ray
+def test_ray_local_mode_gives_the_in_process_results(quick_run, tmp_path):
+    """Ray's local cluster runs the same --quick study to the same results (optional
+    extra: pip install '.[ray]', then python -m pytest -m ray)."""
+    import ray
+
+    done, scenario = quick_run
+    out = tmp_path / "ray"
+    os.environ[FAULT_ENV] = "0"
+    try:
+        assert cli_main(["study", "arat", "--quick", "--scenario", str(scenario), "--out", str(out),
+                         "--ray", "local", "--workers", "2"]) == 0
+    finally:
+        del os.environ[FAULT_ENV]
+        ray.shutdown()
+    a, b = (json.loads((d / "results.json").read_text()) for d in (out, done))
+    assert a["progress"]["failures"] == b["progress"]["failures"]
+    for name in METHODS:
+        assert a["methods"][name]["trials"] == b["methods"][name]["trials"]
+        assert a["methods"][name]["volume"] == b["methods"][name]["volume"]

@@ -542,9 +542,10 @@ def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on
 # ------------------------------------------------------------------ one participant
 def clear_of_scene(q, scenario: AratScenario, body) -> np.ndarray:
     """Configurations q (M, 4) whose elbow, wrist and hand are 3 cm above the table top
+    where they are over it (its footprint widened by 3 cm)
     (and, with ``arm_shelf_contact``, 5 cm clear of the shelf's board) (the query pool: a query
     posture inside the furniture is not an attempt at the person's reach)."""
-    from ..body import TABLE_TOP_Z, _chain, hand_positions_np
+    from ..body import P_WTABLE, TABLE_TOP_SIZE, TABLE_TOP_Z, _chain, hand_positions_np
 
     ch = _chain(np.asarray(q, dtype=float), body)
     pts = np.stack([ch.p_WElbow, ch.p_WWrist, hand_positions_np(q, body=body)], axis=1)  # (M, 3, 3)
@@ -553,7 +554,9 @@ def clear_of_scene(q, scenario: AratScenario, body) -> np.ndarray:
     hi = c + [0.15 + 0.05, 0.40 + 0.05, shelf_board_top() + 0.05]
     in_shelf = np.all((pts >= lo) & (pts <= hi), axis=2).any(axis=1) if scenario.arm_shelf_contact \
         else np.zeros(len(pts), dtype=bool)
-    above_table = np.all(pts[:, :, 2] >= TABLE_TOP_Z + 0.03, axis=1)
+    half = np.asarray(TABLE_TOP_SIZE) / 2 + 0.03
+    over = np.all(np.abs(pts[:, :, :2] - P_WTABLE[:2]) <= half, axis=2)
+    above_table = np.all(~over | (pts[:, :, 2] >= TABLE_TOP_Z + 0.03), axis=1)
     return above_table & ~in_shelf
 
 
