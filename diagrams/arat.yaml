@@ -9,8 +9,9 @@ plant_config:
 
 model: null                  # the shipped latent model
 
-# Generated test users (population indices of population_seed), all at one strength.
-participants: [0, 1, 3, 4, 6, 7]
+# Generated test users (population indices of population_seed), all at one strength; one
+# whose contraction removes no cube spot is recorded as "untestable" and left out.
+participants: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
 population_seed: 1000003
 strength_scale: 0.7
 

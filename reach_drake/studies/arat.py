@@ -19,14 +19,23 @@ subjects): a grid on the table top and on the shelf board; the study's truth of 
 at a tension is the one the simulation *realises*: the static truth
 (``body.choose_posture`` at that tension: a posture within the person's envelope and
 static strength) AND a simulated attempt of that posture from rest that ends with the
-hand within ``reach_tolerance`` (why: the motor controller reaches along a straight
-joint-space path from rest, and from rest every shelf reach passes the forearm through
-the board's underside, so shelf spots the static truth calls reachable are never reached
-in the simulation -- contact, not a controller bug; with the shelf's collision filtered
-out the same reaches arrive within 1 mm). Chosen: up to ``spots.n_contracting`` spots
-realised reachable at the first tension and not at the last (farthest-point order from
-the spot nearest the hand at rest), and for each its nearest spot realised reachable at
-every tension. Both truths of every chosen spot at every tension are in the results.
+hand within ``reach_tolerance``. Chosen: up to ``spots.n_contracting`` spots realised
+reachable at the first tension and not at the last (farthest-point order from the spot
+nearest the hand at rest), and for each its nearest spot realised reachable at every
+tension. Both truths of every chosen spot at every tension are in the results. A
+participant with no such spot is recorded as ``untestable`` and left out of the
+comparison.
+
+Why "realised", and the shelf: the motor controller reaches along a straight joint-space
+path from rest (HumanMotorController), and the shelf board is at shoulder height in front
+of the person. With arm-shelf contact on (``arm_shelf_contact: true``) no shelf spot is
+ever reached and most forward reaches stop at the board's underside although the static
+truth says reachable: contact on the path, not a controller bug (with the shelf's
+collisions filtered out the same reaches arrive within 1 mm). A person would go around
+the board; the controller cannot, so by default the arm does not collide with the shelf
+(the cube does rest on it), and the query pool keeps only configurations whose straight
+path from rest keeps elbow, wrist and hand above the table top where over it
+(:func:`path_clear`), so query outcomes are about the person's capability.
 
 Session: ``calibration_queries`` active queries at the first tension (uniform prior,
 plain accumulation; the person attempts each query posture, reached when the mean
@@ -52,7 +61,7 @@ old weighs lambda^t).
 [...], "volume": [...], "iou": [...], "failures": int, "time_to_readapt_s": float}}}``
 with ``trials`` every participant's trial records (each with its ``participant``),
 ``volume`` / ``iou`` the per-trial means over participants of the estimated envelope's
-share of the pool grid (posterior predictive >= 0.5) and its IoU with the static truth at
+share of the query pool (posterior predictive >= 0.5) and its IoU with the static truth at
 that trial's tension, ``failures`` the failed cube attempts after the tension rise summed
 over participants, ``time_to_readapt_s`` the mean over participants of the simulated
 seconds from the rise to the next successful retrieval (censored at the session's end
@@ -133,7 +142,7 @@ class AratScenario:
     # Latent model checkpoint; null = the shipped default. Relative to the file.
     model: str | None = None
     # Generated test users (population indices of population_seed).
-    participants: list[int] = field(default_factory=lambda: [0, 1, 3, 4, 6, 7])
+    participants: list[int] = field(default_factory=lambda: list(range(10)))
     population_seed: int = 1000003
     strength_scale: float = 0.7
     # Shelf model frame (on the table, under the board's centre) [m, world].
@@ -638,9 +647,10 @@ def run_participant(task: dict) -> dict:
     initial = start.context.Clone()
     goals, on_shelf = candidate_goals(scenario)
     spots = select_spots(Session(built, scenario, initial.Clone()), scenario, goals, on_shelf)
-    if not spots["indices"]:
-        raise RuntimeError(f"participant {index}: no spot is realised reachable at tension {tensions[0]} "
-                           f"and not at {tensions[-1]}: nothing to test")
+    if not spots["contracting"]:  # recorded, left out of the comparison (not a failure)
+        return {"participant": index, "about": about, "spots": spots,
+                "untestable": f"no spot is realised reachable at tension {tensions[0]} and not at "
+                              f"{tensions[-1]}: the contraction removes no cube spot of this person"}
     G = np.asarray(spots["goals"])
     if built.visualizer is not None:
         built.visualizer.StartRecording(set_transforms_while_recording=False)
@@ -767,8 +777,10 @@ def paired(a, b) -> dict:
 
 
 def summarise(rows: list[dict], sched: list[float], wall: float) -> dict:
-    good = [r for r in rows if not r.get("failed")]
-    results = {"schedule": sched, "methods": {}, "participants": [], "wall_time_s": wall}
+    good = [r for r in rows if not r.get("failed") and not r.get("untestable")]
+    results = {"schedule": sched, "methods": {}, "participants": [], "wall_time_s": wall,
+               "untestable": [{"participant": r["participant"], "about": r["about"], "reason": r["untestable"]}
+                              for r in rows if r.get("untestable")]}
     for name in METHODS:
         ms = [r["methods"][name] for r in good]
         results["methods"][name] = {
@@ -853,6 +865,8 @@ def _run(args) -> int:
         write(False)
         if row.get("failed"):
             print(f"{result.key}: FAILED: {row['error'].splitlines()[0]}", file=sys.stderr)
+        elif row.get("untestable"):
+            print(f"{result.key}: untestable: {row['untestable']}", file=sys.stderr)
         else:
             print(f"{result.key}: " + ", ".join(
                 f"{n} failures {row['methods'][n]['failures']} readapt {row['methods'][n]['time_to_readapt_s']:.1f} s"
