@@ -264,8 +264,16 @@ def candidate_goals(scenario: AratScenario) -> tuple[np.ndarray, np.ndarray]:
     shelf_top = scenario.shelf_position[2] + shelf_board_top()
     table = [[x, y, TABLE_TOP_Z + lift] for x in _grid(sp.table_x) for y in _grid(sp.table_y)]
     shelf = [[x, y, shelf_top + lift] for x in _grid(sp.shelf_x) for y in _grid(sp.shelf_y)]
+    # no table spot where the cube would stand in one of the shelf's posts
+    posts = np.asarray(scenario.shelf_position, dtype=float)[:2] + np.array(SHELF_POSTS_XY)
+    clear = [min(np.max(np.abs(np.asarray(g[:2]) - c)) for c in posts) > CUBE_HALF + 0.01 + 0.02 for g in table]
+    table = [g for g, ok in zip(table, clear) if ok]
     goals = np.array(table + shelf, dtype=float)
     return goals, np.r_[np.zeros(len(table), bool), np.ones(len(shelf), bool)]
+
+
+#: The shelf's posts (2 x 2 cm) in the shelf model frame, xy [m] (models/shelf.sdf).
+SHELF_POSTS_XY = ((0.13, 0.39), (0.13, -0.39))
 
 
 def shelf_board_top() -> float:
@@ -419,10 +427,15 @@ class Session:
     def place_cube(self, goal) -> None:
         from pydrake.math import RigidTransform
 
+        from pydrake.multibody.math import SpatialVelocity
+
         p = np.asarray(goal, dtype=float) - [0.0, 0.0, CUBE_HALF + self.scenario.spots.hand_above]
         plant = self.built.plant
-        plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(self.context), self.built.cube_body,
-                              RigidTransform(p))
+        plant_context = plant.GetMyMutableContextFromRoot(self.context)
+        plant.SetFreeBodyPose(plant_context, self.built.cube_body, RigidTransform(p))
+        # at rest where it is set (a cube left moving would keep its velocity)
+        plant.SetFreeBodySpatialVelocity(plant_context, self.built.cube_body,
+                                         SpatialVelocity(np.zeros(3), np.zeros(3)))
 
     # ---- the loop's steps
     def _advance_until(self, done, what: str, limit: float = 2.0) -> None:
@@ -584,7 +597,7 @@ def path_clear(q, scenario: AratScenario, body, rest=None, steps: int = 16) -> n
     return ok
 
 
-def _bank(scenario: AratScenario, body):
+def _bank(scenario: AratScenario, body, rest=None):
     """(pool, bank_params): the pool grid's configurations clear of the scene
     (:func:`clear_of_scene`) and every bank_stride-th embedding."""
     from ..belief import CandidatePool
@@ -597,7 +610,7 @@ def _bank(scenario: AratScenario, body):
     bank = params[idx]
     n = int(scenario.pool_grid_n)
     grid = SPACE.grid(n)
-    keep = path_clear(grid, scenario, body)
+    keep = path_clear(grid, scenario, body, rest=rest)
     F = np.concatenate([evaluate_grid(bank[s:s + 1000], n)[:, keep]
                         for s in range(0, len(idx), 1000)]).astype(np.float32)
     pool = CandidatePool(grid[keep], F, field_fn=lambda qs: evaluate(bank, np.atleast_2d(qs)))
@@ -634,7 +647,7 @@ def run_participant(task: dict) -> dict:
     profile, about = make_participant(ParticipantConfig(
         source="population", index=index, seed=scenario.population_seed,
         strength_scale=scenario.strength_scale, band_tension=tensions[0]))
-    pool, bank = _bank(scenario, profile.body)
+    pool, bank = _bank(scenario, profile.body, rest=profile.band.rest)
     config = BeliefConfig(method=scenario.belief_method, forgetting=1.0)
     meshcat = None
     if task.get("record"):
