@@ -637,6 +637,9 @@ def run_participant(task: dict) -> dict:
     from ..body import reachable_ground_truth
     from ..scenario import ParticipantConfig, make_participant
 
+    import gc
+
+    gc.collect()  # the previous participant's Diagram (Python systems hold reference cycles)
     index = int(task["participant"])
     faults = [s.strip() for s in os.environ.get(FAULT_ENV, "").split(",") if s.strip()]
     if str(index) in faults:
