@@ -76,8 +76,11 @@ def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir
     # 2. resume, and Ctrl-C it while it fits the second envelope: one line, exit 130
     err_path = tmp_path / "stderr.txt"
     with open(err_path, "w") as err:
+        # a shell's background job starts with SIGINT ignored, and Python then installs no
+        # KeyboardInterrupt handler: give the child the default disposition, as a terminal would
         proc = subprocess.Popen(_cli(*common, "--out", out, "--resume"),
-                                stdout=subprocess.DEVNULL, stderr=err)
+                                stdout=subprocess.DEVNULL, stderr=err,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         _wait(proc, lambda: "resuming: 1 of 2" in err_path.read_text()
               and "k=0" in err_path.read_text(), "resume message and first fit")
         proc.send_signal(signal.SIGINT)
