@@ -149,3 +149,15 @@ class LatentModel:
 def load_model(path: str | Path | None = None) -> LatentModel:
     """The latent model at ``path``, or the shipped default when ``path`` is None."""
     return LatentModel.load(path)
+
+
+_LOADED: dict[str, LatentModel] = {}
+
+
+def load_model_cached(path: str | Path | None = None) -> LatentModel:
+    """:func:`load_model`, loaded once per process and path (a study's participants in
+    one worker share it; callers must not modify the returned model)."""
+    key = str(path)
+    if key not in _LOADED:
+        _LOADED[key] = load_model(path)
+    return _LOADED[key]

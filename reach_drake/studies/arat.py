@@ -617,16 +617,10 @@ def _bank(scenario: AratScenario, body, rest=None):
     return pool, bank
 
 
-_MODELS: dict = {}
-
-
 def _model(path):
-    from ..latent import load_model
+    from ..latent.model import load_model_cached
 
-    key = str(path)
-    if key not in _MODELS:
-        _MODELS[key] = load_model(path)
-    return _MODELS[key]
+    return load_model_cached(path)
 
 
 def run_participant(task: dict) -> dict:

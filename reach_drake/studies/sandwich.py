@@ -211,16 +211,10 @@ def run_one(task: dict) -> dict:
             "sim_time_s": out["sim_time"], "wall_time_s": out["wall_time"]}
 
 
-_MODELS: dict = {}
-
-
 def _model(path):
-    from ..latent import load_model
+    from ..latent.model import load_model_cached
 
-    key = str(path)
-    if key not in _MODELS:
-        _MODELS[key] = load_model(path)
-    return _MODELS[key]
+    return load_model_cached(path)
 
 
 # ------------------------------------------------------------------ statistics
