@@ -3,10 +3,8 @@ contracts, failures agree with the trials), a faulted participant, resume after 
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -125,24 +123,16 @@ def test_a_faulted_participant_is_recorded_and_the_study_goes_on(quick_run):
     assert rows["participant_0"]["failed"] is True and "methods" in rows["participant_1"]
 
 
-def test_resume_after_a_kill_gives_the_uninterrupted_results(quick_run, tmp_path):
+def test_resume_after_a_kill_gives_the_uninterrupted_results(quick_run, tmp_path, kill_after_first_row):
     done, scenario = quick_run
     out = tmp_path / "killed"
     env = dict(os.environ, **{FAULT_ENV: "0"})
     env.pop("DRAKE_ALLOW_NETWORK", None)
     cmd = [sys.executable, "-m", "reach_drake.cli", "study", "arat", "--quick", "--scenario", str(scenario),
            "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rows_file = out / "rows.jsonl"
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        if rows_file.exists() and len(rows_file.read_text().splitlines()) >= 2:
-            break  # participant 0's (failed) row is durable; participant 1 is running: kill
-        if proc.poll() is not None:
-            pytest.fail("the run ended before it could be killed")
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    # killed once participant 0's (failed) row is durable, while participant 1 runs
+    kill_after_first_row(cmd, env, rows_file, REPO)
     assert json.loads((out / "results.json").read_text())["complete"] is False
     subprocess.run(cmd + ["--resume"], cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL,
                    stderr=subprocess.DEVNULL, timeout=600)

@@ -3,12 +3,10 @@ marked partial, ``--resume`` finishes it without losing or duplicating rows, and
 final results equal an uninterrupted run's; Ctrl-C ends with one line."""
 
 import json
-import os
 import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -36,17 +34,6 @@ def _row_lines(out: Path) -> list[dict]:
     return [x for x in lines if "key" in x]
 
 
-def _wait(proc, until, what: str, timeout: float = 240.0) -> None:
-    t0 = time.monotonic()
-    while not until():
-        if proc.poll() is not None:
-            pytest.fail(f"the run ended (code {proc.returncode}) before {what}")
-        if time.monotonic() - t0 > timeout:
-            proc.kill()
-            pytest.fail(f"no {what} within {timeout} s")
-        time.sleep(0.05)
-
-
 def _comparable(results: dict) -> dict:
     """Everything but wall times and progress counters."""
     fits = [{k: v for k, v in f.items() if k != "wall_time_s"} for f in results["fits"]]
@@ -54,7 +41,7 @@ def _comparable(results: dict) -> dict:
     return {**{k: results[k] for k in keep}, "fits": fits}
 
 
-def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir, tmp_path):
+def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir, tmp_path, wait_until):
     data = tmp_path / "data"
     data.mkdir()
     for name in FILES:
@@ -65,7 +52,7 @@ def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir
     # 1. SIGKILL right after the first envelope's row is written
     proc = subprocess.Popen(_cli(*common, "--out", out), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    _wait(proc, lambda: len(_row_lines(out)) >= 1, "first row")
+    wait_until(proc, lambda: len(_row_lines(out)) >= 1, "first row")
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     partial = json.loads((out / "results.json").read_text())
@@ -81,7 +68,7 @@ def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir
         proc = subprocess.Popen(_cli(*common, "--out", out, "--resume"),
                                 stdout=subprocess.DEVNULL, stderr=err,
                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-        _wait(proc, lambda: "resuming: 1 of 2" in err_path.read_text()
+        wait_until(proc, lambda: "resuming: 1 of 2" in err_path.read_text()
               and "k=0" in err_path.read_text(), "resume message and first fit")
         proc.send_signal(signal.SIGINT)
         code = proc.wait(timeout=60)

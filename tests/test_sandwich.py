@@ -3,10 +3,8 @@
 import csv
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -80,23 +78,14 @@ def test_csv_and_chart(quick_run):
     assert (quick_run / "sandwich.png").stat().st_size > 10_000
 
 
-def test_resume_after_a_kill_gives_the_uninterrupted_rows(quick_run, tmp_path):
+def test_resume_after_a_kill_gives_the_uninterrupted_rows(quick_run, tmp_path, kill_after_first_row):
     out = tmp_path / "killed"
     env = dict(os.environ, **{FAULT_ENV: "0"})
     env.pop("DRAKE_ALLOW_NETWORK", None)
     cmd = [sys.executable, "-m", "reach_drake.cli", "study", "sandwich", "--quick", "--out", str(out),
            "--no-progress"]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rows_file = out / "rows.jsonl"
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        if rows_file.exists() and len(rows_file.read_text().splitlines()) >= 2:
-            break  # the first row is durable: kill mid-run
-        if proc.poll() is not None:
-            pytest.fail("the run ended before it could be killed")
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    kill_after_first_row(cmd, env, rows_file, REPO)  # the first row is durable: kill mid-run
     partial = json.loads((out / "results.json").read_text())
     assert partial["complete"] is False
     subprocess.run(cmd + ["--resume"], cwd=REPO, env=env, check=True,
