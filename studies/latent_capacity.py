@@ -12,7 +12,7 @@ Never uses real arms (choices are made on these).
 import sys, time, json
 import numpy as np
 from reach_drake.population import GeneratorConfig, generate
-from reach_drake.latent.train import TrainConfig, train, infer_codes
+from reach_drake.latent.train import TrainConfig, evaluate_heldout, train
 from reach_drake.field import occupancy_grid
 from reach_drake.envelopes import iou
 args = dict(a.split("=") for a in sys.argv[1:])
@@ -25,8 +25,7 @@ pop = generate(users + held, seed=0, config=gcfg)
 tr = type(pop)(params=pop.params[:users], conditions=pop.conditions[:users], severity=pop.severity[:users], seed=0, kind=pop.kind)
 res = train(tr, cfg, progress=False)
 tt = time.time() - t
-z = infer_codes(res.model, pop.params[users:], threads=1)
-pred = occupancy_grid(res.model.decode(z)); truth = occupancy_grid(pop.params[users:])
-ious = [iou(a, b) for a, b in zip(pred, truth)]
+held_pop = type(pop)(params=pop.params[users:], conditions=pop.conditions[users:], severity=pop.severity[users:], seed=0, kind=pop.kind)
+heldout = evaluate_heldout(res.model, held_pop, threads=1)
 tp = occupancy_grid(res.model.decode(res.model.codes[:200])); tt2 = occupancy_grid(tr.params[:200])
-print(json.dumps({"args": sys.argv[1:], "heldout_iou": float(np.mean(ious)), "train_iou": float(np.mean([iou(a, b) for a, b in zip(tp, tt2)])), "train_s": tt, "total_s": time.time() - t}), flush=True)
+print(json.dumps({"args": sys.argv[1:], "heldout_iou": heldout["heldout_iou"], "train_iou": float(np.mean([iou(a, b) for a, b in zip(tp, tt2)])), "train_s": tt, "total_s": time.time() - t}), flush=True)

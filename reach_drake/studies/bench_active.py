@@ -441,7 +441,7 @@ def run(args) -> int:
 
     t_start = time.time()
     prepare_out_dir(args.out)  # an unwritable --out fails before any work
-    torch.set_num_threads(getattr(args, "threads", 2))
+    torch.set_num_threads(args.threads)
     settings = [s for s in args.settings.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
     cfg = belief_config(args)

@@ -599,7 +599,7 @@ def run(args) -> int:
             scenario.model = str(args.model)
         if args.references:
             scenario.references = dataclasses.replace(scenario.references, enabled=True)
-        if getattr(args, "no_references", False):
+        if args.no_references:
             scenario.references = dataclasses.replace(scenario.references, enabled=False,
                                                       for_real_participants=False)
         if args.describe is not None:
