@@ -440,9 +440,14 @@ def top_mass(w: np.ndarray, mass: float = 0.999) -> np.ndarray:
 def weighted_vote(w: np.ndarray, bits: np.ndarray, n_cells: int, *, chunk: int = 512) -> np.ndarray:
     """``sum_i w_i occ_i >= 0.5`` (weights normalised) over bit-packed occupancy rows
     ``bits`` (K, n_cells / 8), unpacked ``chunk`` rows at a time."""
+    return weighted_fraction(w, bits, n_cells, chunk=chunk) >= 0.5
+
+
+def weighted_fraction(w: np.ndarray, bits: np.ndarray, n_cells: int, *, chunk: int = 512) -> np.ndarray:
+    """``sum_i w_i occ_i`` (weights normalised; float32 (n_cells,)) over bit-packed rows."""
     w = np.asarray(w, dtype=float)
     wt = (w / w.sum()).astype(np.float32)
     acc = np.zeros(n_cells, dtype=np.float32)
     for s in range(0, len(wt), chunk):
         acc += wt[s:s + chunk] @ np.unpackbits(bits[s:s + chunk], axis=1, count=n_cells).astype(np.float32)
-    return acc >= 0.5
+    return acc

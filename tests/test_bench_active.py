@@ -51,7 +51,7 @@ def test_quick_benchmark_writes_curves(quick):
     out = quick
     res = json.loads((out / "results.json").read_text())
     assert res["queries"][0] == 0
-    assert res["complete"] is True and res["progress"]["done"] == res["progress"]["total"] == 4 * 10 * 2
+    assert res["complete"] is True and res["progress"]["done"] == res["progress"]["total"] == 4 * len(ba.METHODS) * 2
     for setting in ALL_SETTINGS:
         for method in ba.METHODS:
             curve = res[setting][method]
@@ -91,6 +91,24 @@ def test_common_random_numbers(quick):
     np.testing.assert_array_equal(u, ba.outcome_uniforms(0, "real", 1, 64))
     assert not np.array_equal(u, ba.outcome_uniforms(0, "real", 0, 64))
     assert not np.array_equal(u, ba.outcome_uniforms(0, "real_misspecified", 1, 64))
+
+
+def test_residual_estimates_ride_on_their_base_methods_sessions(quick):
+    """ours_residual / ours_references_residual: the same queries and outcomes as ours /
+    ours_references, the same estimate before the first query, another one after."""
+    rows = _rows(quick)
+    res = json.loads((quick / "results.json").read_text())
+    differs = 0
+    for key, r in rows.items():
+        if not r["method"].endswith("_residual"):
+            continue
+        base = rows[key.replace(r["method"], ba._DERIVED[r["method"]], 1)]
+        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+        assert r["curve"][0] == pytest.approx(base["curve"][0])  # no observation: the bank's estimate
+        assert r["residual"]["length"] > 0
+        differs += any(abs(a - b) > 1e-9 for a, b in zip(r["curve"], base["curve"]))
+    assert differs  # the correction changes some estimate
+    assert res["real"]["ours_references_residual"][0] == pytest.approx(res["real"]["ours_references"][0])
 
 
 def test_nearest_real_leaves_out_the_users_whole_subject(quick):

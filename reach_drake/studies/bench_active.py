@@ -39,6 +39,12 @@ Methods (keys of ``results.json``):
   needs two classes) the first query is the candidate nearest the centre of Q and the next
   ones the eligible
   candidate farthest from every earlier query. Estimate: predictive p >= 0.5 on the grid.
+* ``ours_residual`` / ``ours_references_residual`` -- the queries and outcomes of ``ours``
+  / ``ours_references`` (the same session), another estimate from them: the bank's
+  posterior vote as the prior mean of a GP classifier on the residual
+  (:mod:`reach_drake.residual`), so outcomes can overrule the bank where no member
+  explains them. Hyper-parameters fixed from generated users only
+  (:data:`reach_drake.residual.DEFAULT_RESIDUAL`).
 
 Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
 j), seeded by (``--seed``, setting, user) only; every method's attempt at candidate j
@@ -98,7 +104,7 @@ QUICK_COUNTS = [0, 5, 10]
 # seeds its outcomes (they depend on setting, user and candidate only); it still orders the
 # rows and the plot.
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
-           "ours_references", "oracle_references", "gp_classifier"]
+           "ours_references", "oracle_references", "gp_classifier", "ours_residual", "ours_references_residual"]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
 MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 exp(-|d| / w)
@@ -113,6 +119,10 @@ GP_INITIAL = (1.0, 0.3)  # (variance, length scale) where each fit starts
 GP_FIXED = (10.0, 0.35)
 BOOTSTRAP = 2000
 _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references")
+# Estimates that ride on another method's session (same queries and outcomes, another
+# estimate from them): derived method -> the method whose session it reads.
+_DERIVED = {"nearest_generated": "ours", "nearest_real": "ours",
+            "ours_residual": "ours", "ours_references_residual": "ours_references"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -161,10 +171,15 @@ def iou_packed(bits: np.ndarray, truth_bits: np.ndarray) -> np.ndarray:
 
 def posterior_occupancy(w: np.ndarray, bits: np.ndarray, n_cells: int, mass: float = 0.999) -> np.ndarray:
     """sum_i w_i occ_i >= 0.5 over the top embeddings carrying ``mass`` of the posterior."""
-    from ..envelopes import top_mass, weighted_vote
+    return posterior_vote(w, bits, n_cells, mass) >= 0.5
+
+
+def posterior_vote(w: np.ndarray, bits: np.ndarray, n_cells: int, mass: float = 0.999) -> np.ndarray:
+    """sum_i w_i occ_i (weights normalised) over the top embeddings carrying ``mass``."""
+    from ..envelopes import top_mass, weighted_fraction
 
     top = top_mass(w, mass)
-    return weighted_vote(w[top], bits[top], n_cells)
+    return weighted_fraction(w[top], bits[top], n_cells)
 
 
 from ..body import SignedDistanceEnvelope as RealTruth  # noqa: E402  (one truth with the Diagram's)
@@ -436,6 +451,7 @@ def run(args) -> int:
     from ..envelopes import fit_envelope
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
+    from ..residual import DEFAULT_RESIDUAL, corrected_occupancy, vote_at
     from ..results import ResultsRun, UserError, prepare_out_dir
     from ..space import SPACE
 
@@ -456,7 +472,7 @@ def run(args) -> int:
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
 
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
-    if {"ours_references", "oracle_references"} & set(methods):
+    if {"ours_references", "oracle_references", "ours_references_residual"} & set(methods):
         from ..references import DEFAULT_PER_REFERENCE, load_references
         try:
             refs = load_references(args.references)
@@ -539,7 +555,8 @@ def run(args) -> int:
     real_F = np.stack([RealTruth(e).f(pool_q) for e in real_envs]) if real_envs else None
     real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
     sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
-    grid_norm = SPACE.normalize(SPACE.grid(16)) if "gp_classifier" in todo_methods else None
+    need_grid = bool({"gp_classifier", "ours_residual", "ours_references_residual"} & todo_methods)
+    grid_norm = SPACE.normalize(SPACE.grid(16)) if need_grid else None
     n_cells = 16**4
     if refs is not None:
         results["settings"]["references"] = {
@@ -565,6 +582,14 @@ def run(args) -> int:
                                   np.concatenate([bits, pack(occupancy_grid(ref_params))]))
         return ref_banks[subject]
 
+    def residual_occupancy(belief, bank_bits):
+        """The bank's posterior vote corrected by the residual GP on the session's outcomes."""
+        vote = posterior_vote(belief.weights, bank_bits, n_cells)
+        idx = np.array([ob.index for ob in belief.history], dtype=int)
+        ys = np.array([ob.y for ob in belief.history], dtype=float)
+        return corrected_occupancy(vote, grid_norm, pool.normalized[idx],
+                                   vote_at(belief.weights, belief.pool.F, idx), ys)
+
     def simulate(belief, p_success, u, truth_bits, bank_bits, chooser, retrieval=None):
         curve, extra = [], {k: [] for k in (retrieval or {})}
         history, outcomes, cpu = [], [], []
@@ -573,7 +598,7 @@ def run(args) -> int:
             curve.append(float(iou_packed(pack(posterior_occupancy(belief.weights, bank_bits, n_cells))[None],
                                           truth_bits)[0]))
             for name, fn in (retrieval or {}).items():
-                extra[name].append(fn(belief))
+                extra[name].append(fn(belief, bank_bits))
         if 0 in counts:
             record()
         used = np.zeros(pool.size, dtype=bool)
@@ -651,37 +676,41 @@ def run(args) -> int:
                     add("oracle_references", [float(iou_packed(ref_bits, truth_bits).max())] * len(counts))
                 except Exception as e:  # recorded; the benchmark goes on
                     add("oracle_references", error=f"{type(e).__name__}: {e}")
-            retrieval, retrieved = {}, []
+            derived, retrieved = {base: {} for base in _ACTIVE_LOOP}, []
             if "nearest_generated" in need:
-                retrieval["nearest_generated"] = lambda b: float(
-                    iou_packed(bits[int(np.argmax(b.logits))][None], truth_bits)[0])
+                derived["ours"]["nearest_generated"] = lambda b, bank: float(
+                    iou_packed(bank[int(np.argmax(b.logits))][None], truth_bits)[0])
             if "nearest_real" in need and real_envs:
-                def nearest_real(b, truth_bits=truth_bits, subject=subject):
+                def nearest_real(b, bank, truth_bits=truth_bits, subject=subject):
                     ll = np.zeros(len(real_envs))
                     for ob in b.history:
                         ll += b.log_likelihood(real_F[:, ob.index], ob.y)
                     i = nearest_real_index(ll, env_subjects, subject)
                     retrieved.append(real_envs[i].name if i >= 0 else None)
                     return float(iou_packed(real_bits[i][None], truth_bits)[0]) if i >= 0 else 0.0
-                retrieval["nearest_real"] = nearest_real
-            run_ours = "ours" in need or bool(retrieval)
-            for method in [m for m in methods if m in _ACTIVE_LOOP and (m in need or (m == "ours" and run_ours))]:
+                derived["ours"]["nearest_real"] = nearest_real
+            for name in ("ours_residual", "ours_references_residual"):
+                if name in need:
+                    derived[_DERIVED[name]][name] = lambda b, bank, truth_bits=truth_bits: float(iou_packed(
+                        pack(residual_occupancy(b, bank))[None], truth_bits)[0])
+            for method in [m for m in _ACTIVE_LOOP if m in need or derived[m]]:
+                extras = derived[method]
                 try:
                     b = belief_for(method, subject)
                     chooser = space_filling if method == "space_filling" else active
                     bank = raw_bits if method == "raw_parameter" else bits
                     if method == "ours_references":
                         bank = reference_pool(subject)[1]
-                    curve, extra, hist, ys, cpu = simulate(b, p_success, u, truth_bits, bank, chooser,
-                                                           retrieval if method == "ours" else None)
+                    curve, extra, hist, ys, cpu = simulate(b, p_success, u, truth_bits, bank, chooser, extras)
                     if method in need:
                         add(method, curve, history=hist, outcomes=ys, query_cpu_ms=ms(cpu))
                     for k2, v in extra.items():
                         add(k2, v, history=hist, outcomes=ys,
-                            **({"retrieved": retrieved} if k2 == "nearest_real" else {}))
+                            **({"retrieved": retrieved} if k2 == "nearest_real" else {}),
+                            **({"residual": vars(DEFAULT_RESIDUAL)} if k2.endswith("_residual") else {}))
                 except Exception as e:  # a failed run is recorded and the benchmark goes on
                     msg = f"{type(e).__name__}: {e}"
-                    for m2 in [method] + (list(retrieval) if method == "ours" else []):
+                    for m2 in [method] + list(extras):
                         if m2 in need and not rr.done(key(setting, m2, ui)):
                             add(m2, error=msg)
             if "gp_classifier" in need:
