@@ -29,6 +29,12 @@ import numpy as np
 
 from .space import DEFAULT_GRID_N, JOINT_PAIRS, NUM_JOINTS, SPACE, JointSpace
 
+#: Version of the field's mathematics (Eq. 4-6 as evaluated here, and the grid). Whatever
+#: is cached as a function of field parameters (the occupancy cache of ``calibrate``)
+#: carries it in its key: bump it whenever a change makes the same parameters give other
+#: values, so no stale cache is read.
+FIELD_MATH_VERSION = 1
+
 DEFAULT_ALPHA = 20.0
 """Default soft-min sharpness [1/rad]: the soft minimum of two equal terms lies
 log(2)/alpha = 0.035 rad (2 deg) below them."""

@@ -91,6 +91,15 @@ def test_the_cache_is_keyed_by_the_decoded_embeddings(tiny_model, tmp_path):
     assert PosteriorOccupancy(fewer, n=8, cache_dir=tmp_path, progress=False).cache_file != a.cache_file
 
 
+def test_the_cache_key_changes_with_the_field_mathematics(tiny_model, tmp_path, monkeypatch):
+    import reach_drake.field as field
+    from reach_drake.studies.calibrate import occupancy_cache_file
+
+    before = occupancy_cache_file(tiny_model.decode(), n=8, root=tmp_path)
+    monkeypatch.setattr(field, "FIELD_MATH_VERSION", field.FIELD_MATH_VERSION + 1)
+    assert occupancy_cache_file(tiny_model.decode(), n=8, root=tmp_path) != before
+
+
 class _Decoded:
     """What PosteriorOccupancy needs of a model, without torch (children are forked)."""
 

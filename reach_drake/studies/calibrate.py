@@ -288,11 +288,14 @@ def occupancy_cache_dir() -> Path | None:
 def occupancy_cache_file(params, *, n: int = 16, root: Path | None = None) -> Path:
     """The cache file of the occupancies of the decoded embeddings ``params`` on the n^4
     grid: named by their content hash (:func:`params_digest`) in ``root`` (default
-    :func:`occupancy_cache_dir`)."""
+    :func:`occupancy_cache_dir`), with the field's :data:`~reach_drake.field.FIELD_MATH_VERSION`
+    (the same parameters under other field mathematics are another cache)."""
+    from ..field import FIELD_MATH_VERSION
+
     root = occupancy_cache_dir() if root is None else Path(root)
     if root is None:
         raise ValueError("the occupancy cache is off (REACH_DRAKE_CACHE)")
-    return root / f"occupancy_{params_digest(params)}_{n}.npz"
+    return root / f"occupancy_f{FIELD_MATH_VERSION}_{params_digest(params)}_{n}.npz"
 
 
 def _categorical_entropy(w: np.ndarray) -> float:
