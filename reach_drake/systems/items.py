@@ -70,9 +70,11 @@ PLATE_XY = {
 ITEM_URL = f"package://{PACKAGE_NAME}/{{name}}.sdf"
 
 
-def item_rest_position(name: str, xy) -> np.ndarray:
-    """p_WItem (3,) of ``name`` resting upright on the table top at ``xy``."""
-    return np.array([xy[0], xy[1], TABLE_TOP_Z + ITEM_HALF_HEIGHT[name]])
+def item_rest_position(name: str, xy, *, half_height: float | None = None) -> np.ndarray:
+    """p_WItem (3,) of ``name`` resting upright on the table top at ``xy`` (``half_height``:
+    its half height when it is not one of :data:`ITEM_HALF_HEIGHT`)."""
+    h = ITEM_HALF_HEIGHT[name] if half_height is None else float(half_height)
+    return np.array([xy[0], xy[1], TABLE_TOP_Z + h])
 
 
 def nominal_grasp_in_hand(X_HandTcp: RigidTransform) -> RigidTransform:
@@ -92,6 +94,7 @@ class ItemSet:
     bodies: list  # RigidBody per item
     constraints: list  # MultibodyConstraintId per item (hand-item weld)
     start_xy: dict = field(default_factory=lambda: dict(ITEM_START_XY))
+    half_heights: dict = field(default_factory=lambda: dict(ITEM_HALF_HEIGHT))
 
     def index(self, name: str) -> int:
         return self.names.index(name)
@@ -113,7 +116,8 @@ class ItemSet:
         """Put item k upright and still at ``xy`` on the table (z_lift above it): the
         experimenter setting the table before a condition, or the person putting a
         retrieved item on the plate."""
-        p = item_rest_position(self.names[k], xy) + [0.0, 0.0, z_lift]
+        name = self.names[k]
+        p = item_rest_position(name, xy, half_height=self.half_heights[name]) + [0.0, 0.0, z_lift]
         plant.SetFreeBodyPose(plant_context, self.bodies[k], RigidTransform(p))
         plant.SetFreeBodySpatialVelocity(plant_context, self.bodies[k], _zero_velocity())
 
@@ -142,28 +146,37 @@ def add_items(
     X_HandTcp: RigidTransform,
     names: tuple[str, ...] = ITEM_NAMES,
     start_xy: dict | None = None,
+    half_heights: dict | None = None,
 ) -> ItemSet:
     """Adds the items as free bodies at their starting spots, each with an (inactive)
-    weld to ``hand_body`` at :func:`nominal_grasp_in_hand`. Before ``Finalize``."""
+    weld to ``hand_body`` at :func:`nominal_grasp_in_hand`. Before ``Finalize``.
+
+    Each item is the model ``models/{name}.sdf`` (body ``name``, frame at its centre).
+    ``start_xy`` and ``half_heights`` (by name) default to the sandwich's
+    :data:`ITEM_START_XY` and :data:`ITEM_HALF_HEIGHT`; other objects (the ARAT study's
+    ``cube``) pass their own."""
     if plant.is_finalized():
         raise ValueError("add_items needs a plant that is not finalized yet")
     start_xy = dict(ITEM_START_XY if start_xy is None else start_xy)
-    unknown = [n for n in names if n not in ITEM_HALF_HEIGHT or n not in start_xy]
+    half_heights = dict(ITEM_HALF_HEIGHT if half_heights is None else half_heights)
+    unknown = [n for n in names if n not in half_heights or n not in start_xy]
     if unknown:
-        raise ValueError(f"add_items: unknown item {unknown[0]!r}; known: {', '.join(ITEM_NAMES)}")
+        raise ValueError(f"add_items: unknown item {unknown[0]!r} (no start_xy / half_heights entry); "
+                         f"known: {', '.join(sorted(set(half_heights) & set(start_xy)))}")
     register_models(parser)
     X_HandItem = nominal_grasp_in_hand(X_HandTcp)
     instances, bodies, constraints = [], [], []
     for name in names:
         (instance,) = parser.AddModelsFromUrl(ITEM_URL.format(name=name))
         body = plant.GetBodyByName(name, instance)
-        plant.SetDefaultFloatingBaseBodyPose(body, RigidTransform(item_rest_position(name, start_xy[name])))
+        plant.SetDefaultFloatingBaseBodyPose(body, RigidTransform(
+            item_rest_position(name, start_xy[name], half_height=half_heights[name])))
         cid = plant.AddWeldConstraint(hand_body, X_HandItem, body, RigidTransform())
         instances.append(instance)
         bodies.append(body)
         constraints.append(cid)
     return ItemSet(names=tuple(names), instances=instances, bodies=bodies,
-                   constraints=constraints, start_xy=start_xy)
+                   constraints=constraints, start_xy=start_xy, half_heights=half_heights)
 
 
 def filter_item_collisions(plant: MultibodyPlant, scene_graph, items: ItemSet, *, others) -> None:

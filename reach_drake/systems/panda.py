@@ -24,9 +24,17 @@ straight joint-space path would break them):
   ``person_axis_xy``, radius ``person_radius``); the robot's key points (elbow, forearm,
   wrist, flange, hand; not the held target itself) keep ``link_clearance`` (link
   half-thickness plus a margin) outside it;
-- the same points stay ``table_clearance`` above the table top.
+- the same points stay ``table_clearance`` above the table top;
+- optionally (``keep_out_boxes``, e.g. the ARAT study's shelf board) the same points
+  stay ``box_clearance`` outside each axis-aligned box. This is not convex, so the IK
+  checks it on each solution (a solution inside a box is rejected and the next
+  initial guess tried) and the path check samples it.
 
 The target itself is exempt: it is presented where the person's hand should go.
+With ``tcp_clearance`` > 0 (an object carried at the tcp, e.g. the ARAT cube) the tcp
+is checked on the trajectory too: ``tcp_clearance`` outside the person's cylinder and
+the keep-out boxes and above the table top (the carried object's half height, less a
+few mm, so that it can be set down on a surface).
 """
 
 import logging
@@ -84,6 +92,28 @@ _CLEARANCE_POINTS: tuple[tuple[str, tuple[float, float, float]], ...] = (
     ("panda_link5", (0.0, 0.0, 0.0)),  # wrist (joints 5 and 6)
     ("panda_link7", (0.0, 0.0, 0.0)),  # joint 7
     ("panda_hand", (0.0, 0.0, 0.0)),  # flange / hand
+)
+
+
+#: Extra points (frame, p_FP) kept outside the keep-out boxes (with the clearance
+#: points): the forearm's length, joint 6, the hand's corners and the finger tips
+#: (models/panda/panda.sdf; link radii <= 0.06 m, the hand 0.2 m wide), because a box's
+#: edge can pass between the sparse clearance points. The finger tips (9 mm below the
+#: tcp, 2 x 1.2 cm) keep only :data:`FINGER_TIP_CLEARANCE` (they go down to a cube
+#: standing on a board).
+FINGER_TIP_CLEARANCE = 0.01
+_FINGER_TIPS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("panda_hand", (0.0, 0.03, 0.112)),
+    ("panda_hand", (0.0, -0.03, 0.112)),
+)
+_BOX_POINTS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("panda_link5", (0.0, 0.0, -0.06)),
+    ("panda_link5", (0.0, 0.0, -0.13)),
+    ("panda_link5", (0.0, 0.0, -0.26)),
+    ("panda_link6", (0.044, 0.0, 0.0)),
+    ("panda_link7", (0.0, 0.0, 0.0535)),
+    ("panda_hand", (0.0, 0.09, 0.03)),
+    ("panda_hand", (0.0, -0.09, 0.03)),
 )
 
 
@@ -180,6 +210,20 @@ class PandaControllerConfig:
     # from the plant). The default stands at the far side of the table facing the person.
     base_xyz: list[float] = field(default_factory=lambda: list(PANDA_BASE_XYZ_DEFAULT))
     base_yaw: float = PANDA_BASE_YAW_DEFAULT
+    # Axis-aligned boxes [xmin, ymin, zmin, xmax, ymax, zmax] [m] in W (furniture such
+    # as a shelf board) that the key points (and more points along the forearm, hand
+    # and fingers) keep box_clearance [m] outside of (checked on IK solutions and
+    # sampled on paths; none by default). Link radius 0.06 plus 1 cm.
+    keep_out_boxes: list[list[float]] = field(default_factory=list)
+    box_clearance: float = 0.07
+    # Clearance [m] of the tcp (a carried object's centre) from the person's cylinder
+    # and the keep-out boxes and above the table top, checked on paths; 0: the tcp is
+    # not checked (the calibration target is presented where the hand should go).
+    tcp_clearance: float = 0.0
+    # When neither the straight joint-space path nor the one via Q_READY is clear, try
+    # IK solutions at this many points along the tcp's straight line (0: do not; the
+    # ARAT study's vertical descents beside the shelf board need it).
+    cartesian_steps: int = 0
 
     def base_pose(self) -> RigidTransform:
         """X_WBase from ``base_xyz`` and ``base_yaw``."""
@@ -198,7 +242,7 @@ class PandaControllerConfig:
                 raise ValueError(f"PandaControllerConfig.{name} must be > 0; got {value!r}")
         non_negative = (
             "joint_limit_margin", "approach_weight", "approach_tilt", "posture_weight",
-            "link_clearance", "table_clearance",
+            "link_clearance", "table_clearance", "box_clearance", "tcp_clearance",
         )  # fmt: skip
         for name in non_negative:
             value = getattr(self, name)
@@ -208,10 +252,19 @@ class PandaControllerConfig:
             raise ValueError(
                 f"PandaControllerConfig.speed_fraction must be <= 1; got {self.speed_fraction!r}"
             )
+        if not isinstance(self.cartesian_steps, int) or self.cartesian_steps < 0:
+            raise ValueError(
+                f"PandaControllerConfig.cartesian_steps must be an integer >= 0; got {self.cartesian_steps!r}")
         if len(self.base_xyz) != 3 or not np.all(np.isfinite(self.base_xyz)) or not np.isfinite(self.base_yaw):
             raise ValueError(
                 f"PandaControllerConfig.base_xyz must be 3 finite numbers and base_yaw finite; "
                 f"got {self.base_xyz!r}, {self.base_yaw!r}")
+        for k, box in enumerate(self.keep_out_boxes):
+            b = np.asarray(box, dtype=float)
+            if b.shape != (6,) or not np.all(np.isfinite(b)) or np.any(b[3:] <= b[:3]):
+                raise ValueError(
+                    f"PandaControllerConfig.keep_out_boxes[{k}] must be [xmin, ymin, zmin, xmax, ymax, "
+                    f"zmax] with max > min; got {box!r}")
         if len(self.person_axis_xy) != 2 or not np.all(np.isfinite(self.person_axis_xy)):
             raise ValueError(
                 "PandaControllerConfig.person_axis_xy must be 2 finite numbers; "
@@ -345,6 +398,13 @@ class PandaPlanner(LeafSystem):
         self._v_max = control_plant.GetVelocityUpperLimits() * config.speed_fraction
         self._a_max = control_plant.GetAccelerationUpperLimits() * config.speed_fraction
         self._world = world
+        self._boxes = [np.asarray(b, dtype=float) for b in config.keep_out_boxes]
+        self._box_points = [
+            (control_plant.GetFrameByName(name), np.array(p)) for name, p in _BOX_POINTS
+        ]
+        self._finger_tips = [
+            (control_plant.GetFrameByName(name), np.array(p)) for name, p in _FINGER_TIPS
+        ]
 
         self.command_input = self.DeclareVectorInputPort("command", 4)
         self.panda_state_input = self.DeclareVectorInputPort("panda_state", 2 * NUM_ARM_JOINTS)
@@ -435,6 +495,11 @@ class PandaPlanner(LeafSystem):
     def _plan_motion(self, p_WTarget, plan: _JointPlan, t: float) -> _JointPlan | None:
         """A trajectory from the reference at t to an IK solution; None on failure."""
         q0, v0, a0 = plan.evaluate(t)
+        return self._plan_from(t, q0, v0, a0, np.asarray(p_WTarget, dtype=float))
+
+    def _plan_from(self, t, q0, v0, a0, p_WTarget) -> _JointPlan | None:
+        """The first clear candidate: straight to the IK solution, via :data:`Q_READY`,
+        then (``cartesian_steps`` > 0) through IK solutions along the tcp's straight line."""
         q_goal = self.solve_ik(p_WTarget, q_guess=q0)
         if q_goal is None:
             return None
@@ -442,11 +507,40 @@ class PandaPlanner(LeafSystem):
             candidate = self._quintic_plan(t, q0, v0, a0, waypoints)
             if self._path_is_clear(candidate):
                 return candidate
+        if self._config.cartesian_steps > 0:
+            waypoints = self._cartesian_waypoints(q0, p_WTarget)
+            if waypoints is not None:
+                candidate = self._quintic_plan(t, q0, v0, a0, waypoints)
+                if self._path_is_clear(candidate):
+                    return candidate
         _log.info(
-            "PandaPlanner: no clear path to p_WTarget = %s (direct or via Q_READY)",
+            "PandaPlanner: no clear path to p_WTarget = %s (direct, via Q_READY or along a line)",
             np.array2string(p_WTarget, precision=3),
         )
         return None
+
+    def _cartesian_waypoints(self, q0, p_WTarget) -> list | None:
+        """IK solutions at ``cartesian_steps`` points evenly along the straight line from
+        the tcp at q0 to p_WTarget (each from the previous one), or None."""
+        self._plant.SetPositions(self._context, q0)
+        p0 = self._tcp.CalcPoseInWorld(self._context).translation()
+        waypoints, q_prev = [], q0
+        for s in np.linspace(0.0, 1.0, self._config.cartesian_steps + 1)[1:]:
+            q = self.solve_ik(p0 + s * (p_WTarget - p0), q_guess=q_prev)
+            if q is None:
+                return None
+            waypoints.append(q)
+            q_prev = q
+        return waypoints
+
+    def plan_from_rest(self, q_from, p_WTarget) -> np.ndarray | None:
+        """The joint positions the planner would end at when commanded to p_WTarget with
+        the robot at rest at ``q_from`` (the same IK and path checks as a command), or
+        None when it would refuse (the IK failed or no candidate path is clear)."""
+        zero = np.zeros(NUM_ARM_JOINTS)
+        plan = self._plan_from(0.0, np.asarray(q_from, dtype=float), zero, zero,
+                               np.asarray(p_WTarget, dtype=float).reshape(3))
+        return None if plan is None else plan.q_final.copy()
 
     def solve_ik(self, p_WTarget, *, q_guess=None) -> np.ndarray | None:
         """Joint positions putting the tcp at p_WTarget under the clearance and limit
@@ -493,7 +587,10 @@ class PandaPlanner(LeafSystem):
             prog.SetInitialGuess(q, np.clip(guess, self._q_lower, self._q_upper))
             result = Solve(prog)
             if result.is_success() and result.get_optimal_cost() < best_cost:
-                best, best_cost = result.GetSolution(q), result.get_optimal_cost()
+                solution = result.GetSolution(q)
+                if not self._outside_boxes(solution):
+                    continue  # a key point in a keep-out box: try the next guess
+                best, best_cost = solution, result.get_optimal_cost()
         if best is None:
             _log.info(
                 "PandaPlanner: IK found no configuration for p_WTarget = %s",
@@ -528,6 +625,24 @@ class PandaPlanner(LeafSystem):
             q_start, v_start, a_start = q_next, np.zeros_like(v0), np.zeros_like(a0)
         return _JointPlan(np.array(breaks), np.array(coeffs), waypoints[-1].copy())
 
+    def _outside_boxes(self, q: np.ndarray, *, slack: float = 0.0) -> bool:
+        """Whether every key point at q keeps ``box_clearance`` (less ``slack``) outside
+        every keep-out box (and, with ``tcp_clearance`` > 0, the tcp ``tcp_clearance``)."""
+        cfg = self._config
+        if not cfg.keep_out_boxes:
+            return True
+        self._plant.SetPositions(self._context, q)
+        points = [(frame, p_FP, cfg.box_clearance) for frame, p_FP in self._clearance_points + self._box_points]
+        points += [(frame, p_FP, FINGER_TIP_CLEARANCE) for frame, p_FP in self._finger_tips]
+        if cfg.tcp_clearance > 0:
+            points.append((self._tcp, np.zeros(3), cfg.tcp_clearance))
+        for frame, p_FP, margin in points:
+            p_WP = self._plant.CalcPointsPositions(self._context, frame, p_FP, self._world).ravel()
+            for box in self._boxes:
+                if np.all(p_WP > box[:3] - margin + slack) and np.all(p_WP < box[3:] + margin - slack):
+                    return False
+        return True
+
     def _path_is_clear(self, plan: _JointPlan) -> bool:
         cfg = self._config
         n = cfg.num_path_checks * len(plan.coeffs)
@@ -545,6 +660,14 @@ class PandaPlanner(LeafSystem):
                     return False
                 if p_WP[2] < z_min - slack:
                     return False
+            if cfg.tcp_clearance > 0:
+                p_WT = self._tcp.CalcPoseInWorld(self._context).translation()
+                if np.hypot(*(p_WT[:2] - cfg.person_axis_xy)) < cfg.person_radius + cfg.tcp_clearance - slack:
+                    return False
+                if p_WT[2] < cfg.table_top_z + cfg.tcp_clearance - slack:
+                    return False
+            if not self._outside_boxes(q, slack=slack):
+                return False
         return True
 
 
