@@ -84,10 +84,18 @@ from typing import Any
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+from ..systems.panda import PandaControllerConfig
+
 #: Environment variable naming participant indices (comma-separated) whose simulation
 #: is made to fail (for testing the study's failure handling).
 FAULT_ENV = "REACH_DRAKE_ARAT_FAULT"
 CUBE_HALF = 0.025
+#: The cube's default spot (x, y) [m] on the table: beside the Panda, out of the
+#: person's way (each session sets its first spot directly, Session.set_cube).
+CUBE_START_XY = (0.95, 0.30)
+#: A cube spot's centre is at least this far [m] inside its support's edge (table top or
+#: shelf board): the cube may overhang a little but stands.
+SUPPORT_MARGIN = 0.01
 METHODS = ("plain", "adaptive")
 MAX_MEMBERS = 500  # posterior members used for placement decisions (as the sandwich study)
 
@@ -117,6 +125,42 @@ class AratSchedule:
 
     tensions: list[float] = field(default_factory=lambda: [1.0, 6.0])
     trials: list[int] = field(default_factory=lambda: [4, 8])
+
+
+@dataclass
+class AratRobot:
+    """How the Panda moves the cube (the sandwich task's pick-and-place steps,
+    ``TaskConfig``, with the shelf's transit height and a parked pose)."""
+
+    # Height [m] of the tcp above the cube's centre before descending / after lifting;
+    # never below ``transit_z`` (so a carried cube passes above the shelf board).
+    approach_height: float = 0.15
+    # Lowest tcp height [m, world] of a carry between two spots; null: the board's top
+    # + the cube's half height + approach_height (above every shelf spot's approach).
+    transit_z: float | None = None
+    # Height [m] of the cube's bottom above its support when it is released.
+    release_height: float = 0.02
+    # The weld is switched on only when the tcp is within this distance [m] of the cube's centre.
+    grasp_tolerance: float = 0.03
+    # Longest wait [s] for one Panda motion.
+    motion_timeout: float = 10.0
+    # Time [s] the cube is left to settle after release before the robot retreats.
+    release_settle: float = 0.3
+    # A move succeeds when the cube rests within this distance [m] of the planned spot.
+    placement_tolerance: float = 0.02
+    # Where the robot waits while the person reaches: tcp position [m, world], clear of
+    # the person (0.85 m in front of the person's shoulder line, above shoulder height).
+    park_xyz: list[float] = field(default_factory=lambda: [0.85, -0.20, 1.30])
+
+
+def _arat_panda() -> PandaControllerConfig:
+    # The sandwich's grasp (gripper straight down so the welded cube hangs upright,
+    # arrival within 3 cm for the held mass) plus the carried cube's clearance (its
+    # half height less 5 mm: it may be set down) and straight-line descents beside the
+    # shelf board. The base: the scene's default (far side of the table facing the
+    # person), see the module docstring.
+    return PandaControllerConfig(approach_tilt=float(np.pi / 2), arrival_tolerance=0.03,
+                                 tcp_clearance=CUBE_HALF - 0.005, cartesian_steps=5)
 
 
 @dataclass
@@ -176,10 +220,31 @@ class AratScenario:
     rest_time: float = 1.2
     peak_speed: float = 3.0
     min_duration: float = 0.4
+    # The Panda that moves the cube: its controller (base pose ``panda.base_xyz`` /
+    # ``panda.base_yaw``, IK clearances; the shelf board and posts are added to its
+    # keep-out boxes) and the pick-and-place steps.
+    panda: PandaControllerConfig = field(default_factory=_arat_panda)
+    robot: AratRobot = field(default_factory=AratRobot)
     quick: AratQuick = field(default_factory=AratQuick)
 
     def validate(self) -> None:
         from ..scenario import _check
+
+        try:
+            self.panda.validate()
+        except ValueError as e:
+            raise ValueError(str(e).replace("PandaControllerConfig.", "panda.")) from None
+        r = self.robot
+        for name in ("approach_height", "grasp_tolerance", "motion_timeout", "placement_tolerance"):
+            _check(np.isfinite(getattr(r, name)) and getattr(r, name) > 0, f"robot.{name}", "must be > 0",
+                   getattr(r, name))
+        for name in ("release_height", "release_settle"):
+            _check(np.isfinite(getattr(r, name)) and getattr(r, name) >= 0, f"robot.{name}", "must be >= 0",
+                   getattr(r, name))
+        _check(len(r.park_xyz) == 3 and np.all(np.isfinite(r.park_xyz)), "robot.park_xyz", "must be [x, y, z]",
+               r.park_xyz)
+        _check(r.transit_z is None or np.isfinite(r.transit_z), "robot.transit_z", "must be a number or null",
+               r.transit_z)
 
         _check(len(self.participants) >= 1 and all(i >= 0 for i in self.participants), "participants",
                "must be a non-empty list of indices >= 0", self.participants)
@@ -256,8 +321,12 @@ def _grid(r) -> np.ndarray:
 
 
 def candidate_goals(scenario: AratScenario) -> tuple[np.ndarray, np.ndarray]:
-    """Hand goals (C, 3) of the candidate cube spots and whether each is on the shelf."""
-    from ..body import TABLE_TOP_Z
+    """Hand goals (C, 3) of the candidate cube spots and whether each is on the shelf:
+    the scenario's grids without table spots where the cube would stand in a shelf post
+    or whose centre is not at least ``SUPPORT_MARGIN`` inside the table top (the cube
+    would fall off), and without such shelf spots off the board. (The Panda's own
+    exclusions: :func:`robot_servable`.)"""
+    from ..body import P_WTABLE, TABLE_TOP_SIZE, TABLE_TOP_Z
 
     sp = scenario.spots
     lift = 2 * CUBE_HALF + sp.hand_above
@@ -267,18 +336,112 @@ def candidate_goals(scenario: AratScenario) -> tuple[np.ndarray, np.ndarray]:
     # no table spot where the cube would stand in one of the shelf's posts
     posts = np.asarray(scenario.shelf_position, dtype=float)[:2] + np.array(SHELF_POSTS_XY)
     clear = [min(np.max(np.abs(np.asarray(g[:2]) - c)) for c in posts) > CUBE_HALF + 0.01 + 0.02 for g in table]
-    table = [g for g, ok in zip(table, clear) if ok]
+    # the cube's centre on its support
+    half_table = np.asarray(TABLE_TOP_SIZE) / 2 - SUPPORT_MARGIN
+    on_table = [bool(np.all(np.abs(np.asarray(g[:2]) - P_WTABLE[:2]) <= half_table + 1e-9)) for g in table]
+    half_board = np.asarray(SHELF_BOARD_SIZE_XY) / 2 - SUPPORT_MARGIN
+    c = np.asarray(scenario.shelf_position, dtype=float)[:2]
+    on_board = [bool(np.all(np.abs(np.asarray(g[:2]) - c) <= half_board + 1e-9)) for g in shelf]
+    table = [g for g, ok, sup in zip(table, clear, on_table) if ok and sup]
+    shelf = [g for g, ok in zip(shelf, on_board) if ok]
     goals = np.array(table + shelf, dtype=float)
     return goals, np.r_[np.zeros(len(table), bool), np.ones(len(shelf), bool)]
+
+
+def cube_centre(goal, scenario: AratScenario) -> np.ndarray:
+    """The cube's centre p_W (3,) when it rests at the spot of hand goal ``goal``."""
+    return np.asarray(goal, dtype=float) - [0.0, 0.0, CUBE_HALF + scenario.spots.hand_above]
 
 
 #: The shelf's posts (2 x 2 cm) in the shelf model frame, xy [m] (models/shelf.sdf).
 SHELF_POSTS_XY = ((0.13, 0.39), (0.13, -0.39))
 
 
+#: The board's size x, y [m] and thickness [m] (models/shelf.sdf).
+SHELF_BOARD_SIZE_XY = (0.30, 0.80)
+SHELF_BOARD_THICKNESS = 0.02
+
+
 def shelf_board_top() -> float:
     """Height of the board's top above the shelf model frame [m] (models/shelf.sdf)."""
     return 0.37
+
+
+def shelf_keep_out_boxes(scenario: AratScenario) -> list[list[float]]:
+    """The shelf's board and posts as the Panda's keep-out boxes [xmin, ymin, zmin, xmax,
+    ymax, zmax] in W (models/shelf.sdf at ``shelf_position``)."""
+    c = np.asarray(scenario.shelf_position, dtype=float)
+    hx, hy = np.asarray(SHELF_BOARD_SIZE_XY) / 2
+    top = shelf_board_top()
+    boxes = [[*(c + [-hx, -hy, top - SHELF_BOARD_THICKNESS]), *(c + [hx, hy, top])]]
+    for px, py in SHELF_POSTS_XY:
+        boxes.append([*(c + [px - 0.01, py - 0.01, 0.0]), *(c + [px + 0.01, py + 0.01, top])])
+    return [[float(v) for v in b] for b in boxes]
+
+
+def arat_panda_config(scenario: AratScenario) -> PandaControllerConfig:
+    """The scenario's Panda config with the shelf's keep-out boxes added."""
+    return dataclasses.replace(scenario.panda,
+                               keep_out_boxes=[*scenario.panda.keep_out_boxes, *shelf_keep_out_boxes(scenario)])
+
+
+def transit_z(scenario: AratScenario) -> float:
+    """Lowest tcp height [m] of a carry (:attr:`AratRobot.transit_z`)."""
+    r = scenario.robot
+    if r.transit_z is not None:
+        return float(r.transit_z)
+    return float(scenario.shelf_position[2] + shelf_board_top() + CUBE_HALF + r.approach_height)
+
+
+def pick_place_waypoints(start, target, scenario: AratScenario) -> dict:
+    """The tcp positions [m, W] of one pick at cube centre ``start`` and place at cube
+    centre ``target`` (pure): ``above_start`` (``approach_height`` above the cube, at
+    least ``transit_z``), ``at_start`` (grasp), ``above_target``, ``release`` (the
+    cube's bottom ``release_height`` above its support), then back to ``above_target``
+    and the park."""
+    r = scenario.robot
+    start, target = np.asarray(start, dtype=float), np.asarray(target, dtype=float)
+    zt = transit_z(scenario)
+
+    def above(p):
+        return np.array([p[0], p[1], max(zt, p[2] + r.approach_height)])
+
+    return {"above_start": above(start), "at_start": start.copy(), "above_target": above(target),
+            "release": target + [0.0, 0.0, r.release_height], "park": np.asarray(r.park_xyz, dtype=float)}
+
+
+_SERVABLE_CACHE: dict = {}
+
+
+def robot_servable(scenario: AratScenario, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Which cube spots the Panda can serve, checked up front through its planner's own
+    IK and path checks (:meth:`PandaPlanner.plan_from_rest`): from the park, to above
+    the spot, down to the cube's centre (grasp) and back up, and from above down to the
+    release point. A spot under the shelf board (no top-down approach: the hand would be
+    in the board) or out of reach fails. Returns (ok (C,), the park's joint positions or
+    None when the park itself has no IK solution). Cached per scenario and goals (the
+    check is the same for every participant)."""
+    from ..systems.panda import PandaController, Q_READY
+
+    config = arat_panda_config(scenario)
+    key = (repr(config), repr(scenario.robot), repr(scenario.spots.hand_above), np.asarray(goals).tobytes())
+    if key in _SERVABLE_CACHE:
+        return _SERVABLE_CACHE[key]
+    planner = PandaController(X_WBase=config.base_pose(), with_target=False, config=config).planner
+    q_park = planner.solve_ik(np.asarray(scenario.robot.park_xyz, dtype=float), q_guess=Q_READY)
+    ok = np.zeros(len(goals), dtype=bool)
+    if q_park is not None:
+        for k, g in enumerate(goals):
+            c = cube_centre(g, scenario)
+            w = pick_place_waypoints(c, c, scenario)
+            q = q_park
+            for p in (w["above_start"], w["at_start"], w["above_start"], w["release"]):
+                q = planner.plan_from_rest(q, p)
+                if q is None:
+                    break
+            ok[k] = q is not None
+    _SERVABLE_CACHE[key] = (ok, q_park)
+    return ok, q_park
 
 
 # ------------------------------------------------------------------ truth
@@ -302,6 +465,12 @@ class AratDiagram:
     plant: Any
     human: Any
     cube_body: Any
+    cube: Any  # systems.items.ItemSet of the one cube (its hand weld)
+    panda: Any
+    panda_controller: Any
+    panda_command: Any  # ConstantVectorSource (4,): [p_WTcp, command id]
+    tcp: Any  # the Panda's tcp frame in the plant
+    q_park: Any  # the Panda's parked joint positions (7,)
     profile: Any
     tension: Any
     target: Any
@@ -315,8 +484,17 @@ class AratDiagram:
 
 
 def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, meshcat=None) -> AratDiagram:
-    """The participant at the table with the shelf and the cube, the belief and the
-    query planner, in one Diagram (module docstring)."""
+    """The participant at the table with the shelf, the cube and the Panda that moves
+    it, the belief and the query planner, in one Diagram (module docstring).
+
+    The Panda (``systems.panda.add_panda`` at ``panda.base_xyz`` / ``base_yaw``, no
+    calibration target) holds the cube with the sandwich's weld grasp
+    (``systems.items.add_items`` with the cube's name and half height: one inactive
+    hand-cube weld, switched in the Context); its ``PandaController`` gets the scenario's
+    config with the shelf's board and posts as keep-out boxes, and its command comes
+    from the source ``panda_command`` the study loop writes. Collision filters as in
+    the sandwich: the person's arm vs the Panda and vs the cube, the cube vs the Panda
+    (the hand's grasp is the weld); with ``arm_shelf_contact`` off also arm vs shelf."""
     from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
     from pydrake.math import RigidTransform
     from pydrake.multibody.plant import AddMultibodyPlant
@@ -325,10 +503,21 @@ def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, 
 
     from ..systems.belief_system import OBSERVATION_SIZE, BeliefSystem
     from ..systems.human import PACKAGE_NAME, add_human_arm, add_participant, add_table, register_models
+    from ..systems.items import add_items, filter_item_collisions
+    from ..systems.panda import PandaController, add_panda
     from ..systems.parsing import make_parser
     from ..systems.planners import QueryPlanner
     from ..systems.sensors import PoseSensor
 
+    if scenario.plant_config.discrete_contact_approximation not in ("lagged", "similar", "sap"):
+        raise ValueError("arat: plant_config.discrete_contact_approximation must be a SAP approximation "
+                         "(lagged, similar or sap): the Panda's weld grasp of the cube needs it; got "
+                         f"{scenario.plant_config.discrete_contact_approximation!r}")
+    config = arat_panda_config(scenario)
+    _, q_park = robot_servable(scenario, np.zeros((0, 3)))
+    if q_park is None:
+        raise ValueError(f"arat: robot.park_xyz {scenario.robot.park_xyz} has no Panda IK solution from "
+                         f"base {config.base_xyz} (yaw {config.base_yaw})")
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = make_parser(plant)
@@ -338,17 +527,26 @@ def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, 
     (shelf,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/shelf.sdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("shelf", shelf),
                      RigidTransform(np.asarray(scenario.shelf_position, dtype=float)))
-    (cube,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/cube.sdf")
+    panda = add_panda(plant, parser=parser, X_WBase=config.base_pose(), with_target=False)
+    hand = plant.GetBodyByName("panda_hand", panda)
+    tcp = plant.GetFrameByName("tcp", panda)
+    cube = add_items(plant, parser=parser, hand_body=hand, X_HandTcp=tcp.GetFixedPoseInBodyFrame(),
+                     names=("cube",), start_xy={"cube": CUBE_START_XY}, half_heights={"cube": CUBE_HALF})
     plant.Finalize()
-    cube_body = plant.GetBodyByName("cube", cube)
-    # The hand closes on the cube: hand-cube contact is not simulated (success is judged
-    # from the hand's position, as in the sandwich study).
+    cube_body = cube.bodies[0]
+    # The person's hand closes on the cube: hand-cube contact is not simulated (success
+    # is judged from the hand's position, as in the sandwich study); nor is person-Panda
+    # contact (the robot keeps clear by its IK and parks before the person reaches).
     arm = plant.CollectRegisteredGeometries([plant.get_body(b) for b in plant.GetBodyIndices(human)])
-    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeBetween(
-        arm, plant.CollectRegisteredGeometries([cube_body])))
+    panda_geometries = plant.CollectRegisteredGeometries([plant.get_body(b) for b in plant.GetBodyIndices(panda)])
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeBetween(arm, panda_geometries))
+    filter_item_collisions(plant, scene_graph, cube, others=[panda, human])
     if not scenario.arm_shelf_contact:
         scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeBetween(
             arm, plant.CollectRegisteredGeometries([plant.GetBodyByName("shelf", shelf)])))
+    panda_controller = PandaController.AddToBuilder(builder, plant=plant, panda_instance=panda, config=config)
+    panda_command = builder.AddNamedSystem("panda_command", ConstantVectorSource(np.zeros(4)))
+    builder.Connect(panda_command.get_output_port(), panda_controller.command_input)
     parts = add_participant(builder, plant=plant, instance=human, profile=profile,
                             peak_speed=scenario.peak_speed, min_duration=scenario.min_duration)
     tension = builder.AddNamedSystem("band_tension", ConstantVectorSource([profile.band.tension]))
@@ -376,7 +574,9 @@ def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, 
             MeshcatVisualizerParams(publish_period=0.1, role=Role.kIllustration, prefix="illustration"))
     diagram = builder.Build()
     diagram.set_name("arat")
-    return AratDiagram(diagram=diagram, plant=plant, human=human, cube_body=cube_body, profile=profile,
+    return AratDiagram(diagram=diagram, plant=plant, human=human, cube_body=cube_body, cube=cube, panda=panda,
+                       panda_controller=panda_controller, panda_command=panda_command, tcp=tcp,
+                       q_park=np.asarray(q_park, dtype=float), profile=profile,
                        tension=tension, target=target, observation=observation, request=request,
                        sensor=sensor, belief=belief, planner=planner, pool=pool, visualizer=visualizer)
 
@@ -393,6 +593,8 @@ class Session:
             self.context = self.simulator.get_mutable_context()
             plant_context = built.plant.GetMyMutableContextFromRoot(self.context)
             built.plant.SetPositions(plant_context, built.human, built.profile.band.rest)
+            built.plant.SetPositions(plant_context, built.panda, built.q_park)  # parked from the start
+            built.cube.set_grasp(built.plant, plant_context, None)
             built.sensor.set_seed(built.sensor.GetMyMutableContextFromRoot(self.context), seed)
         else:
             self.simulator = Simulator(built.diagram, context)
@@ -424,18 +626,105 @@ class Session:
     def set_tension(self, value: float) -> None:
         self._src(self.built.tension).set_value([float(value)])
 
-    def place_cube(self, goal) -> None:
-        from pydrake.math import RigidTransform
+    def cube_position(self) -> np.ndarray:
+        """The cube's centre p_W (3,) in the plant."""
+        return self.built.cube_body.EvalPoseInWorld(self.built.plant.GetMyContextFromRoot(self.context)) \
+            .translation().copy()
 
+    def set_cube(self, centre) -> None:
+        """Put the cube upright and still with its centre at ``centre`` (the session's
+        first spot, set by the experimenter; every later spot is the robot's:
+        :meth:`move_cube`)."""
+        from pydrake.math import RigidTransform
         from pydrake.multibody.math import SpatialVelocity
 
-        p = np.asarray(goal, dtype=float) - [0.0, 0.0, CUBE_HALF + self.scenario.spots.hand_above]
         plant = self.built.plant
         plant_context = plant.GetMyMutableContextFromRoot(self.context)
-        plant.SetFreeBodyPose(plant_context, self.built.cube_body, RigidTransform(p))
-        # at rest where it is set (a cube left moving would keep its velocity)
+        self.built.cube.set_grasp(plant, plant_context, None)
+        plant.SetFreeBodyPose(plant_context, self.built.cube_body, RigidTransform(np.asarray(centre, dtype=float)))
         plant.SetFreeBodySpatialVelocity(plant_context, self.built.cube_body,
                                          SpatialVelocity(np.zeros(3), np.zeros(3)))
+
+    def _grasp(self, held: bool) -> None:
+        plant = self.built.plant
+        self.built.cube.set_grasp(plant, plant.GetMyMutableContextFromRoot(self.context), 0 if held else None)
+
+    def _panda_go(self, p_W, what: str) -> str | None:
+        """Command the Panda's tcp to ``p_W`` and advance until it is there (None) or the
+        command failed (its reason)."""
+        built = self.built
+        source = self._src(built.panda_command)
+        command_id = float(source.get_value()[3]) + 1
+        source.set_value(np.r_[np.asarray(p_W, dtype=float), command_id])
+        controller = built.panda_controller
+        cc = controller.GetMyContextFromRoot(self.context)
+        end = self.time + self.scenario.robot.motion_timeout
+        while self.time < end:
+            self.simulator.AdvanceTo(self.time + 0.04)
+            if controller.command_id_output.Eval(cc)[0] != command_id:
+                continue
+            if controller.ik_success_output.Eval(cc)[0] == 0:
+                return f"no IK solution or clear path to {what} {np.round(p_W, 3).tolist()}"
+            if controller.presenting_output.Eval(cc)[0] == 1:
+                return None
+        return f"did not arrive at {what} {np.round(p_W, 3).tolist()} within {self.scenario.robot.motion_timeout} s"
+
+    def move_cube(self, target) -> dict:
+        """The Panda picks the cube where it is and places it with its centre at
+        ``target``, in this Session's Diagram and Context (module docstring): the person
+        goes to rest first, the robot ends parked. Returns the move's record: start, plan
+        and measured rest position [m], ``error_m`` (rest to plan), ``robot_time_s``
+        (simulated), ``success`` (within ``robot.placement_tolerance`` and still) and the
+        failure reason (``error``, None on success)."""
+        r = self.scenario.robot
+        built = self.built
+        self._src(built.target).set_value(built.profile.band.rest.copy())  # the person waits at rest
+        t0 = self.time
+        start = self.cube_position()
+        target = np.asarray(target, dtype=float)
+        w = pick_place_waypoints(start, target, self.scenario)
+        error = None
+        held = False
+        steps = [("above_start", "above the cube"), ("at_start", "the cube"), ("grasp", None),
+                 ("above_start", "above the cube"), ("above_target", "above the spot"),
+                 ("release", "the release point"), ("open", None), ("above_target", "above the spot")]
+        for key, what in steps:
+            if key == "grasp":
+                tcp = built.tcp.CalcPoseInWorld(built.plant.GetMyContextFromRoot(self.context)).translation()
+                gap = float(np.linalg.norm(tcp - self.cube_position()))
+                if gap > r.grasp_tolerance:
+                    error = f"tcp {gap:.3f} m from the cube's centre at the grasp (tolerance {r.grasp_tolerance})"
+                    break
+                self._grasp(True)
+                held = True
+                self.simulator.AdvanceTo(self.time + 0.08)
+                continue
+            if key == "open":
+                self._grasp(False)
+                held = False
+                self.simulator.AdvanceTo(self.time + r.release_settle)
+                continue
+            error = self._panda_go(w[key], what)
+            if error is not None:
+                break
+        if held:  # a failed carry: let go (where the cube lands is measured and recorded)
+            self._grasp(False)
+        park_error = self._panda_go(w["park"], "the park")
+        if error is None and park_error is not None:
+            error = park_error
+        # at rest: where it is now and 0.2 s later (SAP's contact velocity chatters at a
+        # few cm/s on a resting box, so stillness is judged from the position)
+        before = self.cube_position()
+        self.simulator.AdvanceTo(self.time + 0.2)
+        rest = self.cube_position()
+        drift = float(np.linalg.norm(rest - before))
+        err = float(np.linalg.norm(rest - target))
+        if error is None and err > r.placement_tolerance:
+            error = f"the cube rests {err:.3f} m from the plan (tolerance {r.placement_tolerance})"
+        if error is None and drift > 0.002:
+            error = f"the cube still moves after the robot parked ({drift:.4f} m in 0.2 s)"
+        return {"from": start.tolist(), "to": target.tolist(), "rest": rest.tolist(), "error_m": err,
+                "robot_time_s": float(self.time - t0), "success": error is None, "error": error}
 
     # ---- the loop's steps
     def _advance_until(self, done, what: str, limit: float = 2.0) -> None:
@@ -488,11 +777,12 @@ class Session:
 
     def reach_for(self, goal, tension: float) -> dict:
         """The person reaches for hand goal ``goal`` with a posture within their TRUE
-        capability at ``tension``; judged from the sensor."""
+        capability at ``tension``; judged from the sensor. The cube is not touched (the
+        caller puts it at the spot first: the arm does not collide with it, so where it
+        stands does not change the reach)."""
         from ..body import choose_posture, hand_positions_np
 
         profile = self.built.profile
-        self.place_cube(goal)
         choice = choose_posture(profile, goal, q_from=profile.band.rest, tension=tension)
         measured = self.attempt(choice.q)
         hand = hand_positions_np(measured[None], body=profile.body)[0]
@@ -655,8 +945,13 @@ def run_participant(task: dict) -> dict:
     seed = int(task["seed"]) * 100003 + index  # the sensor noise of this participant's key
     start = Session(built, scenario, seed=seed)
     initial = start.context.Clone()
-    goals, on_shelf = candidate_goals(scenario)
+    all_goals, all_on_shelf = candidate_goals(scenario)
+    servable, _ = robot_servable(scenario, all_goals)
+    goals, on_shelf = all_goals[servable], all_on_shelf[servable]
     spots = select_spots(Session(built, scenario, initial.Clone()), scenario, goals, on_shelf)
+    spots["grid"].update(robot_excluded=int((~servable).sum()),
+                         robot_excluded_table=int((~servable & ~all_on_shelf).sum()),
+                         robot_excluded_shelf=int((~servable & all_on_shelf).sum()))
     if not spots["contracting"]:  # recorded, left out of the comparison (not a failure)
         return {"participant": index, "about": about, "spots": spots,
                 "untestable": f"no spot is realised reachable at tension {tensions[0]} and not at "
@@ -701,6 +996,27 @@ def run_participant(task: dict) -> dict:
             q = best_q[k] if np.all(np.isfinite(best_q[k])) else profile.band.rest
             return k, q, bool(ok[k]), float(score[k])
 
+        def put_cube(k, record, attempt):
+            """The cube to spot k: set directly for the session's first spot, else
+            carried by the Panda unless it already rests there (recorded in ``moves``;
+            a failed move is followed by setting the cube at the plan, recorded)."""
+            target = cube_centre(G[k], scenario)
+            if not moves_done:
+                s.set_cube(target)
+                moves_done.append(True)
+                record.setdefault("moves", []).append({"attempt": attempt, "spot": k, "kind": "initial",
+                                                       "to": target.tolist(), "success": True, "error": None})
+                return
+            if np.linalg.norm(s.cube_position() - target) <= scenario.robot.placement_tolerance:
+                return
+            move = s.move_cube(target)
+            move.update(attempt=attempt, spot=k, kind="robot", fallback=None)
+            if not move["success"]:
+                s.set_cube(target)
+                move["fallback"] = "set directly at the plan after the failed move"
+            record.setdefault("moves", []).append(move)
+
+        moves_done: list = []
         trials, volume, iou, truth_volume = [], [], [], []
         rise = next(i for i in range(1, len(sched)) if sched[i] > sched[i - 1])
         failures = failures_before = 0
@@ -713,6 +1029,7 @@ def run_participant(task: dict) -> dict:
             record = {"participant": index, "trial": i, "tension": tension, "attempts": []}
             k, q_pred, predicted, score = decide()
             for attempt in range(int(scenario.max_attempts)):
+                put_cube(k, record, attempt)
                 a = s.reach_for(G[k], tension)
                 record["attempts"].append({
                     "spot": k, "goal": G[k].tolist(), "y": a["y"], "hand_error_m": a["hand_error_m"],
@@ -786,6 +1103,22 @@ def paired(a, b) -> dict:
     return out
 
 
+def placement_summary(trials: list[dict]) -> dict:
+    """The Panda's cube moves in ``trials``: how many, succeeded, failed (each then set
+    at the plan, recorded), placement error of the successful ones [m] (mean, max) and
+    the robot's simulated time per move [s] (mean, total)."""
+    moves = [m for t in trials for m in t.get("moves", []) if m["kind"] == "robot"]
+    good = [m["error_m"] for m in moves if m["success"]]
+    times = [m["robot_time_s"] for m in moves]
+    return {"moves": len(moves), "succeeded": len(good), "failed": len(moves) - len(good),
+            "mean_error_m": float(np.mean(good)) if good else None,
+            "max_error_m": float(np.max(good)) if good else None,
+            "mean_robot_time_s": float(np.mean(times)) if times else None,
+            "robot_time_s": float(np.sum(times)),
+            "failures": [{"participant": t["participant"], "trial": t["trial"], "error": m["error"]}
+                         for t in trials for m in t.get("moves", []) if m["kind"] == "robot" and not m["success"]]}
+
+
 def summarise(rows: list[dict], sched: list[float], wall: float) -> dict:
     good = [r for r in rows if not r.get("failed") and not r.get("untestable")]
     results = {"schedule": sched, "methods": {}, "participants": [], "wall_time_s": wall,
@@ -799,6 +1132,7 @@ def summarise(rows: list[dict], sched: list[float], wall: float) -> dict:
             "iou": np.mean([m["iou"] for m in ms], axis=0).tolist() if ms else [],
             "failures": int(sum(m["failures"] for m in ms)),
             "time_to_readapt_s": float(np.mean([m["time_to_readapt_s"] for m in ms])) if ms else None,
+            "placements": placement_summary([t for m in ms for t in m["trials"]]),
             "per_participant": {k: [m[k] for m in ms] for k in (
                 "failures", "failures_before_rise", "failures_to_readapt", "time_to_readapt_s", "readapted",
                 "volume", "iou")},
@@ -910,7 +1244,8 @@ def plot(path: Path, results: dict) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
     t = np.arange(len(results["schedule"]))
-    a.plot(t, results["truth_volume"], "k-", lw=2, label="true envelope (static)")
+    if "truth_volume" in results:  # (absent when no participant was testable)
+        a.plot(t, results["truth_volume"], "k-", lw=2, label="true envelope (static)")
     for name, m in results["methods"].items():
         a.plot(t, m["volume"], "o-", label=f"{name} (failures after the rise {m['failures']})")
         b.plot(t, m["iou"], "o-", label=name)
