@@ -60,6 +60,28 @@ rest_time: 1.2
 peak_speed: 3.0
 min_duration: 0.4
 
+# The Panda that moves the cube (reach_drake.systems.panda.PandaControllerConfig; the
+# shelf's board and posts are added to its keep-out boxes). Base: the scene's default, on
+# the table's far side facing the person (1.10, -0.20), beyond the shelf: every shelf spot
+# is 0.42-0.68 m in front of it, above its shoulder, where a top-down grasp is easy; the
+# table spots it cannot serve (under the board, behind it, too far) are excluded up front.
+panda:
+  base_xyz: [1.10, -0.20, 0.72]
+  base_yaw: 3.141592653589793
+  approach_tilt: 1.5707963267948966   # gripper straight down: the welded cube hangs upright
+  arrival_tolerance: 0.03
+  tcp_clearance: 0.02                 # the carried cube's centre: half height less 5 mm
+  cartesian_steps: 5                  # straight-line descents beside the board
+robot:
+  approach_height: 0.15      # m above the cube's centre before descending / after lifting
+  transit_z: null            # lowest carry height; null: above the shelf spots' approach
+  release_height: 0.02       # m of the cube's bottom above its support when released
+  grasp_tolerance: 0.03      # m, tcp to cube centre for the weld to switch on
+  motion_timeout: 10.0       # s per Panda motion
+  release_settle: 0.3        # s
+  placement_tolerance: 0.02  # m, cube at rest to the planned spot for a move to succeed
+  park_xyz: [0.85, -0.20, 1.30]  # tcp while the person reaches
+
 # --quick (the test suite's run): one participant, a 500-member bank, short schedule.
 quick:
   participants: [1]

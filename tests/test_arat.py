@@ -1,5 +1,7 @@
-"""``reach-drake study arat``: the scenario file, a --quick run's results (the envelope
-contracts, failures agree with the trials), a faulted participant, resume after a kill."""
+"""``reach-drake study arat``: the scenario file, the Panda's cube moves in the ARAT Diagram
+(table and shelf spot, a recorded failure, the up-front spot exclusion), a --quick run's
+results (the envelope contracts, failures agree with the trials, the placement records),
+a faulted participant, resume after a kill."""
 
 import json
 import os
@@ -13,7 +15,8 @@ import pytest
 from reach_drake.cli import main as cli_main
 from reach_drake.scenario import ScenarioError
 from reach_drake.studies.arat import (
-    FAULT_ENV, METHODS, clear_of_scene, default_file, load_arat_scenario, path_clear, schedule_of,
+    CUBE_HALF, FAULT_ENV, METHODS, candidate_goals, clear_of_scene, cube_centre, default_file, load_arat_scenario,
+    path_clear, robot_servable, schedule_of, shelf_board_top,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,6 +77,81 @@ def test_query_pool_keeps_the_arm_above_the_table():
     assert clear_of_scene(reach, s, DEFAULT_BODY)[0] and path_clear(reach, s, DEFAULT_BODY)[0]
 
 
+@pytest.fixture(scope="module")
+def arat_session():
+    """A --quick participant's ARAT Diagram (with the Panda) and a fresh Session on it."""
+    from reach_drake.belief import BeliefConfig
+    from reach_drake.scenario import ParticipantConfig, make_participant
+    from reach_drake.studies.arat import Session, _bank, build_arat_diagram
+
+    s = load_arat_scenario(quick=True)
+    profile, _ = make_participant(ParticipantConfig(source="population", index=1, seed=s.population_seed,
+                                                    strength_scale=s.strength_scale, band_tension=1.0))
+    pool, _ = _bank(s, profile.body, rest=profile.band.rest)
+    built = build_arat_diagram(s, profile, pool, BeliefConfig(method="fast", forgetting=1.0))
+    return s, Session(built, s, seed=1)
+
+
+def _hand_goal(s, x, y, shelf: bool) -> np.ndarray:
+    from reach_drake.body import TABLE_TOP_Z
+
+    z = (s.shelf_position[2] + shelf_board_top()) if shelf else TABLE_TOP_Z
+    return np.array([x, y, z + 2 * CUBE_HALF + s.spots.hand_above])
+
+
+def test_the_panda_carries_the_cube_to_a_shelf_spot_and_a_table_spot_and_it_stays(arat_session):
+    s, session = arat_session
+    table = cube_centre(_hand_goal(s, 0.75, 0.30, shelf=False), s)
+    shelf = cube_centre(_hand_goal(s, 0.52, -0.32, shelf=True), s)
+    session.set_cube(table)  # the session's first spot, set directly
+    session.simulator.AdvanceTo(session.time + 0.3)
+    rest_target = session.built.profile.band.rest
+    for plan, support_z in ((shelf, s.shelf_position[2] + shelf_board_top()), (table, 0.72)):
+        t0 = session.time
+        move = session.move_cube(plan)
+        assert move["success"] and move["error"] is None, move
+        assert move["error_m"] <= s.robot.placement_tolerance
+        assert move["robot_time_s"] == pytest.approx(session.time - t0) and move["robot_time_s"] > 2.0
+        rest = session.cube_position()
+        assert np.linalg.norm(rest - plan) <= s.robot.placement_tolerance, (rest, plan)
+        assert abs(rest[2] - CUBE_HALF - support_z) < 3e-3  # standing on the board / the table: carried
+        # the person waited at rest, the robot is parked and lets go
+        target = session.built.target.get_source_value(
+            session.built.target.GetMyContextFromRoot(session.context)).get_value()
+        assert np.allclose(target, rest_target)
+        plant = session.built.plant
+        pc = plant.GetMyContextFromRoot(session.context)
+        q_panda = plant.GetPositions(pc, session.built.panda)
+        assert np.max(np.abs(q_panda - session.built.q_park)) < 0.05
+        assert session.built.cube.grasped(plant, pc) is None
+        session.simulator.AdvanceTo(session.time + 1.0)
+        assert np.linalg.norm(session.cube_position() - rest) < 1e-3  # and stays there
+
+
+def test_a_move_the_panda_cannot_finish_is_recorded_not_teleported(arat_session):
+    s, session = arat_session
+    start = cube_centre(_hand_goal(s, 0.75, 0.30, shelf=False), s)
+    session.set_cube(start)
+    session.simulator.AdvanceTo(session.time + 0.3)
+    under_board = cube_centre(_hand_goal(s, 0.55, -0.25, shelf=False), s)  # no top-down way under the board
+    move = session.move_cube(under_board)
+    assert not move["success"] and "no IK solution or clear path" in move["error"], move
+    assert move["error_m"] > 0.1 and np.allclose(move["rest"], session.cube_position())
+    # not put there: the robot put it back down where it picked it up
+    assert np.linalg.norm(session.cube_position() - start) < 0.02, session.cube_position()
+
+
+def test_spots_the_panda_cannot_serve_are_excluded_up_front():
+    s = load_arat_scenario(quick=True)
+    goals = np.array([_hand_goal(s, 0.75, 0.30, False), _hand_goal(s, 0.52, -0.32, True),
+                      _hand_goal(s, 0.55, -0.25, False),   # under the shelf board
+                      _hand_goal(s, 0.35, -0.20, False)])  # behind the board, seen from the Panda
+    ok, q_park = robot_servable(s, goals)
+    assert q_park is not None and ok.tolist() == [True, True, False, False]
+    all_goals, on_shelf = candidate_goals(s)
+    assert not np.any(np.isclose(all_goals[:, 0], 0.25) & ~on_shelf)  # x 0.25: off the table (edge 0.30)
+
+
 def test_quick_results_have_the_issue_shape_and_the_envelope_contracts(quick_run):
     out, _ = quick_run
     r = json.loads((out / "results.json").read_text())
@@ -108,6 +186,26 @@ def test_quick_results_have_the_issue_shape_and_the_envelope_contracts(quick_run
     for k in range(len(spots["contracting"])):
         assert spots["truth"][t1]["realised"][k] and not spots["truth"][tl]["realised"][k]
         assert spots["truth"][t1]["static"][k] and not spots["truth"][tl]["static"][k]
+    # The cube's placements: the first set directly, every later one a Panda move,
+    # each recorded with its placement error, robot time and success (a failed one
+    # with its error and the recorded fallback).
+    for name, m in r["methods"].items():
+        moves = [mv for t in m["trials"] for mv in t.get("moves", [])]
+        assert moves and moves[0]["kind"] == "initial" and all(mv["kind"] == "robot" for mv in moves[1:])
+        robot = moves[1:]
+        assert robot, "no Panda move in the quick run"
+        for mv in robot:
+            assert mv["robot_time_s"] > 0 and mv["error_m"] >= 0
+            if mv["success"]:
+                assert mv["error"] is None and mv["error_m"] <= 0.02 and mv["fallback"] is None
+            else:
+                assert mv["error"] and mv["fallback"]
+        pl = m["placements"]
+        assert pl["moves"] == len(robot) and pl["succeeded"] + pl["failed"] == pl["moves"]
+        assert pl["succeeded"] == sum(mv["success"] for mv in robot)
+        for t in m["trials"]:  # a move precedes an attempt only when the cube was elsewhere
+            assert all(0 <= mv["attempt"] < len(t["attempts"]) for mv in t.get("moves", []))
+    assert spots["grid"]["robot_excluded"] > 0 and spots["grid"]["robot_excluded_shelf"] == 0
     c = r["comparison"]["failures"]
     assert c["n"] == 1 and c["mean_difference"] == (r["methods"]["adaptive"]["failures"]
                                                    - r["methods"]["plain"]["failures"])

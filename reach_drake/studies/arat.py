@@ -4,10 +4,51 @@ Scene and schedule come from ``diagrams/arat.yaml`` (:class:`AratScenario`, load
 the project's one loader :func:`reach_drake.scenario.load_scenario`; ``--scenario FILE``
 for another). Per participant one Drake Diagram (:func:`build_arat_diagram`): plant with
 the arm, table, the shelf (``models/shelf.sdf``, 0.37 m above the table as in the Action
-Research Arm Test) and a free 5 cm cube; ResistanceBand with a tension input;
-HumanMotorController; PoseSensor; BeliefSystem and QueryPlanner (the belief lives in the
-Diagram's Context; the study loop writes observations and query requests to source
-ports, as the calibration coordinator does, and reads the posterior back).
+Research Arm Test), a free 5 cm cube and the Panda that moves it; ResistanceBand with a
+tension input; HumanMotorController; PoseSensor; BeliefSystem and QueryPlanner (the
+belief lives in the Diagram's Context; the study loop writes observations and query
+requests to source ports, as the calibration coordinator does, and reads the posterior
+back); PandaController with a command source the study loop writes.
+
+The robot (issue 12, item 5): the sandwich study's parts, reused. ``add_panda`` at the
+scenario's ``panda.base_xyz`` / ``base_yaw`` (default (1.10, -0.20) on the table top,
+yaw pi: the far side of the table facing the person, the calibration's and sandwich's
+base; it stands beyond the shelf, so every shelf spot is 0.42-0.68 m in front of it and
+above its shoulder, where a top-down grasp is easy, and the board never lies between
+the robot and a shelf spot). The cube is an ``add_items`` item: one hand-cube SAP weld,
+switched in the plant Context, on only when the tcp is within ``robot.grasp_tolerance``
+of the cube's centre. The ``PandaController`` (IK with clearance from the person's
+cylinder and the table, quintic plans, computed torque) gets the shelf's board and posts
+as keep-out boxes (robot points 7 cm outside them, finger tips 1 cm; the carried cube's
+centre 2 cm outside them, above the table and outside the person's cylinder) and
+straight-line tcp descents where the straight joint-space path would cut a board edge.
+A move (:meth:`Session.move_cube`), as the sandwich's TaskCoordinator sequences it: the
+person is sent to rest; tcp above the cube (``approach_height``, at least
+``transit_z``: above the shelf spots' approach, so a carried cube passes over the
+board), down to its centre, weld on, up, over to above the spot, down until the cube's
+bottom is ``release_height`` above its support, weld off, ``release_settle``, up, and
+to the park (``robot.park_xyz``, clear of the person, where the robot also starts);
+only then does the person reach. The cube's resting position is then read from the
+plant (and 0.2 s later, for stillness). Each move is recorded in its trial
+(``moves``: start, plan, rest, ``error_m``, ``robot_time_s``, ``success``, ``error``);
+a failed one (no IK or clear path, grasp out of tolerance, no arrival, cube more than
+``robot.placement_tolerance`` = 2 cm from the plan or still moving) puts a held cube back
+down where it was, is recorded with its error, and the study loop then sets the cube at
+the plan, recorded as ``fallback`` (so the trial's spot and truths stay as planned). The
+session's first spot is set directly (the experimenter sets the cube down); every later
+one is the robot's. Robot state (its plan, the weld's status, the command source) lives
+in the Context, so the per-method clones clone it. The spot selection's simulated
+attempts do not move the cube (the arm does not collide with it, so where it stands
+does not change a reach).
+
+Spots the Panda cannot serve are excluded from the candidates up front
+(:func:`robot_servable`, through the planner's own IK and path checks: park -> above the
+spot -> the cube's centre -> above -> the release point): spots under the shelf board (a
+top-down grasp cannot go there), behind it as seen from the robot, beside its edges
+where the forearm would hit it, and out of reach; so are spots whose centre is not on
+the table or the board (:func:`candidate_goals`: x 0.25 is off the table, whose edge is
+at 0.30). The counts are in each participant's ``spots.grid`` (``robot_excluded``,
+``robot_excluded_table``, ``robot_excluded_shelf``) and in the README.
 
 Participants: the scenario's generated test users (population indices, strength scale),
 independent rows run through :func:`reach_drake.executor.run_tasks` (``--workers``,
@@ -675,7 +716,9 @@ class Session:
         goes to rest first, the robot ends parked. Returns the move's record: start, plan
         and measured rest position [m], ``error_m`` (rest to plan), ``robot_time_s``
         (simulated), ``success`` (within ``robot.placement_tolerance`` and still) and the
-        failure reason (``error``, None on success)."""
+        failure reason (``error``, None on success). A move that fails while the cube is
+        held puts it back down at its start (released there; mid-air only if that
+        fails too); the cube is never set by this method."""
         r = self.scenario.robot
         built = self.built
         self._src(built.target).set_value(built.profile.band.rest.copy())  # the person waits at rest
@@ -707,8 +750,13 @@ class Session:
             error = self._panda_go(w[key], what)
             if error is not None:
                 break
-        if held:  # a failed carry: let go (where the cube lands is measured and recorded)
+        if held:  # a failed carry: put the cube back down where it was (nothing dropped
+            # mid-air unless that fails too); where it lands is measured and recorded
+            for key, p in (("above_start", w["above_start"]), ("start", start + [0.0, 0.0, r.release_height])):
+                if self._panda_go(p, f"{key} (returning the cube)") is not None:
+                    break
             self._grasp(False)
+            self.simulator.AdvanceTo(self.time + r.release_settle)
         park_error = self._panda_go(w["park"], "the park")
         if error is None and park_error is not None:
             error = park_error
