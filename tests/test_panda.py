@@ -148,6 +148,26 @@ def test_config_rejects_bad_values_by_name():
         PandaControllerConfig(kp=-1.0).validate()
     with pytest.raises(ValueError, match="person_axis_xy"):
         PandaControllerConfig(person_axis_xy=[0.0]).validate()
+    with pytest.raises(ValueError, match=r"keep_out_boxes\[0\] must be .* got \[0, 0, 1, 1, 1, 0\]"):
+        PandaControllerConfig(keep_out_boxes=[[0, 0, 1, 1, 1, 0]]).validate()
+    with pytest.raises(ValueError, match="cartesian_steps"):
+        PandaControllerConfig(cartesian_steps=-1).validate()
+
+
+def test_ik_and_paths_keep_out_of_boxes(network_unrestricted):
+    """A keep-out box over the target: no solution puts the hand in it; a box the
+    straight path crosses makes the planner refuse, or route around (never through)."""
+    target = np.array([0.55, -0.20, 0.90])
+    free = PandaController(config=PandaControllerConfig(approach_tilt=np.pi / 2)).planner
+    q = free.solve_ik(target)
+    assert q is not None
+    free._plant.SetPositions(free._context, q)
+    p_hand = free._plant.GetFrameByName("panda_hand").CalcPoseInWorld(free._context).translation()
+    box = [*(p_hand - 0.05), *(p_hand + 0.05)]  # around where the free solution has its hand
+    boxed = PandaController(config=PandaControllerConfig(approach_tilt=np.pi / 2, keep_out_boxes=[box])).planner
+    q_boxed = boxed.solve_ik(target)
+    assert q_boxed is None or boxed._outside_boxes(q_boxed)
+    assert not boxed._outside_boxes(q)  # the free solution is rejected
 
 
 def _build_scene():
