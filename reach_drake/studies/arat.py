@@ -46,9 +46,14 @@ Spots the Panda cannot serve are excluded from the candidates up front
 spot -> the cube's centre -> above -> the release point): spots under the shelf board (a
 top-down grasp cannot go there), behind it as seen from the robot, beside its edges
 where the forearm would hit it, and out of reach; so are spots whose centre is not on
-the table or the board (:func:`candidate_goals`: x 0.25 is off the table, whose edge is
-at 0.30). The counts are in each participant's ``spots.grid`` (``robot_excluded``,
-``robot_excluded_table``, ``robot_excluded_shelf``) and in the README.
+the table or the board by 1 cm (:func:`candidate_goals`: x <= 0.30 and y <= -0.75 are
+off the table or on its edge). Counts (default grid, the same for every participant):
+of 299 table and 105 shelf grid spots, 76 table spots are off the table or in a post;
+of the 223 table candidates the Panda serves 26 (x 0.80-0.85 beyond the board, and
+(0.75, 0.30)), of the shelf spots all 105. They are in each participant's ``spots.grid``
+(``robot_excluded``, ``robot_excluded_table``, ``robot_excluded_shelf``) and in the
+README; in the default study no participant reaches any servable table spot, so every
+chosen spot is on the shelf.
 
 Participants: the scenario's generated test users (population indices, strength scale),
 independent rows run through :func:`reach_drake.executor.run_tasks` (``--workers``,
@@ -82,7 +87,7 @@ Session: ``calibration_queries`` active queries at the first tension (uniform pr
 plain accumulation; the person attempts each query posture, reached when the mean
 measured posture is within ``query_tolerance_deg`` of it). The calibrated Context is then
 cloned once per method, so both start from the same posterior, Diagram state, sensor
-noise stream and schedule. Per trial: the cube goes to the predicted-reachable spot
+noise stream and schedule. Per trial: the Panda carries the cube to the predicted-reachable spot
 (``assistance.predicted_reachable`` on the posterior mean field) *nearest the estimated
 boundary* (the smallest predicted margin); the person chooses a posture within their
 TRUE capability at the current tension (``body.choose_posture``) and reaches; success is
@@ -108,7 +113,9 @@ over participants, ``time_to_readapt_s`` the mean over participants of the simul
 seconds from the rise to the next successful retrieval (censored at the session's end
 when none: ``readapted`` says which). Added: ``per_participant`` lists, ``truth_volume``,
 ``comparison`` (paired adaptive - plain differences: mean, 95% t interval, Wilcoxon p),
-``participants`` (spots and their truths), ``wall_time_s`` and the ResultsRun markers.
+``participants`` (spots and their truths), ``wall_time_s`` and the ResultsRun markers;
+per method ``placements`` (:func:`placement_summary`: the Panda's moves, succeeded,
+failed, placement error, robot time) and per trial ``moves``.
 ``OUT/arat.png``: estimated volumes of both methods beside the true one, and IoU.
 """
 
