@@ -333,6 +333,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(default: %(default)s)")
     p.add_argument("--seed", type=int, default=d.seed, help="training seed (default: %(default)s)")
     p.add_argument("--epochs", type=int, default=d.epochs, help="default: %(default)s")
+    p.add_argument("--batch-size", type=int, default=d.batch_size,
+                   help="users per optimisation step (default: %(default)s)")
+    p.add_argument("--field-points", type=int, default=d.field_points,
+                   help="points per user of the field-consistency term (default: %(default)s)")
     p.add_argument("--quick", action="store_true",
                    help="tiny run for smoke tests (600 users, 5 epochs, smaller decoder)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -366,10 +370,11 @@ def run(args) -> int:
     from ..results import UserError, check_writable_file
 
     cfg = TrainConfig(population_size=args.population_size, population_seed=args.population_seed,
-                      seed=args.seed, epochs=args.epochs)
+                      seed=args.seed, epochs=args.epochs, batch_size=args.batch_size,
+                      field_points=args.field_points)
     if args.quick:
         cfg.population_size, cfg.epochs, cfg.hidden, cfg.geo_cells = 600, 5, 128, 2048
-    for name in ("population_size", "epochs"):
+    for name in ("population_size", "epochs", "batch_size", "field_points"):
         if getattr(cfg, name) < 1:
             raise UserError(f"--{name.replace('_', '-')} must be >= 1; got {getattr(cfg, name)}")
     out = check_writable_file(args.out)
