@@ -176,9 +176,9 @@ def corrected_occupancy(vote_grid, grid_norm, query_norm, query_vote, ys,
 def vote_at(weights, F, index, *, mass: float = 0.999) -> np.ndarray:
     """The bank's posterior vote sum_i w_i [f_i(q_j) >= 0] at pool candidates ``index``,
     over the members carrying ``mass`` of the posterior (as the grid vote); F (N, M)."""
+    from .envelopes import top_mass
+
     w = np.asarray(weights, dtype=float)
-    order = np.argsort(-w, kind="stable")
-    k = int(np.searchsorted(np.cumsum(w[order]), mass * w.sum()) + 1)
-    top = order[: min(k, len(w))]
+    top = top_mass(w, mass)
     wt = w[top] / w[top].sum()
     return wt @ (np.asarray(F)[np.ix_(top, np.asarray(index, dtype=int))] >= 0)

@@ -582,9 +582,9 @@ def run(args) -> int:
                                   np.concatenate([bits, pack(occupancy_grid(ref_params))]))
         return ref_banks[subject]
 
-    def residual_occupancy(belief, bank_bits):
-        """The bank's posterior vote corrected by the residual GP on the session's outcomes."""
-        vote = posterior_vote(belief.weights, bank_bits, n_cells)
+    def residual_occupancy(belief, vote):
+        """The bank's posterior vote ``vote`` on the grid corrected by the residual GP on
+        the session's outcomes."""
         idx = np.array([ob.index for ob in belief.history], dtype=int)
         ys = np.array([ob.y for ob in belief.history], dtype=float)
         return corrected_occupancy(vote, grid_norm, pool.normalized[idx],
@@ -595,10 +595,10 @@ def run(args) -> int:
         history, outcomes, cpu = [], [], []
 
         def record():
-            curve.append(float(iou_packed(pack(posterior_occupancy(belief.weights, bank_bits, n_cells))[None],
-                                          truth_bits)[0]))
+            vote = posterior_vote(belief.weights, bank_bits, n_cells)  # once: the residual reads it too
+            curve.append(float(iou_packed(pack(vote >= 0.5)[None], truth_bits)[0]))
             for name, fn in (retrieval or {}).items():
-                extra[name].append(fn(belief, bank_bits))
+                extra[name].append(fn(belief, bank_bits, vote))
         if 0 in counts:
             record()
         used = np.zeros(pool.size, dtype=bool)
@@ -678,21 +678,21 @@ def run(args) -> int:
                     add("oracle_references", error=f"{type(e).__name__}: {e}")
             derived, retrieved = {base: {} for base in _ACTIVE_LOOP}, []
             if "nearest_generated" in need:
-                derived["ours"]["nearest_generated"] = lambda b, bank: float(
+                derived[_DERIVED["nearest_generated"]]["nearest_generated"] = lambda b, bank, vote: float(
                     iou_packed(bank[int(np.argmax(b.logits))][None], truth_bits)[0])
             if "nearest_real" in need and real_envs:
-                def nearest_real(b, bank, truth_bits=truth_bits, subject=subject):
+                def nearest_real(b, bank, vote, truth_bits=truth_bits, subject=subject):
                     ll = np.zeros(len(real_envs))
                     for ob in b.history:
                         ll += b.log_likelihood(real_F[:, ob.index], ob.y)
                     i = nearest_real_index(ll, env_subjects, subject)
                     retrieved.append(real_envs[i].name if i >= 0 else None)
                     return float(iou_packed(real_bits[i][None], truth_bits)[0]) if i >= 0 else 0.0
-                derived["ours"]["nearest_real"] = nearest_real
+                derived[_DERIVED["nearest_real"]]["nearest_real"] = nearest_real
             for name in ("ours_residual", "ours_references_residual"):
                 if name in need:
-                    derived[_DERIVED[name]][name] = lambda b, bank, truth_bits=truth_bits: float(iou_packed(
-                        pack(residual_occupancy(b, bank))[None], truth_bits)[0])
+                    derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
+                        pack(residual_occupancy(b, vote))[None], truth_bits)[0])
             for method in [m for m in _ACTIVE_LOOP if m in need or derived[m]]:
                 extras = derived[method]
                 try:
