@@ -49,10 +49,19 @@ def test_killed_capacity_run_is_partial_and_resumes_to_the_same_results(data_dir
     common = ["study", "capacity", "--quick", "--data-dir", data]
     out = tmp_path / "killed"
 
-    # 1. SIGKILL right after the first envelope's row is written
+    # 1. SIGKILL right after the first envelope is recorded: its row, then results.json
+    # (the writer's order; a kill between the two left results.json one row behind, and
+    # the progress assertion below failed once on a loaded machine)
+    def first_row_recorded():
+        try:
+            return len(_row_lines(out)) >= 1 and json.loads(
+                (out / "results.json").read_text())["progress"]["done"] >= 1
+        except (FileNotFoundError, json.JSONDecodeError, KeyError):
+            return False
+
     proc = subprocess.Popen(_cli(*common, "--out", out), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    wait_until(proc, lambda: len(_row_lines(out)) >= 1, "first row")
+    wait_until(proc, first_row_recorded, "first row in rows.jsonl and results.json")
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     partial = json.loads((out / "results.json").read_text())
