@@ -491,6 +491,9 @@ class _DenseEngine:
     def predictive_estimate(self) -> tuple[np.ndarray, float]:
         return self._stats[0].copy(), 0.0
 
+    def new_session(self) -> None:
+        """Nothing to forget (see _FastEngine.new_session)."""
+
     def speed_state(self) -> None:
         """Nothing is carried from one sync to the next (see _FastEngine.speed_state)."""
         return None
@@ -578,6 +581,7 @@ class _FastEngine:
         self.H = np.empty((n, m), np.float32) if self.bald else None
         self.HT = np.empty((m, n), np.float32) if self.bald else None
         self.colmax = np.empty(m)  # largest |F| per candidate: bounds f_bar rounding
+        self.Fr = np.empty((n, m), np.float32)  # F row-major: settles the gate (argmax)
         step = max(1, (1 << 22) // n)
         for s in range(0, m, step):
             self.colmax[s:s + step] = np.abs(self.FT[s:s + step]).max(axis=1)
@@ -586,6 +590,7 @@ class _FastEngine:
             sig[sig < _FLUSH] = 0.0
             self.ST[s:s + step] = sig
             self.S[:, s:s + step] = sig.T
+            self.Fr[:, s:s + step] = self.FT[s:s + step].T
             if self.bald:
                 h[h < _FLUSH] = 0.0
                 self.HT[s:s + step] = h
@@ -598,6 +603,7 @@ class _FastEngine:
         self.alive: np.ndarray | None = None  # rows within _DEAD_NATS of the best
         self.rescan = True
         self.last: SelectionInfo | None = None
+        self.fell_back = False  # the last pick found no candidate inside the gate
         # BLAS threads for large products (the process's setting, which Belief passes in;
         # the rest runs with BeliefConfig.blas_threads)
         self.threads: int | None = None
@@ -627,19 +633,24 @@ class _FastEngine:
         """Drop the compact table (the next sync starts from the full tables)."""
         self._rebuild(np.arange(self.n))
 
+    def new_session(self) -> None:
+        """A reset: the last pick's gate fallback says nothing about the next session."""
+        self.fell_back = False
+
     def speed_state(self) -> tuple:
         """What a sync after a reset takes from earlier work, besides l and its arguments:
         (rows of the compact table in table order, or None for the full tables; the ski
-        rental's waste; rho). Picks are the dense engine's whatever this is (only cost
+        rental's waste; rho; whether the last pick fell back from the gate, so the next
+        one settles the gate first). Picks are the dense engine's whatever this is (only cost
         depends on it); estimates and rounding also depend on it, so a Drake system
         keeps it in its Context (:meth:`set_speed_state` puts it back). The compact table
         itself is a cache: S[rows], rebuilt from the rows when they differ."""
         rows = None if self.rows is None else self.rows.astype(np.int32)
-        return rows, float(self.waste), float(self.rho)
+        return rows, float(self.waste), float(self.rho), bool(self.fell_back)
 
     def set_speed_state(self, state) -> None:
         """Continue from a :meth:`speed_state` (the next sync rescans l)."""
-        rows, waste, rho = state
+        rows, waste, rho, fell_back = state
         if rows is None:
             if self.rows is not None:
                 self._rebuild(np.arange(self.n))
@@ -651,7 +662,7 @@ class _FastEngine:
                                  f"in [0, {self.n}); got shape {rows.shape}")
             if self.rows is None or not np.array_equal(self.rows, rows):
                 self._rebuild(rows)
-        self.waste, self.rho = float(waste), float(rho)
+        self.waste, self.rho, self.fell_back = float(waste), float(rho), bool(fell_back)
         self.alive, self.rescan = None, True
 
     def _append(self, extra: np.ndarray) -> None:
@@ -762,6 +773,24 @@ class _FastEngine:
         self.m_dead = m_dead
         self.u, self.ue, self.z = u, ue, za
 
+    def _tighten(self) -> None:
+        """Add the alive rows outside the compact table to the running sums: the bulk
+        intervals then carry no dropped mass (as if the sync had kept every row)."""
+        out = self.alive[~self.kept[self.alive]]
+        b = int(self.cfg.block_rows)
+        w32 = self.w32[out]
+        with _blas_threads(self.threads if out.size >= self._PARALLEL_ROWS else None):
+            for s in range(0, out.size, b):
+                self.u += w32[s:s + b] @ self.S[out[s:s + b]]
+                if self.bald:
+                    self.ue += w32[s:s + b] @ self.H[out[s:s + b]]
+        # the rounding bound of sync, for all alive rows (blocks of at most b rows)
+        kk = min(b, max(self.rows.size, out.size)) + 2
+        wsum = float(self.w[self.rows].sum()) + float(self.w[out].sum())
+        self.rnd = (kk * _U32 / (1 - kk * _U32) * wsum + _FLUSH * (wsum + self.rows.size + out.size)
+                    + 2 * self.m_dead)
+        self.m_out = 0.0
+
     # ---- bounds
     def _bulk_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """p_bar interval (lo, hi) of every candidate and, for BALD, lower bounds of E H[p_i]."""
@@ -869,12 +898,41 @@ class _FastEngine:
         # one take with flat indices: about half the cost of table[np.ix_(cols, rows)]
         return table.reshape(-1).take(np.asarray(cols)[:, None] * table.shape[1] + rows)
 
-    def _fbar_all(self) -> np.ndarray:
-        """f_bar on the whole pool from the definition (float64)."""
-        out = np.empty(self.m)
-        for s in range(0, self.m, 256):
-            out[s:s + 256] = (self.FT[s:s + 256].astype(np.float64) @ self.w) / self.z
-        return out
+    # rows for settling the gate carry all but this fraction of the mass: f_bar's interval
+    # widens by it times the column's |F| max (~1e-6 rad), so few candidates stay unsure
+    _SETTLE_REST = 1e-6
+
+    def _fbar_bounds(self, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """f_bar at ``cols`` and a rigorous bound on its error, from the heaviest rows.
+
+        Used to settle the gate for many candidates at once. The rows carrying all but
+        ``_SETTLE_REST`` of the mass (a few hundred once the posterior has narrowed,
+        instead of all N) are summed in float32 from the row-major table; the rest and
+        the dead rows widen the interval by their mass over z times the column's
+        largest |F|, float32 rounding by (k + 2) 2^-24 relative (k rows summed, the
+        conversion of w and the table entries).
+        """
+        z = self.z
+        rows, w = (self.vrows, self.vw) if self.vrows is not None else (None, self.w)
+        order = np.argsort(w)[::-1]  # heaviest first
+        tail = np.cumsum(w[order][::-1])[::-1]  # tail[k]: mass of order[k:]
+        k = max(int(np.count_nonzero(tail > self._SETTLE_REST * z)), 1)
+        keep = np.sort(order[:k])
+        rest = float(tail[k]) if k < tail.size else 0.0
+        wk = w[keep]
+        if k > self.n // 4:  # most rows: one product over the whole table beats a gather
+            keep = rows if rows is not None else np.arange(self.n)
+            wk, k, rest, rows = w, w.size, 0.0, None
+            w32 = np.zeros(self.n, np.float32)
+            w32[keep] = wk
+            f = (w32 @ self.Fr)[cols].astype(np.float64) / z
+        else:
+            table = self.Fr[keep if rows is None else rows[keep]]  # whole rows: contiguous
+            f = (wk.astype(np.float32) @ table)[cols].astype(np.float64) / z
+        kk = k + 2
+        rel = kk * _U32 / (1 - kk * _U32) * float(wk.sum()) / z
+        df = rel + 2 * _FLUSH * (1 + k / z) + (rest * (1 + self.n * 2.0**-52) + self.m_dead) / z
+        return f, df * self.colmax[cols]
 
     def argmax(self, eligible: np.ndarray) -> int:
         """The dense engine's pick, certified.
@@ -890,7 +948,15 @@ class _FastEngine:
         # that is sqrt(_TIE / 2) at most (H(1/2 + d) - H(1/2 + d + e) >= 2 e^2)
         margin = _TIE if self.bald else math.sqrt(_TIE)
         key = self._keys(eligible)
-        gate, fallback, settled = cfg.delta, False, False
+        width = 2 * self.half_width  # before any tightening: the cost model's view
+        gate, fallback, settled, tightened = cfg.delta, False, False, False
+        if gate is not None and self.fell_back:
+            # the last pick found no candidate inside the gate: likely again, so settle
+            # the gate for all candidates first instead of walking through them
+            live = np.flatnonzero(key < np.inf)
+            f, df = self._fbar_bounds(live)
+            key[live[np.abs(f) - df > gate]] = np.inf
+            settled = True
         best_hi, n_ver, batch = np.inf, 0, 2
         found: list[tuple[np.ndarray, ...]] = []  # verified gate-passing (cols, loss lo, p_bar)
         while True:
@@ -905,9 +971,18 @@ class _FastEngine:
                 live = np.flatnonzero(key <= self._key_of(best_hi + margin))
             else:
                 live = np.flatnonzero(key < np.inf)
+            if live.size > 64 and n_ver >= 64 and not tightened and self.m_out > 0:
+                # the pruned mass leaves too many candidates open: sum the rest of the
+                # alive rows (O(M) each, far cheaper than O(N) verifications) and re-key
+                self._tighten()
+                tightened = True
+                key = np.where(np.isfinite(key), self._keys(eligible), np.inf)
+                continue
             if live.size and gate is not None and not found and n_ver >= 64 and not settled:
                 # a long walk through gated-out candidates: settle the gate for all at once
-                key[np.abs(self._fbar_all()) > gate] = np.inf
+                # (only candidates certainly outside it; the unsure ones are verified)
+                f, df = self._fbar_bounds(live)
+                key[live[np.abs(f) - df > gate]] = np.inf
                 live, settled = live[np.isfinite(key[live])], True
             if live.size == 0:
                 if not found and gate is not None:
@@ -958,9 +1033,9 @@ class _FastEngine:
             n_ties, i = int(ties.size), _first_best(score)
             ties, p = ties[[i]], ex["p"][[i]]
         best = int(ties[0])
-        width = 2 * self.half_width
         if width > 1e-6:  # the pruning cost model's estimate of rho, a running average
             self.rho = min(max(0.8 * self.rho + 0.2 * max(n_ver - 2, 0) / width, 10.0), 1e4)
+        self.fell_back = fallback
         self.last = SelectionInfo(index=best, p_bar=float(p[0]), verified=n_ver,
                                   exact_ties=n_ties, bound=self.half_width,
                                   active_rows=self.n if self.rows is None else int(self.rows.size),
@@ -1052,6 +1127,7 @@ class Belief:
         self._eligible = np.ones(self.pool.size, dtype=bool)
         self._synced = self._monotone = False  # monotone: l only decreased since the last sync
         self._tree, self._path = None, None
+        self._engine.new_session()
         if self.config.method == "fast" and self.config.tree_depth > 0:
             key = hashlib.sha1(l.tobytes()).digest()
             if key not in self._trees:

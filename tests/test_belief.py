@@ -316,6 +316,53 @@ def test_fast_equals_dense_with_near_row_verification_and_parallel_sums(monkeypa
     assert near_used > 20  # the near-row path was taken
 
 
+def test_gate_settling_and_tightening_keep_the_dense_engines_picks(monkeypatch):
+    # fields that are all well outside after a few failures: the gate empties for many
+    # picks in a row, so the engine settles it up front (from the heaviest rows of the
+    # row-major table, with the rest as a bound) and tightens its pruned sums when the
+    # fallback walk would verify too many candidates; the picks must stay the dense ones
+    from reach_drake.belief import _FastEngine
+
+    calls = {"tighten": 0, "early": 0, "few_rows": 0, "many_rows": 0}
+    real_bounds, real_tighten = _FastEngine._fbar_bounds, _FastEngine._tighten
+
+    def bounds(self, cols):
+        f, df = real_bounds(self, cols)
+        # the interval must hold the f_bar of the definition (float64 over every row)
+        exact = (self.FT[cols].astype(np.float64) @ self.w) / self.z
+        assert np.all(np.abs(f - exact) <= df + 1e-12)
+        calls["early"] += self.fell_back
+        heavy = np.sort(self.w)[::-1].cumsum() < (1 - self._SETTLE_REST) * self.z
+        calls["few_rows" if heavy.sum() < self.n // 4 else "many_rows"] += 1
+        return f, df
+
+    def tighten(self):
+        calls["tighten"] += 1
+        real_tighten(self)
+
+    monkeypatch.setattr(_FastEngine, "_fbar_bounds", bounds)
+    monkeypatch.setattr(_FastEngine, "_tighten", tighten)
+    rng = np.random.default_rng(3)
+    n, m = 2000, 400
+    F = rng.normal(-0.6, 0.25, (n, m)) + rng.normal(0, 0.3, (n, 1))
+    F[: n // 10] += 0.8  # a tenth of the bank has a real envelope
+    pool = pool_of(F, seed=2)
+    fast, dense = both(pool, delta=0.1, tree_depth=0)
+    fallbacks = 0
+    for session in range(3):
+        fast.reset()
+        dense.reset()
+        for _ in range(60):
+            jd = int(dense.select_queries(1)[0])
+            assert int(fast.select_queries(1)[0]) == jd
+            fallbacks += fast.last_selection.gate_fallback
+            y = int(rng.random() < 0.2)
+            fast.update(jd, y)
+            dense.update(jd, y)
+    assert fallbacks > 10 and calls["early"] > 5  # settled up front after a fallback
+    assert calls["tighten"] > 0 and calls["few_rows"] > 0 and calls["many_rows"] > 0
+
+
 def test_bench_speed_quick_run_writes_the_results(tmp_path):
     from reach_drake.cli import main
 
