@@ -42,7 +42,13 @@ Two engines choose the next query and agree on it:
      computed over all N embeddings with rigorous error bounds, until no unverified
      candidate can beat the best verified one; the gate is decided on f_bar the same
      way. Candidates still tied are re-evaluated from the float64 definition, so the
-     pick is the dense engine's.
+     pick is the dense engine's. When the walk gets long (many candidates close to
+     p_bar = 1/2 but outside the gate, or a posterior that puts every candidate outside
+     it, as a latent bank often does late in a session), the gate is settled for all
+     candidates at once from the heaviest rows of a row-major copy of F (the rest of
+     the mass bounds the error), and the pruned rows are added back to the sums if
+     their mass leaves too many candidates open; after a pick that fell back from the
+     gate, the next one settles it first.
   3. A policy tree. From a fixed prior the first picks depend only on the outcomes, so
      the first ``tree_depth`` levels are precomputed once per prior, where the
      posterior is broadest and the sums most expensive.
@@ -53,8 +59,9 @@ weights and all sums are float64. Acquisition scores within 1e-12 nats of the be
 and the lowest pool index wins.
 
 Memory (N = 10,000, M = 4,096): the pool keeps F once (164 MB, float32); the fast
-engine adds two float32 tables of sigmoid(F / gamma) and a compact-table buffer
-(about 430 MB; BALD doubles it); the dense engine two float64 tables (656 MB).
+engine adds two float32 tables of sigmoid(F / gamma), a row-major float32 copy of F and
+a compact-table buffer (about 590 MB; BALD adds two more tables and a buffer); the
+dense engine two float64 tables (656 MB).
 """
 
 from __future__ import annotations
