@@ -16,5 +16,6 @@ $rd bench active --data-dir "$data" --out out/active --references out/references
 $rd study rom-text --data-dir "$data" --out out/rom_text
 $rd study prior --data-dir "$data" --out out/prior
 $rd calibrate --out out/calibration --record out/calibration/session.html
+.venv/bin/python studies/diagram_gap.py --out out/diagram_gap --data-dir "$data"
 $rd study sandwich --out out/sandwich --record-one out/sandwich/participant0.html
 $rd study arat --out out/arat --record out/arat/participant.html

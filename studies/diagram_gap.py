@@ -1,0 +1,173 @@
+"""Why the Diagram's calibration IoU on real arms is below ``bench active``'s: the same
+belief and the same estimate, one protocol difference at a time, without simulation.
+
+The README's Diagram sessions on the shared arms (``studies/diagram_real.py``) end far
+below ``bench active``'s real setting at 20 queries, with the same model, belief, truth
+(checked: the Diagram's ground truth, envelope and strength, equals the envelope's
+occupancy on every shared arm) and estimate (the posterior vote of the bank's members on
+the 16^4 grid, top 0.999 of the mass). What differs is the protocol. This script runs
+the belief's sessions with each combination of
+
+* pool: ``uniform`` (bench active: 4,096 configurations drawn uniformly, seed 0),
+  ``grid`` (the Diagram's candidates before the Panda: the 8^4 cell centres) or
+  ``presentable`` (the Diagram's default pool: the grid cells whose hand position the
+  Panda presents from its default base, ``scenario.presentable_mask``);
+* outcomes: ``likelihood`` (bench active's real setting: y = 1 iff u_j < sigmoid(f(q_j)
+  / gamma), one uniform per candidate and seed) or ``membership`` (y = 1 iff q_j is in
+  the envelope: the Diagram's judged reach, whose sensor noise never flips an outcome);
+* bank: ``latent`` (the shipped model's 10,000 embeddings) or ``references`` (plus the
+  shipped references of every other subject; perturbation seed 0, and with
+  ``membership`` outcomes also seeds 1 .. ``--ref-seeds`` - 1, as the Diagram sessions of
+  ``diagram_real.py`` use ``references.seed`` = the session's seed),
+
+on every learning-rom arm in DATA_DIR, and writes the mean IoU after 5, 10 and 20 queries
+per combination (``likelihood`` over ``--seeds`` outcome seeds; ``membership`` is
+deterministic, so one session per arm and reference seed) to OUT/results.json::
+
+    {"cells": {"POOL/OUTCOMES/BANK": {"iou": {"5": m, "10": m, "20": m},
+                                      "per_arm": {ARM: [iou@20 per seed]}}}, ...}
+
+    .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
+        [--queries 20] [--ref-seeds 5]
+
+Nothing here is fitted; it only measures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+POOLS = ("uniform", "grid", "presentable")
+OUTCOMES = ("likelihood", "membership")
+BANKS = ("latent", "references")
+COUNTS = (5, 10, 20)
+
+
+def presentable(q: np.ndarray) -> np.ndarray:
+    """The Diagram's default pool filter (diagrams/calibration.yaml's ``pool``, default base)."""
+    from reach_drake.scenario import PoolConfig, presentable_mask
+    from reach_drake.systems.human import TABLE_TOP_Z, hand_positions_np
+
+    cfg = PoolConfig()
+    shoulder = np.array([1.10, -0.20, TABLE_TOP_Z + 0.333])  # panda_link2 of the default base
+    return presentable_mask(hand_positions_np(q), p_WShoulder=shoulder, max_reach=cfg.max_reach,
+                            min_height=cfg.min_target_height)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--data-dir", type=Path, default=Path("../shared/data/learning_rom"))
+    ap.add_argument("--seeds", type=int, default=5, help="outcome seeds of the likelihood draws")
+    ap.add_argument("--queries", type=int, default=20)
+    ap.add_argument("--ref-seeds", type=int, default=5,
+                    help="perturbation seeds of the reference bank with membership outcomes")
+    a = ap.parse_args(argv)
+    if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
+        ap.error(f"need --seeds >= 1, --ref-seeds >= 1 and --queries >= {max(COUNTS)}; "
+                 f"got {a.seeds}, {a.ref_seeds}, {a.queries}")
+
+    from scipy.special import expit
+    from tqdm import tqdm
+
+    from reach_drake.belief import Belief, BeliefConfig, CandidatePool
+    from reach_drake.body import SignedDistanceEnvelope
+    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
+    from reach_drake.field import evaluate_bank, occupancy_grid
+    from reach_drake.latent import load_model
+    from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
+    from reach_drake.results import atomic_write_json
+    from reach_drake.space import SPACE
+    from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
+
+    t0 = time.time()
+    a.out.mkdir(parents=True, exist_ok=True)
+    recs = load_learning_rom_dir(a.data_dir)
+    envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    subjects = [r.subject for r in recs]
+    truth_bits = [pack(e.occupancy(16)) for e in envs]
+    model = load_model(None)
+    bits = pack(occupancy_grid(model.decode()))
+    refs = load_references(None)
+    ref_sets = {}
+    for s in sorted(set(subjects)):
+        for r in range(a.ref_seeds):
+            params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=r, exclude_subjects={s})
+            ref_sets[s, r] = (params, pack(occupancy_grid(params)))
+    grid = SPACE.grid(8)
+    pools = {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid,
+             "presentable": grid[presentable(grid)]}
+    cfg = BeliefConfig()
+    n_cells = 16**4
+    cells = {}
+    out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": [e.name for e in envs],
+           "seeds": a.seeds, "ref_seeds": a.ref_seeds, "queries": a.queries, "belief": vars(cfg),
+           "cells": cells,
+           "command": " ".join(["studies/diagram_gap.py"] + (argv or sys.argv[1:]))}
+    bar = tqdm(total=len(POOLS) * len(envs) * (2 * (a.seeds + 1) + a.ref_seeds - 1), desc="sessions")
+    for pname, q in pools.items():
+        F_latent = model.field_values(q)
+        for bank in BANKS:
+            beliefs = {}  # one per bank (and left-out subject): tables and policy tree once
+            runs = [(i, 0) for i in range(len(envs))]
+            if bank == "references":
+                runs = sorted(((i, r) for i in range(len(envs)) for r in range(a.ref_seeds)),
+                              key=lambda x: (subjects[x[0]], x[1], x[0]))  # one bank at a time
+            for i, ref_seed in runs:
+                env = envs[i]
+                key = None if bank == "latent" else (subjects[i], ref_seed)
+                if key not in beliefs:
+                    beliefs.clear()  # free the previous bank's tables first
+                    if bank == "latent":
+                        F, bank_bits = F_latent, bits
+                    else:
+                        params, rbits = ref_sets[key]
+                        F = np.concatenate([F_latent, evaluate_bank(params, q).astype(F_latent.dtype)])
+                        bank_bits = np.concatenate([bits, rbits])
+                    beliefs[key] = (Belief(CandidatePool(q, F), cfg), bank_bits)
+                belief, bank_bits = beliefs[key]
+                f_true = SignedDistanceEnvelope(env).f(q)
+                member = env.decision(q) >= 0
+                for outcome in OUTCOMES if ref_seed == 0 else ("membership",):
+                    for seed in range(a.seeds if outcome == "likelihood" else 1):
+                        if outcome == "likelihood":
+                            u = np.random.default_rng([seed, i, 0xD1]).random(len(q))
+                            ys = (u < expit(f_true / cfg.gamma)).astype(int)
+                        else:
+                            ys = member.astype(int)
+                        belief.reset()
+                        curve = {}
+                        for t in range(1, a.queries + 1):
+                            j = belief.next_query()[0]
+                            belief.update(int(j), int(ys[j]))
+                            if t in COUNTS:
+                                vote = posterior_vote(belief.weights, bank_bits, n_cells)
+                                curve[t] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits[i])[0])
+                        cell = cells.setdefault(f"{pname}/{outcome}/{bank}", {"curves": [], "per_arm": {}})
+                        cell["curves"].append(curve)
+                        cell["per_arm"].setdefault(env.name, []).append(curve[max(COUNTS)])
+                        bar.update()
+            beliefs.clear()
+            atomic_write_json(a.out / "results.json", out)
+    bar.close()
+    for cell in cells.values():
+        cell["iou"] = {str(c): float(np.mean([cv[c] for cv in cell["curves"]])) for c in COUNTS}
+        cell["per_arm_mean"] = {k: float(np.mean(v)) for k, v in cell["per_arm"].items()}
+        del cell["curves"]
+    out["wall_s"] = time.time() - t0
+    atomic_write_json(a.out / "results.json", out)
+    print(f"pools: {out['pools']}; mean IoU over {len(envs)} arms "
+          f"(likelihood: x {a.seeds} seeds) after {', '.join(map(str, COUNTS))} queries")
+    for key, cell in cells.items():
+        print(f"  {key:38s} " + " ".join(f"{cell['iou'][str(c)]:.3f}" for c in COUNTS))
+    print(f"wrote {a.out / 'results.json'} ({out['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
