@@ -48,6 +48,7 @@ belief:
   min_distance: 0.1   # normalised joint units
   acquisition: entropy
   method: fast
+  lapse: 0.0          # chance an outcome is a coin flip whatever the envelope
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and

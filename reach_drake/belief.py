@@ -236,6 +236,17 @@ class BeliefConfig:
             so the fast engine rescans its pruning at every sync (its picks stay the
             dense engine's). :meth:`Belief.discount` applies the same tempering without
             an observation (e.g. per elapsed time).
+        lapse: lapse rate epsilon in [0, 1) of the observation model (default 0, the
+            paper's Eq. 2): p(y = 1 | q, z) = epsilon / 2 + (1 - epsilon) sigmoid(f(q) / gamma),
+            an attempt's outcome is a coin flip with probability epsilon whatever the
+            envelope (a slip, a reach that stalls on its path, a judging error), so one
+            contradicting outcome costs a member at most log(2 / epsilon) nats before
+            tempering instead of growing with its distance to the boundary. The predictive
+            p_bar is an affine map of the lapse-free one (about 1/2), so the entropy
+            acquisition's picks and the p_bar >= 1/2 estimate do not change; only the
+            update does. Psychophysics fits put lapse rates at 0-0.06 (Wichmann & Hill,
+            Percept. Psychophys. 63(8), 2001). Not available with BALD, whose expected
+            entropy the engines tabulate without it.
         blas_threads: BLAS threads while an engine works (restored afterwards); None
             leaves the process setting. 1 by default: most of the fast engine's products
             are small and latency-bound, and a second thread on a shared 2-core machine
@@ -255,6 +266,7 @@ class BeliefConfig:
     tree_depth: int = 10
     blas_threads: int | None = 1
     forgetting: float = 1.0
+    lapse: float = 0.0
 
     def __post_init__(self):
         if not (np.isfinite(self.gamma) and self.gamma > 0):
@@ -278,6 +290,10 @@ class BeliefConfig:
             raise ValueError(f"tree_depth must be an integer in [0, 16]; got {self.tree_depth!r}")
         if not (np.isfinite(self.forgetting) and 0 < self.forgetting <= 1):
             raise ValueError(f"forgetting must be in (0, 1]; got {self.forgetting!r}")
+        if not (np.isfinite(self.lapse) and 0 <= self.lapse < 1):
+            raise ValueError(f"lapse must be in [0, 1); got {self.lapse!r}")
+        if self.lapse > 0 and self.acquisition == "bald":
+            raise ValueError(f"lapse = {self.lapse!r} is not available with acquisition 'bald'")
         if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads
                                               or self.blas_threads < 1):
             raise ValueError(f"blas_threads must be a positive integer or None; "
@@ -1198,10 +1214,16 @@ class Belief:
 
     # --------------------------------------------------------------- update
     def log_likelihood(self, f, y) -> np.ndarray:
-        """log p(y | q, z_i) of Eq. (13) for field values f (N,) at q: log sigmoid(+-f / gamma)."""
+        """log p(y | q, z_i) of Eq. (13) for field values f (N,) at q: log sigmoid(+-f / gamma),
+        with a lapse rate epsilon (``BeliefConfig.lapse``) log(epsilon / 2 + (1 - epsilon)
+        sigmoid(+-f / gamma))."""
         y = _check_outcome(y)
         z = _scaled(f, self.config.gamma if y == 1 else -self.config.gamma)
-        return log_sigmoid(z, overwrite=True)
+        ll = log_sigmoid(z, overwrite=True)
+        eps = self.config.lapse
+        if eps > 0:
+            ll = np.logaddexp(ll + math.log1p(-eps), math.log(eps / 2), out=ll)
+        return ll
 
     @property
     def prior_logits(self) -> np.ndarray:

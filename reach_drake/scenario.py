@@ -145,6 +145,9 @@ class BeliefSettings:
     acquisition: str = "entropy"
     # "fast" (certified incremental engine) or "dense" (reference).
     method: str = "fast"
+    # Lapse rate of the observation model in [0, 1): the chance that an attempt's outcome
+    # is a coin flip whatever the envelope (BeliefConfig.lapse; 0 = the paper's Eq. 2).
+    lapse: float = 0.0
 
     def to_config(self) -> BeliefConfig:
         return BeliefConfig(**dataclasses.asdict(self))

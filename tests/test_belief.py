@@ -374,3 +374,39 @@ def test_bench_speed_quick_run_writes_the_results(tmp_path):
     assert res["fast_hz"] > 0 and res["dense_hz"] > 0
     assert res["same_choice_fraction"] == 1.0
     assert res["n"] == 500 and res["m"] == 256 and res["cycles"] == 50
+
+
+def test_lapse_rate_bounds_the_cost_of_one_contradicting_outcome():
+    from scipy.special import expit
+
+    f = np.array([-2.0, -0.05, 0.0, 0.05, 2.0])
+    pool = pool_of(np.stack([f, -f, f[::-1]]).T, seed=3)
+    plain = Belief(pool, BeliefConfig(tree_depth=0))
+    eps = 0.05
+    lapsed = Belief(pool, BeliefConfig(tree_depth=0, lapse=eps))
+    for y in (0, 1):
+        p_y = expit((f if y else -f) / 0.05)  # P(y | q, z) without lapse
+        expected = np.log(eps / 2 + (1 - eps) * p_y)
+        np.testing.assert_allclose(lapsed.log_likelihood(f, y), expected, rtol=1e-12)
+        np.testing.assert_allclose(plain.log_likelihood(f, y), np.log(p_y), rtol=1e-9, atol=1e-15)
+    # a member 2 rad inside that fails loses at most log(2 / eps) nats, not ~40
+    assert lapsed.log_likelihood(f, 0)[-1] >= np.log(eps / 2) - 1e-12
+    assert plain.log_likelihood(f, 0)[-1] < -30
+    for bad in (-0.1, 1.0, np.nan):
+        with pytest.raises(ValueError, match="lapse"):
+            BeliefConfig(lapse=bad)
+    with pytest.raises(ValueError, match="lapse"):
+        BeliefConfig(lapse=0.1, acquisition="bald")
+
+
+def test_fast_engine_picks_what_the_dense_engine_picks_with_a_lapse_rate():
+    rng = np.random.default_rng(8)
+    pool = pool_of(rng.normal(-0.1, 0.4, (500, 300)), seed=4)
+    fast, dense = both(pool, lapse=0.05, tree_depth=3)
+    for _ in range(50):
+        jd = int(dense.select_queries(1)[0])
+        assert int(fast.select_queries(1)[0]) == jd
+        y = int(rng.random() < 0.4)
+        fast.update(jd, y)
+        dense.update(jd, y)
+    np.testing.assert_allclose(fast.log_weights, dense.log_weights)

@@ -11,6 +11,7 @@ _BELIEF_OPTIONS = {
     "delta": ("--delta", "the belief's entropy gate [rad]"),
     "min_distance": ("--min-distance", "minimum query distance, normalised units"),
     "tree_depth": ("--tree-depth", "the fast engine's policy-tree depth"),
+    "lapse": ("--lapse", "the belief's lapse rate in [0, 1)"),
 }
 
 

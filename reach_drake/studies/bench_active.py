@@ -153,8 +153,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="bank members per reference (default: 500; --quick: 50)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
-    add_belief_arguments(p, ("gamma", "eta", "delta"), notes={
-        "gamma": "the simulated outcomes keep BeliefConfig's default"})
+    add_belief_arguments(p, ("gamma", "eta", "delta", "lapse"), notes={
+        "gamma": "the simulated outcomes keep BeliefConfig's default",
+        "lapse": "the simulated outcomes keep their own model"})
 
 
 # --------------------------------------------------------------------- helpers
