@@ -48,7 +48,11 @@ belief:
   min_distance: 0.1   # normalised joint units
   acquisition: entropy
   method: fast
-  lapse: 0.0          # chance an outcome is a coin flip whatever the envelope
+  # Chance that an outcome is a coin flip whatever the envelope (BeliefConfig.lapse):
+  # the simulated person misses some targets inside the envelope (the path stalls) and
+  # reaches some just outside. 0.05 (Wichmann & Hill 2001's range, not tuned) raised
+  # the final IoU on real arms from 0.230 to 0.319, generated 0.663 -> 0.675 (README).
+  lapse: 0.05
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and

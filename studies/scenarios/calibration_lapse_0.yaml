@@ -1,5 +1,5 @@
-# diagrams/calibration.yaml with a lapse rate of 0.05 in the belief's observation model
-# (studies/diagram_real.py --scenario; README "Why the Diagram is below bench active").
+# diagrams/calibration.yaml without the lapse rate (belief.lapse 0, the paper's Eq. 2):
+# the Diagram's default before this release (README "A lapse rate in the likelihood").
 # A calibration session in the study Diagram (reach_drake.scenario.Scenario).
 # `reach-drake calibrate` reads this file by default; every key is optional (left out:
 # the dataclass default; an empty file is all defaults) and an unknown key or a wrong
@@ -50,7 +50,7 @@ belief:
   min_distance: 0.1   # normalised joint units
   acquisition: entropy
   method: fast
-  lapse: 0.05         # chance an outcome is a coin flip whatever the envelope
+  lapse: 0.0          # no lapse (BeliefConfig.lapse)
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
