@@ -147,7 +147,9 @@ class BeliefSettings:
     method: str = "fast"
     # Lapse rate of the observation model in [0, 1): the chance that an attempt's outcome
     # is a coin flip whatever the envelope (BeliefConfig.lapse; 0 = the paper's Eq. 2).
-    lapse: float = 0.0
+    # 0.05 in the Diagram: simulated reaching misses some targets inside the envelope
+    # (measured in the README, "A lapse rate in the likelihood").
+    lapse: float = 0.05
 
     def to_config(self) -> BeliefConfig:
         return BeliefConfig(**dataclasses.asdict(self))

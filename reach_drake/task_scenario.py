@@ -57,7 +57,9 @@ class SandwichScenario(sc.Scenario):
 
 
 def default_sandwich_scenario() -> SandwichScenario:
-    return SandwichScenario(plant_config=_sandwich_plant_config(), panda=_sandwich_panda())
+    # the sandwich study's numbers (README) were measured without the belief's lapse rate
+    return SandwichScenario(plant_config=_sandwich_plant_config(), panda=_sandwich_panda(),
+                            belief=sc.BeliefSettings(lapse=0.0))
 
 
 def load_sandwich_scenario(filename: Path | str | None = None) -> SandwichScenario:

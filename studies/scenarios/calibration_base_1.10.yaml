@@ -50,6 +50,7 @@ belief:
   min_distance: 0.1   # normalised joint units
   acquisition: entropy
   method: fast
+  lapse: 0.0          # measured before the Diagram's lapse default (README)
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
