@@ -786,11 +786,8 @@ class _FastEngine:
                 u += wk32[s:s + b] @ sc[s:s + b]
                 if self.bald:
                     ue += wk32[s:s + b] @ hc[s:s + b]
-        kk = min(b, wk.size) + 2  # terms, conversion of w to float32, float32 table entries
         wsum = float(wk.sum())
-        # relative float32 rounding; flushed entries and weights, dead rows (absolute)
-        self.rnd = (kk * _U32 / (1 - kk * _U32) * wsum + _FLUSH * (wsum + wk.size)
-                    + 2 * m_dead)
+        self.rnd = self._sum_bound(min(b, wk.size), wsum, wk.size, m_dead)
         # dropped mass; float64 sums of N terms are exact to N * 2^-53 relative
         self.m_out = 0.0 if self.rows is None else max(za - wsum, 0.0) + 2 * self.n * 2.0**-53 * za
         self.m_dead = m_dead
@@ -807,12 +804,20 @@ class _FastEngine:
                 self.u += w32[s:s + b] @ self.S[out[s:s + b]]
                 if self.bald:
                     self.ue += w32[s:s + b] @ self.H[out[s:s + b]]
-        # the rounding bound of sync, for all alive rows (blocks of at most b rows)
-        kk = min(b, max(self.rows.size, out.size)) + 2
+        # sync's bound, for all alive rows (blocks of at most b rows)
         wsum = float(self.w[self.rows].sum()) + float(self.w[out].sum())
-        self.rnd = (kk * _U32 / (1 - kk * _U32) * wsum + _FLUSH * (wsum + self.rows.size + out.size)
-                    + 2 * self.m_dead)
+        self.rnd = self._sum_bound(min(b, max(self.rows.size, out.size)), wsum,
+                                   self.rows.size + out.size, self.m_dead)
         self.m_out = 0.0
+
+    @staticmethod
+    def _sum_bound(block: int, wsum: float, rows: int, m_dead: float) -> float:
+        """Absolute error bound of the running sums: float32 blocks of at most ``block``
+        rows (relative (block + 2) 2^-24: the terms, the conversion of w to float32 and
+        the float32 table entries) of total weight ``wsum``; flushed entries and weights
+        over ``rows`` rows and the dead rows' mass ``m_dead`` (absolute)."""
+        kk = block + 2
+        return kk * _U32 / (1 - kk * _U32) * wsum + _FLUSH * (wsum + rows) + 2 * m_dead
 
     # ---- bounds
     def _bulk_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -944,10 +949,9 @@ class _FastEngine:
         rest = float(tail[k]) if k < tail.size else 0.0
         wk = w[keep]
         if k > self.n // 4:  # most rows: one product over the whole table beats a gather
-            keep = rows if rows is not None else np.arange(self.n)
-            wk, k, rest, rows = w, w.size, 0.0, None
+            wk, k, rest = w, w.size, 0.0  # every row with a weight (dead ones weigh 0)
             w32 = np.zeros(self.n, np.float32)
-            w32[keep] = wk
+            w32[rows if rows is not None else slice(None)] = w
             f = (w32 @ self.Fr)[cols].astype(np.float64) / z
         else:
             table = self.Fr[keep if rows is None else rows[keep]]  # whole rows: contiguous
@@ -956,6 +960,12 @@ class _FastEngine:
         rel = kk * _U32 / (1 - kk * _U32) * float(wk.sum()) / z
         df = rel + 2 * _FLUSH * (1 + k / z) + (rest * (1 + self.n * 2.0**-52) + self.m_dead) / z
         return f, df * self.colmax[cols]
+
+    def _settle_gate(self, key: np.ndarray, live: np.ndarray, gate: float) -> None:
+        """Rule out (key = inf) the ``live`` candidates certainly outside the gate; the
+        unsure ones stay and are verified one by one."""
+        f, df = self._fbar_bounds(live)
+        key[live[np.abs(f) - df > gate]] = np.inf
 
     def argmax(self, eligible: np.ndarray) -> int:
         """The dense engine's pick, certified.
@@ -976,9 +986,7 @@ class _FastEngine:
         if gate is not None and self.fell_back:
             # the last pick found no candidate inside the gate: likely again, so settle
             # the gate for all candidates first instead of walking through them
-            live = np.flatnonzero(key < np.inf)
-            f, df = self._fbar_bounds(live)
-            key[live[np.abs(f) - df > gate]] = np.inf
+            self._settle_gate(key, np.flatnonzero(key < np.inf), gate)
             settled = True
         best_hi, n_ver, batch = np.inf, 0, 2
         found: list[tuple[np.ndarray, ...]] = []  # verified gate-passing (cols, loss lo, p_bar)
@@ -1003,9 +1011,7 @@ class _FastEngine:
                 continue
             if live.size and gate is not None and not found and n_ver >= 64 and not settled:
                 # a long walk through gated-out candidates: settle the gate for all at once
-                # (only candidates certainly outside it; the unsure ones are verified)
-                f, df = self._fbar_bounds(live)
-                key[live[np.abs(f) - df > gate]] = np.inf
+                self._settle_gate(key, live, gate)
                 live, settled = live[np.isfinite(key[live])], True
             if live.size == 0:
                 if not found and gate is not None:
@@ -1150,7 +1156,6 @@ class Belief:
         self._eligible = np.ones(self.pool.size, dtype=bool)
         self._synced = self._monotone = False  # monotone: l only decreased since the last sync
         self._tree, self._path = None, None
-        self._engine.new_session()
         if self.config.method == "fast" and self.config.tree_depth > 0:
             key = hashlib.sha1(l.tobytes()).digest()
             if key not in self._trees:
@@ -1158,6 +1163,7 @@ class Belief:
                     self._trees.pop(next(iter(self._trees)))
                 self._trees[key] = self._build_tree(self.config.tree_depth)
             self._tree, self._path = self._trees[key], ()
+        self._engine.new_session()  # after the tree, whose picks set the engine's fallback
 
     def _build_tree(self, depth: int) -> dict[tuple[int, ...], int]:
         """Picks for every outcome history of length < depth from the current (prior) state."""

@@ -360,6 +360,9 @@ def test_gate_settling_and_tightening_keep_the_dense_engines_picks(monkeypatch):
             fast.update(jd, y)
             dense.update(jd, y)
     assert fallbacks > 10 and calls["early"] > 5  # settled up front after a fallback
+    # a reset forgets the fallback, also when building the policy tree picked with it
+    treed = Belief(pool, BeliefConfig(delta=0.1, tree_depth=3))
+    assert treed._engine.last is not None and treed.engine_state()[3] is False
     assert calls["tighten"] > 0 and calls["few_rows"] > 0 and calls["many_rows"] > 0
 
 
