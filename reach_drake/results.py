@@ -288,6 +288,12 @@ def _read_rows(path: Path) -> tuple[dict | None, dict[str, dict]]:
     return header, rows
 
 
+def read_rows(path) -> dict[str, dict]:
+    """The rows (key -> row) of a rows log written by :class:`ResultsRun`, up to a torn
+    last line; empty for a file without the header line."""
+    return _read_rows(Path(path))[1]
+
+
 def missing(keys: Iterable, run: ResultsRun) -> list:
     """The keys of ``keys`` that ``run`` has not recorded yet, in order."""
     return [k for k in keys if not run.done(k)]

@@ -20,15 +20,11 @@ import numpy as np
 
 
 def load_rows(folder: Path) -> dict:
-    rows = {}
-    for line in (folder / "rows.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        if r.get("header") or "key" not in r and "setting" not in r:
-            continue
-        row = r.get("row", r)
-        if "setting" in row and "curve" in row and not row.get("error"):
-            rows[(row["setting"], row["method"], row["user"])] = row
-    return rows
+    """(setting, method, user) -> row of a bench active run, rows with an error left out."""
+    from reach_drake.results import read_rows
+
+    return {(r["setting"], r["method"], r["user"]): r for r in read_rows(folder / "rows.jsonl").values()
+            if r and "curve" in r and not r.get("error")}
 
 
 def main(argv=None) -> int:

@@ -51,10 +51,12 @@ COUNTS = (5, 10, 20)
 def presentable(q: np.ndarray) -> np.ndarray:
     """The Diagram's default pool filter (diagrams/calibration.yaml's ``pool``, default base)."""
     from reach_drake.scenario import PoolConfig, presentable_mask
-    from reach_drake.systems.human import TABLE_TOP_Z, hand_positions_np
+    from reach_drake.systems.human import hand_positions_np
+    from reach_drake.systems.panda import PANDA_BASE_XYZ_DEFAULT
 
     cfg = PoolConfig()
-    shoulder = np.array([1.10, -0.20, TABLE_TOP_Z + 0.333])  # panda_link2 of the default base
+    # panda_link2 (the Panda's shoulder): 0.333 m above the base (Franka DH, d1)
+    shoulder = np.asarray(PANDA_BASE_XYZ_DEFAULT) + [0.0, 0.0, 0.333]
     return presentable_mask(hand_positions_np(q), p_WShoulder=shoulder, max_reach=cfg.max_reach,
                             min_height=cfg.min_target_height)
 
