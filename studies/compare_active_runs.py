@@ -61,7 +61,9 @@ def main(argv=None) -> int:
                 for c, a, b, d, (lo, hi) in zip(counts, a_mean, b_mean, b_mean - a_mean, diff["b"])
                 if c in (10, 20)))
     if args.out:
-        args.out.write_text(json.dumps(out, indent=1))
+        from reach_drake.results import atomic_write_json
+
+        atomic_write_json(args.out, out)
     return 0
 
 

@@ -30,6 +30,10 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
     .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
         [--queries 20] [--ref-seeds 5]
 
+results.json is rewritten atomically after each pool and bank with ``"complete": false``
+(per-session curves so far) and, at the end, with the means and ``"complete": true``. A
+killed run is not resumed: rerun it (deterministic; 11 minutes on 2 cores).
+
 Nothing here is fitted; it only measures.
 """
 
@@ -109,7 +113,7 @@ def main(argv=None) -> int:
     cells = {}
     out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": [e.name for e in envs],
            "seeds": a.seeds, "ref_seeds": a.ref_seeds, "queries": a.queries, "belief": vars(cfg),
-           "cells": cells,
+           "cells": cells, "complete": False,
            "command": " ".join(["studies/diagram_gap.py"] + (argv or sys.argv[1:]))}
     bar = tqdm(total=len(POOLS) * len(envs) * (2 * (a.seeds + 1) + a.ref_seeds - 1), desc="sessions")
     for pname, q in pools.items():
@@ -162,6 +166,7 @@ def main(argv=None) -> int:
         cell["per_arm_mean"] = {k: float(np.mean(v)) for k, v in cell["per_arm"].items()}
         del cell["curves"]
     out["wall_s"] = time.time() - t0
+    out["complete"] = True
     atomic_write_json(a.out / "results.json", out)
     print(f"pools: {out['pools']}; mean IoU over {len(envs)} arms "
           f"(likelihood: x {a.seeds} seeds) after {', '.join(map(str, COUNTS))} queries")
