@@ -180,3 +180,39 @@ def test_heldout_evaluation_scores_unseen_users_against_their_truth():
     occ = occupancy_grid(held.params)
     shuffled = float(np.mean([iou(occ[i], occ[(i + 1) % 6]) for i in range(6)]))
     assert m["heldout_iou"] > shuffled + 0.1
+
+
+def test_nearest_codes_finds_each_embedding_and_infer_codes_rejects_a_bad_start():
+    import torch
+
+    from reach_drake.latent import load_model
+    from reach_drake.latent.train import infer_codes, nearest_codes
+
+    m = load_model()
+    idx = torch.tensor([3, 9_999, 42, 3])
+    with torch.no_grad():
+        y = m.decoder.eval()(m.codes[idx])
+    # a target equal to an embedding's own decoded parameters is nearest to that embedding
+    # (a chunk smaller than the bank checks that indices carry across chunks)
+    np.testing.assert_array_equal(nearest_codes(m, y, chunk=1_000).numpy(), idx.numpy())
+    with pytest.raises(ValueError, match="'middle'"):
+        infer_codes(m, generate(1, seed=3).params, start="middle", steps=1, threads=1)
+
+
+def test_nearest_start_fits_held_out_users_better_than_the_mean_start():
+    # Both starts get the same steps; the objective is not convex in z, and from the mean
+    # code some users settle in the wrong basin (README "Latent model").
+    from reach_drake.envelopes import iou
+    from reach_drake.field import occupancy_grid
+    from reach_drake.latent import load_model
+    from reach_drake.latent.train import infer_codes
+
+    m = load_model()
+    held = generate(24, seed=77)
+    truth = occupancy_grid(held.params)
+
+    def score(start):
+        z = infer_codes(m, held.params, steps=60, start=start, threads=1)
+        return float(np.mean([iou(a, b) for a, b in zip(occupancy_grid(m.decode(z)), truth)]))
+
+    assert score("nearest") > score("mean") + 0.01

@@ -68,9 +68,9 @@ def test_tiny_fit_reduces_loss_and_codes_generalise():
     losses = [h["field"] for h in res.history]
     assert losses[-1] < 0.7 * losses[0]
     m = res.model
-    assert isinstance(m, ImplicitModel) and m.codes.shape == (16, 16)
+    assert isinstance(m, ImplicitModel) and m.codes.shape == (16, cfg.latent_dim)
     z = infer_codes_implicit(m, held, seed=0)
-    assert z.shape == (8, 16) and torch.isfinite(z).all()
+    assert z.shape == (8, cfg.latent_dim) and torch.isfinite(z).all()
     # the network stays frozen during inference and trainable afterwards
     assert all(p.requires_grad for p in m.net.parameters())
     occ = m.occupancy_grid(z[:2], n=8)
@@ -128,3 +128,18 @@ def test_failed_method_is_recorded_and_study_goes_on(tmp_path, monkeypatch):
     assert res["implicit"]["iou"] is None and res["implicit"]["rho"] is None
     assert "error" not in res["no_reg"] and 0 <= res["no_reg"]["iou"] <= 1
     assert "ours" not in res  # not requested
+
+
+def test_implicit_nearest_start_finds_training_users_and_rejects_a_bad_start():
+    from reach_drake.latent.implicit import nearest_codes_implicit
+
+    pop = generate(12, seed=6)
+    cfg = ImplicitConfig(hidden=48, film_hidden=48, epochs=100, batch_users=12, points=256,
+                         lr_net=1e-3, infer_steps=5, infer_points=64)
+    m = train_implicit(pop.params, cfg, progress=False).model
+    # a training user's own code fits its field best for most users (with 40 epochs instead
+    # of 100 only 3 of 12 did; chunks smaller than the bank check the index offsets)
+    idx = nearest_codes_implicit(m, pop.params, chunk=5).numpy()
+    assert idx.shape == (12,) and (idx == np.arange(12)).mean() >= 0.75
+    with pytest.raises(ValueError, match="'middle'"):
+        infer_codes_implicit(m, pop.params[np.arange(2)], start="middle")

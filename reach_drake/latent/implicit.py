@@ -57,7 +57,7 @@ class ImplicitConfig:
     """Architecture and training of the implicit baseline (sized for 2 CPU cores).
 
     Attributes:
-        latent_dim: code size (16, as the parametric model).
+        latent_dim: code size (64, as the parametric model's ``TrainConfig``).
         hidden: width of each SIREN layer.
         layers: number of FiLM-modulated sine layers (the first one included).
         film_hidden: width of the FiLM generator's two hidden layers.
@@ -77,7 +77,7 @@ class ImplicitConfig:
             (threads wait for each other at every op).
     """
 
-    latent_dim: int = 16
+    latent_dim: int = 64
     hidden: int = 128
     layers: int = 3
     film_hidden: int = 128
@@ -301,14 +301,51 @@ def train_implicit(population, config: ImplicitConfig | None = None, *, progress
     return ImplicitTrainResult(model=model, history=history, wall_time_s=time.time() - t0)
 
 
+#: Configurations at which :func:`nearest_codes_implicit` compares fields.
+NEAREST_POINTS = 1024
+
+
+def nearest_codes_implicit(model: ImplicitModel, params: FieldParams, *, points: int = NEAREST_POINTS,
+                           seed: int = 0, chunk: int = 128) -> torch.Tensor:
+    """Index (B,) of the training code whose predicted field is closest to each user's
+    true field by the inference objective's field term (smooth-L1 of tanh(f / tau)) at
+    ``points`` uniform configurations of Q shared by all users: the implicit counterpart
+    of :func:`reach_drake.latent.train.nearest_codes`."""
+    cfg = model.config
+    if not params.batch_shape:
+        params = FieldParams.stack([params])
+    p_true, signs, pairs, alpha = _true_params(params)
+    gen = torch.Generator().manual_seed(seed)
+    q, qn = _sample_q(model.space, points, gen)
+    net = model.net.eval()
+    with torch.no_grad():
+        t_true = torch.tanh(evaluate_torch(p_true, q, signs=signs, pairs=pairs, alpha=alpha) / cfg.tau)
+        best = torch.full((len(params),), float("inf"))
+        arg = torch.zeros(len(params), dtype=torch.long)
+        for s in range(0, model.codes.shape[0], chunk):
+            t_code = torch.tanh(net(qn, model.codes[s:s + chunk]) / cfg.tau)  # (C, P)
+            d = (t_true[:, None, :] - t_code[None]).abs()
+            loss = torch.where(d < 1.0, 0.5 * d**2, d - 0.5).mean(-1)  # smooth-L1, beta 1
+            lo, idx = loss.min(1)
+            better = lo < best
+            best[better], arg[better] = lo[better], idx[better] + s
+    return arg
+
+
 def infer_codes_implicit(model: ImplicitModel, params: FieldParams, *, steps: int | None = None,
                          lr: float | None = None, points: int | None = None, seed: int = 0,
-                         progress: bool = False) -> torch.Tensor:
+                         progress: bool = False, start: str = "nearest") -> torch.Tensor:
     """Codes (B, latent_dim) for unseen users: the training loss (tanh field smooth-L1 +
     l2 prior) minimised over the codes only, network frozen, all users together, fresh
-    uniform configurations every step; starts at the mean training code."""
+    uniform configurations every step. ``start``: ``"nearest"`` (default) starts each
+    code at its nearest training code (:func:`nearest_codes_implicit`), ``"mean"`` at the
+    mean training code (the earlier protocol), as the parametric model's
+    :func:`~reach_drake.latent.train.infer_codes` does. ``lr`` defaults to
+    ``config.infer_lr``."""
     from tqdm.auto import tqdm
 
+    if start not in ("nearest", "mean"):
+        raise ValueError(f"start must be 'nearest' or 'mean'; got {start!r}")
     cfg = model.config
     steps = cfg.infer_steps if steps is None else steps
     lr = cfg.infer_lr if lr is None else lr
@@ -319,8 +356,11 @@ def infer_codes_implicit(model: ImplicitModel, params: FieldParams, *, steps: in
     p_true, signs, pairs, alpha = _true_params(params)
     b = len(params)
     gen = torch.Generator().manual_seed(seed)
-    start = model.codes.mean(0, keepdim=True).repeat(b, 1)
-    z = nn.Parameter(start + 0.01 * torch.randn(start.shape, generator=gen))
+    if start == "nearest":
+        z0 = model.codes[nearest_codes_implicit(model, params, seed=seed)].clone()
+    else:
+        z0 = model.codes.mean(0, keepdim=True).repeat(b, 1)
+    z = nn.Parameter(z0 + 0.01 * torch.randn(z0.shape, generator=gen))
     opt = torch.optim.Adam([z], lr=lr)
     net = model.net.eval()
     req = [p.requires_grad for p in net.parameters()]

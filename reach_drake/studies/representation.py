@@ -55,10 +55,10 @@ PAPER_TABLE_I = {
     "implicit": {"iou": 0.827, "islands": 32.23, "rho": 0.844},
 }
 
-#: Full run (about 10 min on 2 busy cores with 1 thread): Ours and Ours (no reg) train
-#: 120 epochs (~1 s each on 2,000 users); Implicit 100 (~1.2 s each; its held-out IoU on
+#: Full run: Ours and Ours (no reg) train TrainConfig's 100 epochs (the shipped model's;
+#: ~2.5 s each on 2,000 users, 1 thread); Implicit 100 (~1.2 s each; its held-out IoU on
 #: 500 users was 0.51 after 30 epochs and 0.71 after 120).
-FULL = {"users": 2000, "held_out": 200, "epochs": 120, "implicit_epochs": 100}
+FULL = {"users": 2000, "held_out": 200, "epochs": 100, "implicit_epochs": 100}
 QUICK = {"users": 300, "held_out": 60, "epochs": 8, "implicit_epochs": 20}
 
 CSV_COLUMNS = ["method", "label", "iou", "islands", "rho", "train_rho", "iou_std", "islands_median",
