@@ -256,8 +256,9 @@ def train(population, config: TrainConfig | None = None, *, anchor_sets: list[An
 
 #: Adam step size of :func:`infer_codes` by start: a code started at its nearest training
 #: embedding is refined with smaller steps than one started at the mean (measured on the
-#: shipped model's 200 held-out generated users, test seed: mean start 0.05 -> IoU 0.792,
-#: nearest start 0.05 -> 0.790, nearest start 0.01 -> 0.813, mean start 0.01 -> 0.726).
+#: previous, latent-16 shipped model's 200 held-out generated users, test seed: mean start
+#: 0.05 -> IoU 0.792, nearest start 0.05 -> 0.790, nearest start 0.01 -> 0.812, mean start
+#: 0.01 -> 0.726).
 INFER_LR = {"mean": 0.05, "nearest": 0.01}
 
 
