@@ -13,6 +13,7 @@ without / with the generator's coupled joint limits (default: the generator's de
 Never uses real arms (choices are made on these).
 """
 import sys, time, json
+from dataclasses import asdict
 import numpy as np
 from reach_drake.population import GeneratorConfig, generate
 from reach_drake.latent.train import TrainConfig, evaluate_heldout, train
@@ -34,5 +35,4 @@ heldout = evaluate_heldout(res.model, held_pop, threads=1)
 if save:
     res.model.save(save)
 tp = occupancy_grid(res.model.decode(res.model.codes[:200])); tt2 = occupancy_grid(tr.params[:200])
-from dataclasses import asdict
 print(json.dumps({"args": sys.argv[1:], "config": asdict(cfg), "infer_start": "nearest", "heldout_iou": heldout["heldout_iou"], "train_iou": float(np.mean([iou(a, b) for a, b in zip(tp, tt2)])), "train_s": tt, "total_s": time.time() - t}), flush=True)

@@ -216,3 +216,16 @@ def test_nearest_start_fits_held_out_users_better_than_the_mean_start():
         return float(np.mean([iou(a, b) for a, b in zip(occupancy_grid(m.decode(z)), truth)]))
 
     assert score("nearest") > score("mean") + 0.01
+
+
+def test_chunked_argmin_equals_the_whole_matrix_argmin():
+    import torch
+
+    from reach_drake.latent.losses import chunked_argmin
+
+    loss = torch.rand(5, 23, generator=torch.Generator().manual_seed(0))
+    loss[2, 7] = loss[2, 19] = -1.0  # a tie across blocks goes to the lower index
+    for chunk in (1, 4, 23, 100):
+        got = chunked_argmin(23, chunk, lambda s, e: loss[:, s:e])
+        torch.testing.assert_close(got, loss.argmin(1))
+    assert chunked_argmin(23, 4, lambda s, e: loss[:, s:e])[2] == 7

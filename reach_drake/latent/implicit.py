@@ -50,6 +50,7 @@ from torch import nn
 
 from ..field import FieldParams, evaluate_torch
 from ..space import DEFAULT_GRID_N, SPACE, JointSpace
+from .losses import chunked_argmin
 
 
 @dataclass
@@ -318,18 +319,17 @@ def nearest_codes_implicit(model: ImplicitModel, params: FieldParams, *, points:
     gen = torch.Generator().manual_seed(seed)
     q, qn = _sample_q(model.space, points, gen)
     net = model.net.eval()
+
+    def block(s, e):  # (B, e - s): _field_loss's smooth-L1 of tanh(f / tau) per user and code
+        t_code = torch.tanh(net(qn, model.codes[s:e]) / cfg.tau)[None]  # (1, C, P)
+        t = t_true[:, None, :]  # (B, 1, P)
+        return torch.nn.functional.smooth_l1_loss(t.expand(-1, t_code.shape[1], -1),
+                                                  t_code.expand(t.shape[0], -1, -1),
+                                                  reduction="none").mean(-1)
+
     with torch.no_grad():
         t_true = torch.tanh(evaluate_torch(p_true, q, signs=signs, pairs=pairs, alpha=alpha) / cfg.tau)
-        best = torch.full((len(params),), float("inf"))
-        arg = torch.zeros(len(params), dtype=torch.long)
-        for s in range(0, model.codes.shape[0], chunk):
-            t_code = torch.tanh(net(qn, model.codes[s:s + chunk]) / cfg.tau)  # (C, P)
-            d = (t_true[:, None, :] - t_code[None]).abs()
-            loss = torch.where(d < 1.0, 0.5 * d**2, d - 0.5).mean(-1)  # smooth-L1, beta 1
-            lo, idx = loss.min(1)
-            better = lo < best
-            best[better], arg[better] = lo[better], idx[better] + s
-    return arg
+        return chunked_argmin(model.codes.shape[0], chunk, block)
 
 
 def infer_codes_implicit(model: ImplicitModel, params: FieldParams, *, steps: int | None = None,

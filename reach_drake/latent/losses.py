@@ -25,6 +25,22 @@ def recon_loss(y_pred, y_true, box_dims: slice) -> tuple[torch.Tensor, torch.Ten
     return box, prim
 
 
+def chunked_argmin(n: int, chunk: int, block_loss) -> torch.Tensor:
+    """Column index (B,) of each row's minimum of a (B, n) loss matrix that is built in
+    blocks of at most ``chunk`` columns: ``block_loss(start, stop)`` returns the (B,
+    stop - start) block. Ties go to the lower index. Used by the held-out code inference
+    to find each user's nearest training code without holding all B x n losses."""
+    best = arg = None
+    for s in range(0, n, chunk):
+        lo, idx = block_loss(s, min(s + chunk, n)).min(1)
+        if best is None:
+            best, arg = lo, idx + s
+        else:
+            better = lo < best
+            best, arg = torch.where(better, lo, best), torch.where(better, idx + s, arg)
+    return arg
+
+
 def hamming(a: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
     """Pairwise Hamming distances between binary signatures (B, C) (float 0/1)."""
     b = a if b is None else b

@@ -270,24 +270,24 @@ def nearest_codes(model, y_true, *, chunk: int | None = None):
     import torch
     import torch.nn.functional as F
 
+    from .losses import chunked_argmin
+
     box = model.codec.box_dims
     dec = model.decoder.eval()
     if chunk is None:  # about 160 MB of float32 per chunk
         chunk = max(16, int(4e7 // max(1, y_true.shape[0] * y_true.shape[1])))
-    best = torch.full((y_true.shape[0],), float("inf"))
-    arg = torch.zeros(y_true.shape[0], dtype=torch.long)
+
+    def block(s, e):  # (B, e - s): box term + primitive term, each a mean as in recon_loss
+        yb = dec(model.codes[s:e])
+        loss = torch.zeros(y_true.shape[0], yb.shape[0])
+        for part in (slice(box.start, box.stop), slice(box.stop, None)):
+            a, b = y_true[:, None, part], yb[None, :, part]
+            loss += F.smooth_l1_loss(a.expand(-1, b.shape[1], -1), b.expand(a.shape[0], -1, -1),
+                                     reduction="none").mean(-1)
+        return loss
+
     with torch.no_grad():
-        for s in range(0, model.codes.shape[0], chunk):
-            yb = dec(model.codes[s:s + chunk])  # (C, D)
-            loss = torch.zeros(y_true.shape[0], yb.shape[0])
-            for part in (slice(box.start, box.stop), slice(box.stop, None)):
-                a, b = y_true[:, None, part], yb[None, :, part]
-                loss += F.smooth_l1_loss(a.expand(-1, b.shape[1], -1), b.expand(a.shape[0], -1, -1),
-                                         reduction="none").mean(-1)
-            lo, idx = loss.min(1)
-            better = lo < best
-            best[better], arg[better] = lo[better], idx[better] + s
-    return arg
+        return chunked_argmin(model.codes.shape[0], chunk, block)
 
 
 def infer_codes(model, params, *, steps: int = 300, lr: float | None = None, w_prior: float = 1e-3,
