@@ -35,6 +35,7 @@ rebuilds it or builds one from other recordings.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -343,6 +344,25 @@ def parts_folder(out: Path) -> Path:
     (``FILE.parts/``: rows.jsonl and a results.json marked incomplete); removed once FILE
     is written, kept by an interrupted run for ``--resume``."""
     return Path(out).with_name(Path(out).name + ".parts")
+
+
+def prior_logits(n_latent: int, n_extra: int, share: float | None = None) -> np.ndarray:
+    """Prior log-weights of a bank of ``n_latent`` latent members followed by ``n_extra``
+    reference members.
+
+    ``share`` is the prior probability that the person resembles one of the references
+    (their members' total mass), spread evenly over each group; ``None`` keeps every member
+    equally likely (the references then hold ``n_extra / (n_latent + n_extra)``)."""
+    n_latent, n_extra = int(n_latent), int(n_extra)
+    if n_latent < 1 or n_extra < 0:
+        raise ValueError(f"need n_latent >= 1 and n_extra >= 0; got {n_latent}, {n_extra}")
+    if share is None or n_extra == 0:
+        return np.zeros(n_latent + n_extra)
+    share = float(share)
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"reference share must be in (0, 1); got {share!r}")
+    return np.concatenate([np.full(n_latent, math.log((1.0 - share) / n_latent)),
+                           np.full(n_extra, math.log(share / n_extra))])
 
 
 # ------------------------------------------------------------- the belief's bank

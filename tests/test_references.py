@@ -9,6 +9,7 @@ from reach_drake.references import (
     Reference,
     load_references,
     perturb,
+    prior_logits,
     reference_bank,
     save_references,
 )
@@ -124,3 +125,19 @@ def test_shipped_references_fit_the_shared_arms(data_dir):
         assert np.all(r.params.lower >= SPACE.lower) and np.all(r.params.upper <= SPACE.upper)
         # distance-like fields (REFERENCE_DISTANCE_WEIGHT): a plain fit gives ~7 rad here
         assert np.median(np.abs(evaluate(r.params, q))) < 2.0
+
+
+def test_prior_logits_give_the_references_their_share():
+    from scipy.special import logsumexp
+
+    l = prior_logits(1000, 40, 0.5)
+    assert l.shape == (1040,)
+    assert np.exp(logsumexp(l[1000:])) == pytest.approx(0.5)
+    assert np.exp(logsumexp(l)) == pytest.approx(1.0)
+    assert np.ptp(l[:1000]) == 0 and np.ptp(l[1000:]) == 0  # even within each group
+    assert l[1000] - l[0] == pytest.approx(np.log(1000 / 40))
+    assert not prior_logits(1000, 40).any()  # None: every member equally likely
+    assert not prior_logits(1000, 0, 0.3).any()  # no references: nothing to share
+    for bad in (0.0, 1.0, -0.2, 1.5):
+        with pytest.raises(ValueError, match=repr(bad)):
+            prior_logits(1000, 40, bad)

@@ -151,6 +151,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "reach_drake/data/references.npz; see reach-drake references)")
     p.add_argument("--per-reference", type=int, default=None, metavar="N",
                    help="bank members per reference (default: 500; --quick: 50)")
+    p.add_argument("--reference-share", type=float, default=None, metavar="P",
+                   help="prior probability of the reference members in ours_references, "
+                        "in (0, 1) (default: every member equally likely)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
     add_belief_arguments(p, ("gamma", "eta", "delta", "lapse"), notes={
@@ -453,6 +456,7 @@ def run(args) -> int:
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
     from ..residual import DEFAULT_RESIDUAL, corrected_occupancy, vote_at
+    from ..references import prior_logits as reference_prior
     from ..results import ResultsRun, UserError, prepare_out_dir
     from ..space import SPACE
 
@@ -482,6 +486,8 @@ def run(args) -> int:
         per_ref = args.per_reference or (50 if args.quick else DEFAULT_PER_REFERENCE)
         if per_ref < 1:
             raise UserError(f"--per-reference must be >= 1; got {per_ref}")
+        if args.reference_share is not None and not 0.0 < args.reference_share < 1.0:
+            raise UserError(f"--reference-share must be in (0, 1); got {args.reference_share}")
 
     try:
         model = load_model(args.model)
@@ -498,6 +504,8 @@ def run(args) -> int:
               "data_dir": str(args.data_dir),
               "references": [str(args.references or "shipped"),
                              per_ref or args.per_reference or (50 if args.quick else _default_per_reference())]}
+    if getattr(args, "reference_share", None) is not None:  # absent: the hash of earlier runs
+        config["reference_share"] = args.reference_share
     rr = ResultsRun(args.out, command="bench active", config=config, resume=bool(args.resume))
     if rr.resumed:
         print(f"resuming: {rr.resumed} rows already in {rr.rows_path}", flush=True)
@@ -563,7 +571,7 @@ def run(args) -> int:
         results["settings"]["references"] = {
             "file": str(args.references or "shipped"), "per_reference": per_ref,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
-            "leave_subject_out": True, "banks": {}}  # test subject -> references used
+            "leave_subject_out": True, "prior_share": args.reference_share, "banks": {}}  # test subject -> references used
         for s in settings:  # which references each test subject's bank holds (cheap: names only)
             subs = sorted({real_subject[e.name] for e in real_envs}) if s in REAL_SETTINGS else [None]
             for sub in subs:
@@ -624,13 +632,17 @@ def run(args) -> int:
         if method == "ours_references":
             k = ("references", subject)
         if k not in beliefs:
+            prior = None
             if method == "ours_references":
-                beliefs[k] = Belief(reference_pool(subject)[0], cfg)
+                rpool = reference_pool(subject)[0]
+                prior = reference_prior(pool.n_fields, rpool.n_fields - pool.n_fields, args.reference_share)
+                beliefs[k] = (Belief(rpool, cfg, prior), prior)
             else:
-                beliefs[k] = Belief(raw_pool if k == "raw" else pool,
-                                    replace(cfg, acquisition="bald") if k == "bald" else cfg)
-        beliefs[k].reset()
-        return beliefs[k]
+                beliefs[k] = (Belief(raw_pool if k == "raw" else pool,
+                                     replace(cfg, acquisition="bald") if k == "bald" else cfg), prior)
+        belief, prior = beliefs[k]
+        belief.reset(prior)
+        return belief
 
     def active(belief, t, used):
         return belief.next_query()[0]
