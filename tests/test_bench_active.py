@@ -202,6 +202,12 @@ def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path, cap
         lines = err.err.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], (name, err.err)
         assert "decoded" not in err.out  # refused before the expensive work
+    for share in ("1.5", "0"):  # the references' prior mass must be a probability
+        capsys.readouterr()
+        assert main(["bench", "active", "--quick", "--out", str(tmp_path / "o_share"), "--data-dir", str(DATA),
+                     "--reference-share", share]) == 2
+        err = capsys.readouterr()
+        assert f"--reference-share must be in (0, 1); got {float(share)}" in err.err and "decoded" not in err.out
     # as a user runs it: no traceback, exit 2, one line naming the file
     for argv, needle in ((["--data-dir", str(text)], cases["text"][1]),
                          (["--out", str(tmp_path / "afile")], str(tmp_path / "afile")),
