@@ -77,6 +77,32 @@ def test_query_pool_keeps_the_arm_above_the_table():
     assert clear_of_scene(reach, s, DEFAULT_BODY)[0] and path_clear(reach, s, DEFAULT_BODY)[0]
 
 
+def test_query_pool_keeps_the_fingertips_above_the_table_edge():
+    """Participant 2's calibration query 17 (latent-64 ARAT run): hand low in front of the
+    body; its palm centre stays in front of the table but the fingertips (the hand's
+    collision box, 13.6 cm beyond the palm centre) dip below the top at its front edge on
+    the path from rest. In the plant the hand then caught on the edge on the way back to
+    rest and stayed wedged there: every later reach started under the table and ended
+    ~0.6 m from its shelf goal. Such a posture must not be in the query pool."""
+    from reach_drake.body import (DEFAULT_BODY, DEFAULT_REST_POSTURE, P_WTABLE, TABLE_TOP_SIZE,
+                                  TABLE_TOP_Z, _chain)
+    from reach_drake.space import SPACE
+
+    s = load_arat_scenario()
+    wedging = np.array([[-0.289, -0.785, -0.115, 2.094], [0.180, -0.785, -0.115, 2.094],
+                        [0.180, -0.785, 0.376, 2.094], [1.118, -0.785, 0.376, 1.745]])
+    assert not path_clear(wedging, s, DEFAULT_BODY, rest=DEFAULT_REST_POSTURE).any()
+    # every pool posture's path from rest keeps the fingertip above the top where over the table
+    grid = SPACE.grid(8)
+    keep = grid[path_clear(grid, s, DEFAULT_BODY, rest=DEFAULT_REST_POSTURE)]
+    assert 1000 < len(keep) < len(grid)
+    for f in np.linspace(0.0, 1.0, 16)[1:]:
+        ch = _chain(DEFAULT_REST_POSTURE + f * (keep - DEFAULT_REST_POSTURE), DEFAULT_BODY)
+        tip = ch.p_WWrist + DEFAULT_BODY.hand_length * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
+        over = np.all(np.abs(tip[:, :2] - P_WTABLE[:2]) <= np.asarray(TABLE_TOP_SIZE) / 2 + 0.03, axis=1)
+        assert np.all(tip[over, 2] >= TABLE_TOP_Z + 0.03 - 1e-9)
+
+
 @pytest.fixture(scope="module")
 def arat_session():
     """A --quick participant's ARAT Diagram (with the Panda) and a fresh Session on it."""

@@ -80,7 +80,7 @@ truth says reachable: contact on the path, not a controller bug (with the shelf'
 collisions filtered out the same reaches arrive within 1 mm). A person would go around
 the board; the controller cannot, so by default the arm does not collide with the shelf
 (the cube does rest on it), and the query pool keeps only configurations whose straight
-path from rest keeps elbow, wrist and hand above the table top where over it
+path from rest keeps elbow, wrist, hand and fingertips above the table top where over it
 (:func:`path_clear`), so query outcomes are about the person's capability.
 
 Session: ``calibration_queries`` active queries at the first tension (uniform prior,
@@ -908,14 +908,22 @@ def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on
 
 # ------------------------------------------------------------------ one participant
 def clear_of_scene(q, scenario: AratScenario, body) -> np.ndarray:
-    """Configurations q (M, 4) whose elbow, wrist and hand are 3 cm above the table top
-    where they are over it (its footprint widened by 3 cm)
+    """Configurations q (M, 4) whose elbow, wrist, hand (palm centre) and fingertips are
+    3 cm above the table top where they are over it (its footprint widened by 3 cm)
     (and, with ``arm_shelf_contact``, 5 cm clear of the shelf's board) (the query pool: a query
-    posture inside the furniture is not an attempt at the person's reach)."""
+    posture inside the furniture is not an attempt at the person's reach).
+
+    The fingertip (the far end of the hand's collision box, ``hand_length`` from the
+    wrist, 13.6 cm beyond the palm centre for the default body) matters: without it, low
+    postures in front of the table whose path from rest sweeps the fingers below the top
+    at its front edge passed, and in the plant the hand caught on that edge on the way
+    back to rest and stayed wedged, so every later reach of the session started under the
+    table (participant 2 of the latent-64 run: all its ~0.6 m misses)."""
     from ..body import P_WTABLE, TABLE_TOP_SIZE, TABLE_TOP_Z, _chain, hand_positions_np
 
     ch = _chain(np.asarray(q, dtype=float), body)
-    pts = np.stack([ch.p_WElbow, ch.p_WWrist, hand_positions_np(q, body=body)], axis=1)  # (M, 3, 3)
+    tip = ch.p_WWrist + body.hand_length * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
+    pts = np.stack([ch.p_WElbow, ch.p_WWrist, hand_positions_np(q, body=body), tip], axis=1)  # (M, 4, 3)
     c = np.asarray(scenario.shelf_position, dtype=float)
     lo = c + [-0.15 - 0.05, -0.40 - 0.05, shelf_board_top() - 0.02 - 0.05]
     hi = c + [0.15 + 0.05, 0.40 + 0.05, shelf_board_top() + 0.05]
