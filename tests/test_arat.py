@@ -292,3 +292,95 @@ def test_ray_local_mode_gives_the_in_process_results(quick_run, tmp_path):
     for name in METHODS:
         assert a["methods"][name]["trials"] == b["methods"][name]["trials"]
         assert a["methods"][name]["volume"] == b["methods"][name]["volume"]
+
+
+def test_an_attempt_from_rest_starts_at_rest_and_a_wedged_one_is_flagged(arat_session):
+    """The start check (Session.start_state) reads the TRUE arm posture and the arm-table
+    gap from the plant when the reach starts: ~0 rad and no contact from rest; after the
+    posture that wedged participant 2's hand on the table's front edge (see the test
+    above; it is no longer in the query pool, attempted here on purpose), the next reach
+    starts ~0.5 rad off rest with the arm on the table, and start_check counts it."""
+    from reach_drake.studies.arat import OFF_REST_RAD, START_KEYS, Session, start_check, start_warning
+
+    s, fixture_session = arat_session
+    session = Session(fixture_session.built, s, seed=2)  # its own Context
+    reach = np.deg2rad([10.0, 60.0, 0.0, 30.0])
+    session.attempt(reach)
+    normal = dict(session.last_start)
+    assert set(normal) == set(START_KEYS)
+    assert normal["start_from_rest_rad"] < 0.05 and normal["start_from_rest_norm_rad"] < 0.05
+    assert normal["start_table_contact"] is False and normal["start_table_gap_m"] > 0.01
+    session.attempt(reach)  # back at rest after a clear reach
+    assert session.last_start["start_from_rest_rad"] < 0.05
+    session.attempt(np.array([-0.289, -0.785, -0.115, 2.094]))  # the wedging posture
+    session.attempt(reach)
+    wedged = dict(session.last_start)
+    assert wedged["start_from_rest_rad"] > OFF_REST_RAD and wedged["start_table_contact"] is True
+    check = start_check([{"attempt": 0, **normal}, {"attempt": 1, **wedged},
+                         {"attempt": 2, "start_from_rest_rad": None}])  # never attempted: skipped
+    assert check["attempts"] == 2 and check["off_rest"] == 1 and check["in_table_contact"] == 1
+    assert check["off_rest_events"][0]["attempt"] == 1
+    assert check["max_start_from_rest_rad"] == wedged["start_from_rest_rad"]
+    assert "1 of 2 attempts" in start_warning(check, "participant_1")
+    assert start_warning(start_check([normal]), "participant_1") is None
+
+
+def test_study_start_check_merges_the_phases_and_names_the_participants():
+    from reach_drake.studies.arat import start_check, study_start_check
+
+    def ev(d, p):
+        return {"participant": p, "start_from_rest_rad": d, "start_from_rest_norm_rad": d,
+                "start_table_gap_m": 0.03, "start_table_contact": False}
+
+    rows = [{"participant": p, "spots": {"start_check": start_check([ev(0.0, p)])},
+             "calibration": {"start_check": start_check([ev(0.01, p), ev(0.5 if p == 3 else 0.0, p)])},
+             "methods": {m: {"start_check": start_check([ev(0.02, p)])} for m in METHODS}}
+            for p in (1, 3)]
+    rows.append({"participant": 4, "failed": True, "error": "x"})
+    sc = study_start_check(rows)
+    assert sc["attempts"] == 2 * (1 + 2 + len(METHODS)) and sc["off_rest"] == 1
+    assert sc["participants_off_rest"] == [3] and sc["calibration"]["off_rest"] == 1
+    assert sc["max_start_from_rest_rad"] == 0.5 and sc["methods"]["plain"]["off_rest"] == 0
+
+
+def test_quick_results_record_where_every_attempt_started(quick_run):
+    out, _ = quick_run
+    r = json.loads((out / "results.json").read_text())
+    sc = r["start_check"]
+    assert sc["threshold_rad"] == 0.2 and sc["off_rest"] == 0 and sc["participants_off_rest"] == []
+    assert sc["attempts"] > 0 and sc["max_start_from_rest_rad"] < 0.2
+    n = 0
+    for m in r["methods"].values():
+        for t in m["trials"]:
+            for a in t["attempts"]:
+                assert 0.0 <= a["start_from_rest_rad"] < 0.2 and a["start_table_contact"] is False
+                n += 1
+    queries = sum(q.get("start_from_rest_rad") is not None
+                  for m in r["methods"].values() for t in m["trials"] for q in t.get("queries", []))
+    assert n + queries == sum(sc["methods"][name]["attempts"] for name in METHODS)
+
+
+def test_a_released_diagram_lets_go_of_what_its_python_systems_held():
+    """pydrake keeps a Diagram's Python systems alive for good (their callbacks); after
+    release_python_systems, what they referred to (here an array standing in for a
+    participant's pool) is freed."""
+    import gc
+    import weakref
+
+    from pydrake.systems.framework import DiagramBuilder
+
+    from reach_drake.body import DEFAULT_REST_POSTURE
+    from reach_drake.studies.arat import release_python_systems
+    from reach_drake.systems.coordinator import StudyCoordinator
+
+    builder = DiagramBuilder()
+    system = builder.AddSystem(StudyCoordinator(rest=DEFAULT_REST_POSTURE))
+    big = np.zeros(1000)
+    system.held = big
+    ref = weakref.ref(big)
+    diagram = builder.Build()
+    del big
+    assert release_python_systems(diagram) == 1 and not system.__dict__
+    del system, diagram, builder
+    gc.collect()
+    assert ref() is None

@@ -76,6 +76,13 @@ def check_results_shape(results: dict, path):
         assert t["outcome"] == int(t["status"] == "reached")
     assert on_disk["real_time_factor"] > 0 and on_disk["done"]
     assert on_disk["complete"] is True and on_disk["progress"]["done"] == on_disk["observed"]
+    # where each reach started (measured posture against rest; None: never attempted)
+    for t in trials:
+        assert (t["start_from_rest_rad"] is None) == (t["t_attempt"] is None)
+    sc = on_disk["start_check"]
+    assert sc["threshold_rad"] == 0.2 and sc["attempts"] == sum(t["t_attempt"] is not None for t in trials)
+    assert sc["off_rest"] == sum(t["start_from_rest_rad"] is not None and t["start_from_rest_rad"] > 0.2
+                                 for t in trials)
     return on_disk
 
 
@@ -90,6 +97,8 @@ def test_sessions_move_the_belief_toward_the_participant(bank_model, tmp_path):
         assert on_disk["participant"]["index"] == index
         overhead = on_disk["belief_overhead"]
         assert overhead["same_posterior"] and overhead["observations"] == QUERIES
+        # every reach started from rest (within the sensor's noise)
+        assert on_disk["start_check"]["off_rest"] == 0, on_disk["start_check"]
         initial.append(on_disk["iou"][0])
         final.append(on_disk["final_iou"])
     print(f"\nIoU before -> after {QUERIES} queries: "

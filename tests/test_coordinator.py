@@ -101,12 +101,12 @@ class FakeArm(LeafSystem):
         state.set_value(self._q, q + step)
 
 
-def build(config, panda, planner=None):
+def build(config, panda, planner=None, arm=None):
     builder = DiagramBuilder()
     coordinator = builder.AddSystem(StudyCoordinator(config=config, rest=DEFAULT_REST_POSTURE))
     planner = builder.AddSystem(planner if planner is not None else ScriptedPlanner())
     panda = builder.AddSystem(panda)
-    arm = builder.AddSystem(FakeArm())
+    arm = builder.AddSystem(arm if arm is not None else FakeArm())
     ack = builder.AddSystem(Demultiplexer(6, 1))  # the "belief" applies at once: id = element 5
     for src, dst in (
         (planner.query_output, coordinator.query_input),
@@ -288,3 +288,39 @@ def test_a_scenario_file_with_a_budget_beyond_the_limit_is_refused_naming_the_fi
     path.write_text("session: {num_queries: 10000000}\n")
     with pytest.raises(ValueError, match=r"big\.yaml.*num_queries = 10000000 is more than the limit of 10000"):
         load_scenario(filename=path)
+
+
+class WedgedArm(FakeArm):
+    """A FakeArm that never gets back to rest: once it has left rest for a query it stays
+    where the last query took it when sent to rest (a wedged arm)."""
+
+    def _update(self, context, state):
+        if np.allclose(self.target_input.Eval(context), DEFAULT_REST_POSTURE):
+            return EventStatus.DidNothing()
+        return super()._update(context, state)
+
+
+def test_each_trial_records_how_far_from_rest_its_reach_started():
+    from reach_drake.systems.coordinator import OFF_REST_RAD, start_summary, start_warning
+
+    config = CoordinatorConfig(num_queries=3, hold_time=0.2, settle_time=0.4, rest_timeout=0.5)
+    simulator, coordinator, _ = build(config, FakePanda(fail={3}))
+    cc, _ = run_until_done(simulator, coordinator)
+    trials = coordinator.trials(cc)
+    assert [t["start_from_rest_rad"] is None for t in trials] == [False, False, True, False]  # 3rd: not presented
+    assert all(t["start_from_rest_rad"] < 0.01 for t in trials if t["observed"])  # the arm was back at rest
+    summary = start_summary([t["start_from_rest_rad"] for t in trials])
+    assert summary["attempts"] == 3 and summary["off_rest"] == 0 and start_warning(summary, "s") is None
+
+    # the same session with an arm that never returns to rest: every reach after the
+    # first starts where the previous one ended (after rest_timeout), and is flagged
+    simulator, coordinator, _ = build(config, FakePanda(fail={3}), arm=WedgedArm())
+    cc, _ = run_until_done(simulator, coordinator)
+    trials = [t for t in coordinator.trials(cc) if t["observed"]]
+    assert trials[0]["start_from_rest_rad"] < 0.01
+    for t in trials[1:]:
+        assert t["start_from_rest_rad"] > OFF_REST_RAD
+        assert t["t_attempt"] - t["t_request"] >= config.rest_timeout - 0.05  # it waited, then went
+    summary = start_summary([t["start_from_rest_rad"] for t in coordinator.trials(cc)])
+    assert summary["attempts"] == 3 and summary["off_rest"] == 2
+    assert "2 of 3 attempts" in start_warning(summary, "calibration session")

@@ -129,3 +129,61 @@ def test_the_process_pool_gives_the_in_process_results(tmp_path):
     assert cli_main(["study", "sandwich", "--quick", "--out", str(b), "--workers", "2", "--no-progress"]) == 0
     ra, rb = (json.loads((d / "results.json").read_text()) for d in (a, b))
     assert ra["measures"] == rb["measures"] and ra["friedman"] == rb["friedman"]
+
+
+def test_the_task_records_how_far_from_rest_each_items_reaches_started():
+    """TaskCoordinator alone, driven port by port: the first attempt starts at rest
+    (~0); the measured posture then stays at the reach's end (a wedged arm), so the
+    second attempt starts after rest_timeout ~0.6 rad off rest and is counted."""
+    from pydrake.systems.analysis import Simulator
+
+    from reach_drake.systems.coordinator import OFF_REST_RAD
+    from reach_drake.systems.task_coordinator import (R_ATTEMPTS, R_OFF_REST, R_START_REST_MAX, TaskConfig,
+                                                      TaskCoordinator)
+
+    rest, q_star = np.deg2rad([10.0, 10.0, 0.0, 95.0]), np.deg2rad([20.0, 40.0, 0.0, 60.0])
+    item = np.array([0.5, -0.2, 0.75])
+    goal = item + [0.0, 0.0, 0.02 + 0.03]
+    system = TaskCoordinator(config=TaskConfig(rest_timeout=0.5), conditions=[0], item_names=["bread"],
+                             item_half_heights=[0.02], rest=rest, home_p_W=np.array([0.8, -0.2, 1.2]),
+                             choose_posture=lambda g: q_star,
+                             hand_position=lambda q: goal if np.allclose(q, q_star, atol=1e-3) else goal + 0.3,
+                             strength_upper=np.full(4, 50.0), strength_lower=np.full(4, -50.0))
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    fixed = {"calibration_done": [1.0], "calibration_panda_command": np.zeros(4), "calibration_human_target": rest,
+             "measured_q": rest, "presenting": [0.0], "ik_success": [1.0], "command_id": [0.0],
+             "placement": np.zeros(6), "item_positions": item, "tcp_position": np.zeros(3),
+             "human_actuation": np.zeros(4)}
+    for name, value in fixed.items():
+        system.GetInputPort(name).FixValue(context, np.asarray(value, dtype=float))
+
+    def run_until(phase):
+        while system.phase(context) != phase:
+            assert context.get_time() < 20.0, system.phase(context)
+            simulator.AdvanceTo(context.get_time() + 0.04)
+
+    run_until("plan")
+    request = system.placement_request_output.Eval(context)
+    system.GetInputPort("placement").FixValue(context, np.r_[0.0, request[:3], 1.0, request[4]])  # leave it
+    run_until("attempt")
+    (row,) = system.records(context)
+    assert row[R_START_REST_MAX] < 1e-9 and row[R_OFF_REST] == 0  # from rest
+    run_until("rest")  # judged a miss (measured still at rest)
+    system.GetInputPort("measured_q").FixValue(context, q_star)  # the arm stays out there
+    run_until("done")
+    (row,) = system.records(context)
+    assert row[R_ATTEMPTS] == 2 and row[R_OFF_REST] == 1
+    assert row[R_START_REST_MAX] == pytest.approx(np.max(np.abs(q_star - rest))) and row[R_START_REST_MAX] > OFF_REST_RAD
+
+
+def test_quick_results_record_where_the_attempts_started(quick_run):
+    sc = json.loads((quick_run / "start_check.json").read_text())
+    assert sc["threshold_rad"] == 0.2 and sc["attempts"] > 0
+    assert sc["calibration"]["attempts"] == 2 and sc["task"]["attempts"] >= 2 * 5  # 2 items x 5 conditions
+    assert sc["off_rest"] == 0 and sc["participants_off_rest"] == [] and sc["max_start_from_rest_rad"] < 0.2
+    rows = [json.loads(line) for line in (quick_run / "rows.jsonl").read_text().splitlines()[1:]]
+    good = [x["row"] for x in rows if not x["row"].get("failed")]
+    assert len(good) == 1
+    for item in good[0]["items"]:
+        assert 0.0 <= item["start_from_rest_max_rad"] < 0.2 and item["off_rest_attempts"] == 0

@@ -117,6 +117,25 @@ when none: ``readapted`` says which). Added: ``per_participant`` lists, ``truth_
 per method ``placements`` (:func:`placement_summary`: the Panda's moves, succeeded,
 failed, placement error, robot time) and per trial ``moves``.
 ``OUT/arat.png``: estimated volumes of both methods beside the true one, and IoU.
+
+Start check (nothing else checks that a reach starts from rest; a hand caught on the
+table's edge once left the arm wedged and every later reach of the session started under
+the table): every attempt record (spot selection's simulated attempts, calibration and
+on-failure queries, cube attempts) carries, from the plant at the moment the reach
+starts (after ``rest_time`` at rest), ``start_from_rest_rad`` (largest joint difference
+of the TRUE posture from rest, max-abs), ``start_from_rest_norm_rad`` (Euclidean),
+``start_table_gap_m`` (smallest signed distance between the arm's links and the table)
+and ``start_table_contact`` (gap <= ``CONTACT_GAP_M``). Summaries (:func:`start_check`):
+``spots.start_check``, ``calibration.start_check`` and per method ``start_check`` in each
+row; ``results["start_check"]`` for the study (:func:`study_start_check`: totals, by
+phase, ``participants_off_rest``). Attempts that started more than ``OFF_REST_RAD`` =
+0.2 rad off rest print a warning.
+
+Memory: pydrake never frees a Diagram holding Python LeafSystems, so each participant's
+Diagram, and with it its candidate pool and Belief workspaces (~0.9 GB with the
+latent-64 bank), used to stay alive for the rest of the process; :func:`run_participant`
+now clears what those systems refer to when the participant is done
+(:func:`release_python_systems`).
 """
 
 
@@ -145,6 +164,16 @@ CUBE_START_XY = (0.95, 0.30)
 #: shelf board): the cube may overhang a little but stands.
 SUPPORT_MARGIN = 0.01
 METHODS = ("plain", "adaptive")
+#: An attempt whose arm starts more than this far from the rest posture (largest joint
+#: difference of the TRUE posture, rad) is counted as started off rest
+#: (``start_from_rest``): a wedged arm (e.g. a hand caught on the table's edge) makes
+#: every later reach start from the wrong place (module docstring, "Start check").
+OFF_REST_RAD = 0.2
+#: The arm counts as touching the table when one of its link geometries (upper arm,
+#: forearm, hand) is within this distance [m] of one of the table's.
+CONTACT_GAP_M = 0.002
+#: The start check's fields of every attempt record (Session.start_state).
+START_KEYS = ("start_from_rest_rad", "start_from_rest_norm_rad", "start_table_gap_m", "start_table_contact")
 MAX_MEMBERS = 500  # posterior members used for placement decisions (as the sandwich study)
 
 
@@ -529,6 +558,10 @@ class AratDiagram:
     planner: Any
     pool: Any
     visualizer: Any = None
+    # Collision geometries of the arm's links (upper arm, forearm, hand) and of the table
+    # (for the start check's contact test, Session.start_state).
+    arm_geometries: tuple = ()
+    table_geometries: tuple = ()
 
 
 def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, meshcat=None) -> AratDiagram:
@@ -571,7 +604,7 @@ def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, 
     parser = make_parser(plant)
     register_models(parser)
     human = add_human_arm(plant, parser=parser)
-    add_table(plant, parser=parser)
+    table = add_table(plant, parser=parser)
     (shelf,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/shelf.sdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("shelf", shelf),
                      RigidTransform(np.asarray(scenario.shelf_position, dtype=float)))
@@ -582,6 +615,10 @@ def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, 
                      names=("cube",), start_xy={"cube": CUBE_START_XY}, half_heights={"cube": CUBE_HALF})
     plant.Finalize()
     cube_body = cube.bodies[0]
+    arm_geometries = tuple(g for name in ("upper_arm", "forearm", "hand_link")
+                           for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(name, human)))
+    table_geometries = tuple(g for b in plant.GetBodyIndices(table)
+                             for g in plant.GetCollisionGeometriesForBody(plant.get_body(b)))
     # The person's hand closes on the cube: hand-cube contact is not simulated (success
     # is judged from the hand's position, as in the sandwich study); nor is person-Panda
     # contact (the robot keeps clear by its IK and parks before the person reaches).
@@ -626,7 +663,8 @@ def build_arat_diagram(scenario: AratScenario, profile, pool, belief_config, *, 
                        panda_controller=panda_controller, panda_command=panda_command, tcp=tcp,
                        q_park=np.asarray(q_park, dtype=float), profile=profile,
                        tension=tension, target=target, observation=observation, request=request,
-                       sensor=sensor, belief=belief, planner=planner, pool=pool, visualizer=visualizer)
+                       sensor=sensor, belief=belief, planner=planner, pool=pool, visualizer=visualizer,
+                       arm_geometries=arm_geometries, table_geometries=table_geometries)
 
 
 class Session:
@@ -649,6 +687,7 @@ class Session:
             self.context = self.simulator.get_mutable_context()
         self.simulator.Initialize()
         self._ids = int(built.belief.applied_id(self.belief_context))
+        self.last_start: dict | None = None  # start_state() of the latest attempt
 
     # ---- access
     @property
@@ -810,13 +849,44 @@ class Session:
         self._advance_until(lambda: planner.query_id_output.Eval(pc)[0] == ident, "query")
         return planner.query_output.Eval(pc).copy()
 
+    def arm_posture(self) -> np.ndarray:
+        """The arm's TRUE joint positions (4,) in the plant (not the sensor's)."""
+        plant = self.built.plant
+        return plant.GetPositions(plant.GetMyContextFromRoot(self.context), self.built.human).copy()
+
+    def arm_table_gap(self) -> float | None:
+        """Smallest signed distance [m] between the arm's links and the table (negative:
+        penetration); None when the Diagram has no such geometries."""
+        built = self.built
+        if not built.arm_geometries or not built.table_geometries:
+            return None
+        plant = built.plant
+        query = plant.get_geometry_query_input_port().Eval(plant.GetMyContextFromRoot(self.context))
+        return float(min(query.ComputeSignedDistancePairClosestPoints(a, b).distance
+                         for a in built.arm_geometries for b in built.table_geometries))
+
+    def start_state(self) -> dict:
+        """Where the arm is now, against the rest posture: ``start_from_rest_rad`` (largest
+        joint difference of the TRUE posture, max-abs, rad), ``start_from_rest_norm_rad``
+        (Euclidean, rad), ``start_table_gap_m`` (:meth:`arm_table_gap`) and
+        ``start_table_contact`` (gap <= :data:`CONTACT_GAP_M`)."""
+        d = self.arm_posture() - self.built.profile.band.rest
+        gap = self.arm_table_gap()
+        return {"start_from_rest_rad": float(np.max(np.abs(d))),
+                "start_from_rest_norm_rad": float(np.linalg.norm(d)),
+                "start_table_gap_m": gap,
+                "start_table_contact": None if gap is None else bool(gap <= CONTACT_GAP_M)}
+
     def attempt(self, q_target) -> np.ndarray:
         """Back to rest, then reach for q_target; the mean measured posture of the last
-        ``hold_time`` s of the planned reach (minimum-jerk duration) plus ``settle_time``."""
+        ``hold_time`` s of the planned reach (minimum-jerk duration) plus ``settle_time``.
+        Where the arm was when the reach started (after ``rest_time`` at rest):
+        :attr:`last_start` (:meth:`start_state`)."""
         sc = self.scenario
         rest = self.built.profile.band.rest
         self._src(self.built.target).set_value(rest.copy())
         self.simulator.AdvanceTo(self.time + sc.rest_time)
+        self.last_start = self.start_state()
         q_target = np.asarray(q_target, dtype=float)
         self._src(self.built.target).set_value(q_target)
         duration = max(sc.min_duration, 1.875 * float(np.max(np.abs(q_target - rest))) / sc.peak_speed)
@@ -843,13 +913,16 @@ class Session:
         hand = hand_positions_np(measured[None], body=profile.body)[0]
         error = float(np.linalg.norm(hand - np.asarray(goal)))
         return {"y": int(error <= self.scenario.reach_tolerance), "hand_error_m": error,
-                "static_reachable": bool(choice.reachable), "measured_q": measured, "t": self.time}
+                "static_reachable": bool(choice.reachable), "measured_q": measured, "t": self.time,
+                **self.last_start}
 
 
 # ------------------------------------------------------------------ spots
-def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on_shelf: np.ndarray) -> dict:
+def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on_shelf: np.ndarray,
+                 participant: int | None = None) -> dict:
     """The participant's cube spots (module docstring) and both truths of each, from
-    simulated attempts in ``session`` (a throwaway clone: its time and state are used up)."""
+    simulated attempts in ``session`` (a throwaway clone: its time and state are used up);
+    ``start_check``: where those attempts started (:func:`start_check`)."""
     from ..body import hand_positions_np
 
     profile = session.built.profile
@@ -858,10 +931,15 @@ def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on
     st1, stl = static_reachable(profile, goals, t1), static_reachable(profile, goals, tl)
     cache: dict = {}
 
+    starts: list[dict] = []
+
     def realised(k, t):
         if (k, t) not in cache:
             session.set_tension(t)
-            cache[(k, t)] = session.reach_for(goals[k], t)["y"] == 1
+            a = session.reach_for(goals[k], t)
+            cache[(k, t)] = a["y"] == 1
+            starts.append({"participant": participant, "spot": int(k), "tension": float(t),
+                           **{key: a[key] for key in START_KEYS}})
         return cache[(k, t)]
 
     p_rest = hand_positions_np(profile.band.rest[None], body=profile.body)[0]
@@ -899,11 +977,62 @@ def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on
         truth[str(t)] = {"static": stat.tolist(), "realised": [bool(realised(k, t)) for k in spots]}
     return {"indices": spots, "goals": goals[spots].tolist(), "on_shelf": on_shelf[spots].tolist(),
             "contracting": chosen, "staying": staying, "truth": truth,
+            "start_check": start_check(starts),
             "grid": {"spots": int(len(goals)), "shelf_spots": int(on_shelf.sum()),
                      "static_reachable_first": int(st1.sum()), "static_reachable_last": int(stl.sum()),
                      "shelf_static_reachable_first": int((st1 & on_shelf).sum()),
                      "shelf_realised_tried": int(sum(1 for (k, t) in cache if on_shelf[k])),
                      "shelf_realised_reached": int(sum(1 for (k, t), v in cache.items() if on_shelf[k] and v))}}
+
+
+# ------------------------------------------------------------------ start check
+def start_check(events: list[dict], threshold: float = OFF_REST_RAD) -> dict:
+    """How far from rest the attempts of ``events`` started (dicts with the
+    :data:`START_KEYS` of :meth:`Session.start_state` and any labels, e.g. participant,
+    trial, attempt; events without ``start_from_rest_rad`` -- a query never attempted --
+    are skipped): ``attempts``, ``off_rest`` (started more than ``threshold`` rad from
+    rest on some joint, TRUE posture), ``in_table_contact`` (the arm touched the table at
+    the start), the largest and median start distance, and the off-rest events
+    themselves (``off_rest_events``, at most 50)."""
+    ev = [e for e in events if e.get("start_from_rest_rad") is not None]
+    d = np.array([e["start_from_rest_rad"] for e in ev], dtype=float)
+    off = [e for e in ev if e["start_from_rest_rad"] > threshold]
+    return {"threshold_rad": float(threshold),
+            "measure": "largest joint difference |q - q_rest| of the true arm posture when the reach starts",
+            "attempts": len(ev), "off_rest": len(off),
+            "in_table_contact": int(sum(bool(e.get("start_table_contact")) for e in ev)),
+            "max_start_from_rest_rad": float(d.max()) if d.size else None,
+            "median_start_from_rest_rad": float(np.median(d)) if d.size else None,
+            "off_rest_events": off[:50]}
+
+
+def merge_start_checks(checks: list[dict], threshold: float = OFF_REST_RAD) -> dict:
+    """:func:`start_check` summaries (of several participants or phases) as one: counts
+    summed, the largest start distance, the off-rest events concatenated (at most 50);
+    no median."""
+    checks = [c for c in checks if c]
+    big = [c["max_start_from_rest_rad"] for c in checks if c.get("max_start_from_rest_rad") is not None]
+    return {"threshold_rad": float(threshold),
+            "measure": "largest joint difference |q - q_rest| of the true arm posture when the reach starts",
+            "attempts": int(sum(c["attempts"] for c in checks)),
+            "off_rest": int(sum(c["off_rest"] for c in checks)),
+            "in_table_contact": int(sum(c["in_table_contact"] for c in checks)),
+            "max_start_from_rest_rad": float(max(big)) if big else None,
+            "off_rest_events": [e for c in checks for e in c["off_rest_events"]][:50]}
+
+
+def method_start_events(index: int, trials: list[dict]) -> list[dict]:
+    """A method's attempts (cube attempts and their on-failure queries), labelled with
+    participant, trial, and attempt or query, with their start check fields."""
+    ev = []
+    for t in trials:
+        for j, a in enumerate(t["attempts"]):
+            ev.append({"participant": index, "trial": t["trial"], "attempt": j, "kind": "cube",
+                       **{k: a.get(k) for k in START_KEYS}})
+        for j, q in enumerate(t.get("queries", [])):
+            ev.append({"participant": index, "trial": t["trial"], "query": j, "kind": q["kind"],
+                       **{k: q.get(k) for k in START_KEYS}})
+    return ev
 
 
 # ------------------------------------------------------------------ one participant
@@ -976,9 +1105,54 @@ def _model(path):
     return load_model_cached(path)
 
 
+def release_python_systems(diagram) -> int:
+    """Drop what the Python-defined systems of ``diagram`` (recursively) refer to;
+    returns how many systems were cleared. The Diagram must not be used afterwards.
+
+    pydrake (measured with drake 1.51.1) never frees a Diagram that holds Python
+    LeafSystems: the C++ side keeps their bound-method callbacks (calc functions, event
+    handlers), which the garbage collector cannot see through (drake issue #22515), so
+    the Diagram, its systems and everything they refer to stay alive for the rest of the
+    process. In this study that is each participant's candidate pool and the
+    BeliefSystem's and QueryPlanner's Belief workspaces: about 0.9 GB per participant
+    with the shipped latent-64 bank (``--quick`` participant 1 with the full bank, run
+    three times in one process: RSS 1.38, 2.32, 3.24 GB after each, with one more
+    BeliefSystem, CandidatePool and four more Diagrams alive each time), which is how the
+    full study reached 10.8 GB. Clearing the attribute dicts of this project's systems
+    (``reach_drake.*`` classes; Python Diagrams such as HumanMotorController included)
+    frees those; what stays per participant is the C++ side (plant, SceneGraph)."""
+    from pydrake.systems.framework import Diagram
+
+    cleared = 0
+    stack, seen = [diagram], set()
+    while stack:
+        system = stack.pop()
+        if id(system) in seen:
+            continue
+        seen.add(id(system))
+        if isinstance(system, Diagram):
+            stack.extend(system.GetSystems())
+        attributes = getattr(system, "__dict__", None)
+        if attributes and type(system).__module__.startswith("reach_drake."):
+            attributes.clear()
+            cleared += 1
+    return cleared
+
+
 def run_participant(task: dict) -> dict:
     """One participant: spots, calibration, then both methods on clones of the
-    calibrated Context. Pure data out; raises on failure."""
+    calibrated Context. Pure data out; raises on failure. The participant's Diagram is
+    released afterwards (:func:`release_python_systems`), also on failure."""
+    held: list = []
+    try:
+        return _run_participant(task, held)
+    finally:
+        for built in held:
+            release_python_systems(built.diagram)
+        held.clear()
+
+
+def _run_participant(task: dict, held: list) -> dict:
     from ..assistance import PosteriorField, predicted_reachable
     from ..belief import BeliefConfig
     from ..body import reachable_ground_truth
@@ -1005,13 +1179,14 @@ def run_participant(task: dict) -> dict:
 
         meshcat = start_meshcat()
     built = build_arat_diagram(scenario, profile, pool, config, meshcat=meshcat)
+    held.append(built)
     seed = int(task["seed"]) * 100003 + index  # the sensor noise of this participant's key
     start = Session(built, scenario, seed=seed)
     initial = start.context.Clone()
     all_goals, all_on_shelf = candidate_goals(scenario)
     servable, _ = robot_servable(scenario, all_goals)
     goals, on_shelf = all_goals[servable], all_on_shelf[servable]
-    spots = select_spots(Session(built, scenario, initial.Clone()), scenario, goals, on_shelf)
+    spots = select_spots(Session(built, scenario, initial.Clone()), scenario, goals, on_shelf, participant=index)
     spots["grid"].update(robot_excluded=int((~servable).sum()),
                          robot_excluded_table=int((~servable & ~all_on_shelf).sum()),
                          robot_excluded_shelf=int((~servable & all_on_shelf).sum()))
@@ -1031,11 +1206,12 @@ def run_participant(task: dict) -> dict:
         measured = session.attempt(q)
         y = int(np.max(np.abs(measured - q)) <= tol)
         session.observe(q, y)
-        return {"kind": kind, "q": q.tolist(), "y": y, "t": session.time}
+        return {"kind": kind, "q": q.tolist(), "y": y, "t": session.time, **session.last_start}
 
     calib = Session(built, scenario, initial)
     calib.set_tension(tensions[0])
     calibration = [query(calib, "calibration") for _ in range(int(scenario.calibration_queries))]
+    calibration_start = start_check([{"participant": index, "query": i, **e} for i, e in enumerate(calibration)])
     calibrated = calib.context.Clone()
     truth_grid = pool.configs
     truth_by_t = {t: reachable_ground_truth(profile, truth_grid, tension=t) for t in tensions}
@@ -1098,7 +1274,8 @@ def run_participant(task: dict) -> dict:
                     "spot": k, "goal": G[k].tolist(), "y": a["y"], "hand_error_m": a["hand_error_m"],
                     "static_reachable": a["static_reachable"],
                     "realised_reachable": bool(spots["truth"][str(tension)]["realised"][k]),
-                    "predicted_reachable": predicted, "predicted_margin": score, "t": a["t"]})
+                    "predicted_reachable": predicted, "predicted_margin": score, "t": a["t"],
+                    **{key: a[key] for key in START_KEYS}})
                 if a["y"]:
                     s.observe(a["measured_q"], 1)
                     if i >= rise and readapt is None:
@@ -1131,7 +1308,8 @@ def run_participant(task: dict) -> dict:
                 "failures": failures, "failures_before_rise": failures_before,
                 "failures_to_readapt": failures_to_readapt if readapted else failures,
                 "time_to_readapt_s": float(readapt) if readapted else float(s.time - rise_time),
-                "readapted": readapted, "sim_time_s": s.time}, html
+                "readapted": readapted, "sim_time_s": s.time,
+                "start_check": start_check(method_start_events(index, trials))}, html
 
     wall = time.perf_counter()
     methods, html = {}, None
@@ -1144,7 +1322,7 @@ def run_participant(task: dict) -> dict:
         atomic_write_text(task["record"], html)
     return {"participant": index, "about": about, "spots": spots,
             "calibration": {"queries": len(calibration), "reached": int(sum(c["y"] or 0 for c in calibration)),
-                            "events": calibration},
+                            "events": calibration, "start_check": calibration_start},
             "methods": {n: methods[n] for n in METHODS}, "wall_time_s": time.perf_counter() - wall}
 
 
@@ -1205,11 +1383,39 @@ def summarise(rows: list[dict], sched: list[float], wall: float) -> dict:
     pl, ad = results["methods"]["plain"]["per_participant"], results["methods"]["adaptive"]["per_participant"]
     results["comparison"] = {k: paired(pl[k], ad[k]) for k in ("failures", "time_to_readapt_s", "failures_before_rise")}
     results["comparison"]["note"] = "differences are adaptive - plain, paired by participant"
+    results["start_check"] = study_start_check(rows)
     for r in good:
         results["participants"].append({"participant": r["participant"], "about": r["about"],
                                         "spots": r["spots"], "calibration": {k: r["calibration"][k]
                                                                              for k in ("queries", "reached")}})
     return results
+
+
+def study_start_check(rows: list[dict]) -> dict:
+    """The study's start check (:func:`start_check`) merged over the participants that
+    ran (testable or not), by phase (``spot_selection``: the attempts that set the spots'
+    realised truths; ``calibration``; ``methods``), with the totals of all phases and
+    ``participants_off_rest`` (who had any attempt start off rest)."""
+    ran = [r for r in rows if not r.get("failed")]
+    phases = {"spot_selection": merge_start_checks([r["spots"].get("start_check") for r in ran if "spots" in r]),
+              "calibration": merge_start_checks([r["calibration"].get("start_check") for r in ran
+                                                 if "calibration" in r])}
+    methods = {name: merge_start_checks([r["methods"][name].get("start_check") for r in ran if "methods" in r])
+               for name in METHODS}
+    total = merge_start_checks([*phases.values(), *methods.values()])
+    who = sorted({e["participant"] for c in [*phases.values(), *methods.values()] for e in c["off_rest_events"]})
+    return {**{k: total[k] for k in ("threshold_rad", "measure", "attempts", "off_rest", "in_table_contact",
+                                     "max_start_from_rest_rad")},
+            "participants_off_rest": who, **phases, "methods": methods}
+
+
+def start_warning(check: dict, what: str) -> str | None:
+    """A one-line warning when attempts of ``check`` started off rest, else None."""
+    if not check or not check.get("off_rest"):
+        return None
+    return (f"WARNING: {what}: {check['off_rest']} of {check['attempts']} attempts started more than "
+            f"{check['threshold_rad']} rad from the rest posture (largest {check['max_start_from_rest_rad']:.2f} rad; "
+            f"{check['in_table_contact']} with the arm on the table): the arm may be wedged")
 
 
 # ------------------------------------------------------------------ command
@@ -1270,6 +1476,9 @@ def _run(args) -> int:
                                                "error": result.error}
         run_.add(result.key, row)
         write(False)
+        warning = None if row.get("failed") else start_warning(study_start_check([row]), result.key)
+        if warning:
+            print(warning, file=sys.stderr)
         if row.get("failed"):
             print(f"{result.key}: FAILED: {row['error'].splitlines()[0]}", file=sys.stderr)
         elif row.get("untestable"):
@@ -1295,6 +1504,9 @@ def _run(args) -> int:
     if c["mean_difference"] is not None:
         print(f"adaptive - plain failures: {c['mean_difference']:+.2f} (95% CI {c['ci95'][0]}, {c['ci95'][1]}; "
               f"Wilcoxon p {c['wilcoxon_p']})")
+    sc = results["start_check"]
+    print(start_warning(sc, "study") or f"start check: all {sc['attempts']} attempts started within "
+          f"{sc['threshold_rad']} rad of rest (largest {sc['max_start_from_rest_rad'] or 0.0:.3f} rad)")
     print(f"wall time {results['wall_time_s']:.1f} s; results in {run_.out / 'results.json'}")
     return 0
 

@@ -31,6 +31,12 @@ occupancy computed on demand (:func:`reach_drake.field.occupancy_grid` of its de
 parameters) and cached. With a uniform prior the first estimate needs every embedding
 (about 4 ms each); later ones only the few that carry the mass.
 
+Start check. Each trial's ``start_from_rest_rad`` is the largest joint difference of
+the measured posture from the rest posture when the reach started (the coordinator
+waits for rest, up to ``rest_timeout``); ``start_check`` counts the attempts that
+started more than ``systems.coordinator.OFF_REST_RAD`` (0.2 rad) off rest, and the
+session logs a warning when any did (a wedged arm).
+
 Timing. ``real_time_factor`` is simulated time over the wall time spent inside
 ``Simulator.AdvanceTo`` (the IoU evaluation between trials is not part of it; its time
 is reported separately). ``belief_overhead`` compares one BeliefSystem update inside a
@@ -527,6 +533,13 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     results["done"] = coordinator.done(coordinator_context)
     results["end_reason"] = coordinator.end_reason(coordinator_context)
     log(f"session ended: {results['end_reason']}")
+    from ..systems.coordinator import start_summary, start_warning
+
+    # where the attempts started (the measured posture against rest: a wedged arm)
+    results["start_check"] = start_summary([t.get("start_from_rest_rad") for t in results["trials"]])
+    warning = start_warning(results["start_check"], "calibration session")
+    if warning:
+        log(warning)
 
     if record is not None:
         try:

@@ -33,6 +33,14 @@ Holm's correction.
 "kendall_w"}}, "posthoc": {MEASURE: {"A_vs_B": p_holm}}, "wall_time_s"}`` plus the
 ResultsRun markers; ``OUT/rows.csv`` (one line per participant, condition and item) and
 ``OUT/sandwich.png``.
+
+Start check (a wedged arm would start every later reach from the wrong place): per
+item ``start_from_rest_max_rad`` (the largest joint difference of the measured posture
+from rest when one of its attempts started) and ``off_rest_attempts`` (attempts that
+started more than ``systems.coordinator.OFF_REST_RAD`` = 0.2 rad off rest), per row
+``calibration.start_check`` and ``task_start_check``, and the study's totals in
+``OUT/start_check.json`` (:func:`study_start_check`; results.json keeps exactly the
+issue's keys); a warning is printed when any attempt started off rest.
 """
 
 from __future__ import annotations
@@ -137,7 +145,22 @@ def _scenario_for(base, spec: dict, *, quick: bool):
 
 
 def run_one(task: dict) -> dict:
-    """One participant's whole session -> its row (pure data). Raises on failure."""
+    """One participant's whole session -> its row (pure data). Raises on failure. The
+    participant's Diagram is released afterwards, also on failure
+    (:func:`reach_drake.studies.arat.release_python_systems`: pydrake never frees a
+    Diagram holding Python systems, so each participant's would otherwise stay alive)."""
+    from .arat import release_python_systems
+
+    held: list = []
+    try:
+        return _run_one(task, held)
+    finally:
+        for built in held:
+            release_python_systems(built.diagram)
+        held.clear()
+
+
+def _run_one(task: dict, held: list) -> dict:
     from ..body import choose_posture, hand_positions_np
     from ..task_scenario import build_sandwich_diagram, load_sandwich_scenario, make_simulator, run_participant
     from ..systems import task_coordinator as tc
@@ -159,6 +182,7 @@ def run_one(task: dict) -> dict:
                                    policies=list(CONDITIONS), decide_factory=make_decide,
                                    model=_model(scenario.model), meshcat=meshcat,
                                    item_names=QUICK_ITEMS if task["quick"] else ITEM_NAMES)
+    held.append(built)
     simulator = make_simulator(built, scenario=scenario)
     if meshcat is not None:
         built.meshcat_visualizer.StartRecording(set_transforms_while_recording=False)
@@ -192,6 +216,9 @@ def run_one(task: dict) -> dict:
             "d_robot": d_robot, "d_person": d_person,
             "engagement": d_person / (d_person + d_robot) if success and d_person + d_robot > 0 else 0.0,
             "workload": float(r[tc.R_WORK]),
+            "start_from_rest_max_rad": float(r[tc.R_START_REST_MAX]) if np.isfinite(r[tc.R_START_REST_MAX])
+            else None,
+            "off_rest_attempts": int(r[tc.R_OFF_REST]) if np.isfinite(r[tc.R_OFF_REST]) else 0,
         })
     measures = {}
     for c in CONDITIONS:
@@ -204,10 +231,17 @@ def run_one(task: dict) -> dict:
             "workload": float(sum(x["workload"] for x in rows)),
         }
     calib = out["calibration_trials"]
+    from ..systems.coordinator import start_summary
+
+    task_starts = start_summary([x["start_from_rest_max_rad"] for x in items],
+                                off_rest=sum(x["off_rest_attempts"] for x in items))
+    task_starts["attempts"] = int(sum(x["attempts"] for x in items))
     return {"participant": spec, "order": order, "about": built.participant,
             "measures": measures, "items": items,
             "calibration": {"queries": len(calib), "reached": int(sum(t["outcome"] for t in calib)),
-                            "observed": int(sum(t["observed"] for t in calib))},
+                            "observed": int(sum(t["observed"] for t in calib)),
+                            "start_check": start_summary([t.get("start_from_rest_rad") for t in calib])},
+            "task_start_check": task_starts,
             "sim_time_s": out["sim_time"], "wall_time_s": out["wall_time"]}
 
 
@@ -257,6 +291,33 @@ def summarise(rows: list[dict], *, n_total: int, wall: float, tests: bool = True
         else:
             out["friedman"][m] = {"chi2": None, "p": None, "p_permutation": None, "kendall_w": None}
             out["posthoc"][m] = {}
+    return out
+
+
+def study_start_check(rows: list[dict]) -> dict:
+    """Where the attempts of the participants' rows started (the measured posture against
+    rest, ``systems.coordinator.start_summary``): calibration and task attempts, counts
+    summed over participants, the largest distance, and who had attempts start off rest."""
+    from ..systems.coordinator import OFF_REST_RAD
+
+    out = {"threshold_rad": OFF_REST_RAD,
+           "measure": "largest joint difference |q - q_rest| of the measured (PoseSensor) posture "
+                      "when the reach starts"}
+    for phase, get in (("calibration", lambda r: r["calibration"].get("start_check")),
+                       ("task", lambda r: r.get("task_start_check"))):
+        checks = [c for c in map(get, rows) if c]
+        big = [c["max_start_from_rest_rad"] for c in checks if c["max_start_from_rest_rad"] is not None]
+        out[phase] = {"attempts": int(sum(c["attempts"] for c in checks)),
+                      "off_rest": int(sum(c["off_rest"] for c in checks)),
+                      "max_start_from_rest_rad": float(max(big)) if big else None}
+    out["attempts"] = out["calibration"]["attempts"] + out["task"]["attempts"]
+    out["off_rest"] = out["calibration"]["off_rest"] + out["task"]["off_rest"]
+    big = [out[p]["max_start_from_rest_rad"] for p in ("calibration", "task") if out[p]["max_start_from_rest_rad"]
+           is not None]
+    out["max_start_from_rest_rad"] = float(max(big)) if big else None
+    out["participants_off_rest"] = [r["participant"]["index"] for r in rows
+                                    if (r["calibration"].get("start_check") or {}).get("off_rest")
+                                    or (r.get("task_start_check") or {}).get("off_rest")]
     return out
 
 
@@ -384,6 +445,12 @@ def _run(args) -> int:
         status = "FAILED: " + row["error"] if row.get("failed") else \
             f"{row['sim_time_s']:.0f} s simulated in {row['wall_time_s']:.0f} s"
         print(f"{key}: {status}", file=sys.stderr)
+        if not row.get("failed"):
+            from ..systems.coordinator import start_warning
+
+            warning = start_warning(study_start_check([row]), key)
+            if warning:
+                print(warning, file=sys.stderr)
 
     write(False)
     tasks_by_key = {t["key"]: t for t in tasks}
@@ -391,6 +458,12 @@ def _run(args) -> int:
               progress=False, on_result=on_result)
     results, rows = write(True)
     write_csv(run_.out / "rows.csv", rows)
+    # Where the attempts started (results.json keeps exactly the issue's keys, so the
+    # study's start check is a file of its own; each row in rows.jsonl has its part).
+    from ..results import atomic_write_json
+
+    sc = study_start_check([r for r in rows if not r.get("failed")])
+    atomic_write_json(run_.out / "start_check.json", sc)
     if any(not r.get("failed") for r in rows):
         plot(run_.out / "sandwich.png", results)
     if progress is not None:
@@ -402,5 +475,9 @@ def _run(args) -> int:
         stat = f" | Friedman chi2 {f['chi2']:.2f}, p {f['p']:.3g}, p_perm {f['p_permutation']:.3g}" \
             if f.get("chi2") is not None else ""
         print(f"{m}: {line}{stat}")
+    from ..systems.coordinator import start_warning
+
+    print(start_warning(sc, "study") or f"start check: all {sc['attempts']} attempts started within "
+          f"{sc['threshold_rad']} rad of rest (largest {sc['max_start_from_rest_rad'] or 0.0:.3f} rad)")
     print(f"wall time {results['wall_time_s']:.1f} s; results in {run_.out / 'results.json'}")
     return 0

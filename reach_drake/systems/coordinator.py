@@ -23,10 +23,39 @@ from ..body import DEFAULT_BODY, MIN_JERK_PEAK_VELOCITY, HumanBody, hand_positio
 from .visualization import ReachOutcomes
 
 
-#: Largest ``num_queries`` and ``max_unpresented``: the trial table (12 numbers per
+#: Largest ``num_queries`` and ``max_unpresented``: the trial table (13 numbers per
 #: trial) lives in the Context and is copied at every event, so it must stay small
-#: (2 x 10,000 trials: 1.9 MB). No study here asks for more than a few hundred.
+#: (2 x 10,000 trials: 2.1 MB). No study here asks for more than a few hundred.
 MAX_QUERIES = 10_000
+#: An attempt whose measured posture is more than this far from the rest posture when
+#: the reach starts (largest joint difference, rad) counts as started off rest (a
+#: wedged arm): ``start_from_rest_rad`` of a trial. Just above the default
+#: ``rest_tolerance_deg`` (10 deg = 0.175 rad), so with the defaults an attempt counted
+#: here is one that started because ``rest_timeout`` ran out, not because the arm was back.
+OFF_REST_RAD = 0.2
+
+
+def start_summary(distances, threshold: float = OFF_REST_RAD, off_rest: int | None = None) -> dict:
+    """How far from rest attempts started: ``distances`` are ``start_from_rest_rad``
+    values (None: not attempted, skipped); ``off_rest`` overrides the count of those
+    above ``threshold`` (for callers that counted per attempt but kept only a maximum)."""
+    d = np.array([v for v in distances if v is not None and np.isfinite(v)], dtype=float)
+    return {"threshold_rad": float(threshold),
+            "measure": "largest joint difference |q - q_rest| of the measured (PoseSensor) posture "
+                       "when the reach starts",
+            "attempts": int(d.size),
+            "off_rest": int((d > threshold).sum()) if off_rest is None else int(off_rest),
+            "max_start_from_rest_rad": float(d.max()) if d.size else None}
+
+
+def start_warning(summary: dict, what: str) -> str | None:
+    """A one-line warning when attempts of ``summary`` (:func:`start_summary`) started
+    off rest, else None."""
+    if not summary or not summary.get("off_rest"):
+        return None
+    return (f"WARNING: {what}: {summary['off_rest']} of {summary['attempts']} attempts started more than "
+            f"{summary['threshold_rad']} rad from the rest posture (largest "
+            f"{summary['max_start_from_rest_rad']:.2f} rad): the arm may be wedged")
 
 
 @dataclass
@@ -118,16 +147,16 @@ REASONS = {
     PRESENT_TIMEOUT: "the Panda did not present the target within present_timeout",
 }
 
-# Layout of the machine vector.
+# Layout of the machine vector (_START_REST: the attempt's start distance from rest).
 _PHASE, _N_OBS, _N_UNPRESENTED, _N_TRIALS, _T_PHASE, _REQ_ID, _CMD_ID = range(7)
 _Q = slice(7, 7 + NUM_JOINTS)  # current query
-_ENTROPY, _Y, _T_REQUEST, _T_PRESENT, _T_ATTEMPT, _LIMIT, _ERROR, _END = range(11, 19)
-_MACHINE_SIZE = 19
+_ENTROPY, _Y, _T_REQUEST, _T_PRESENT, _T_ATTEMPT, _LIMIT, _ERROR, _END, _START_REST = range(11, 20)
+_MACHINE_SIZE = 20
 
 # Layout of a trial record.
 _R_Q = slice(0, NUM_JOINTS)
-_R_Y, _R_STATUS, _R_ENTROPY, _R_T_REQUEST, _R_T_PRESENT, _R_T_ATTEMPT, _R_T_END, _R_ERROR = range(4, 12)
-_RECORD_SIZE = 12
+_R_Y, _R_STATUS, _R_ENTROPY, _R_T_REQUEST, _R_T_PRESENT, _R_T_ATTEMPT, _R_T_END, _R_ERROR, _R_START_REST = range(4, 13)
+_RECORD_SIZE = 13
 
 
 class StudyCoordinator(LeafSystem):
@@ -291,7 +320,9 @@ class StudyCoordinator(LeafSystem):
         (0/1; 0 for an unpresented target), ``observed``, ``status``, ``reason``,
         ``entropy`` (H(p_bar) at the query when chosen, nats), ``p_W_target`` [m],
         ``error_deg`` (largest joint error of the judged mean posture; None if not
-        attempted) and the times [s] ``t_request``, ``t_presented``, ``t_attempt``,
+        attempted), ``start_from_rest_rad`` (largest joint difference of the measured
+        posture from the rest posture when the reach started; None if not attempted)
+        and the times [s] ``t_request``, ``t_presented``, ``t_attempt``,
         ``t_end`` (None when the step did not happen)."""
         rows = self._record_rows(context)[: self.num_trials(context)]
         out = []
@@ -311,6 +342,7 @@ class StudyCoordinator(LeafSystem):
                 "entropy": float(r[_R_ENTROPY]),
                 "p_W_target": self.target_position(q).tolist(),
                 "error_deg": opt(np.rad2deg(r[_R_ERROR])),
+                "start_from_rest_rad": opt(r[_R_START_REST]),
                 "t_request": float(r[_R_T_REQUEST]),
                 "t_presented": opt(r[_R_T_PRESENT]),
                 "t_attempt": opt(r[_R_T_ATTEMPT]),
@@ -371,7 +403,7 @@ class StudyCoordinator(LeafSystem):
         m[_PHASE], m[_T_PHASE], m[_T_REQUEST] = REQUEST, t, t
         m[_REQ_ID] += 1
         m[_Q], m[_ENTROPY], m[_Y] = np.nan, np.nan, 0.0
-        m[_T_PRESENT] = m[_T_ATTEMPT] = m[_ERROR] = np.nan
+        m[_T_PRESENT] = m[_T_ATTEMPT] = m[_ERROR] = m[_START_REST] = np.nan
         s.set(self._request, [m[_REQ_ID]])
 
     def _present(self, s: "_Writer", context, t: float):
@@ -416,6 +448,7 @@ class StudyCoordinator(LeafSystem):
         q = m[_Q]
         duration = max(cfg.min_duration, MIN_JERK_PEAK_VELOCITY * np.max(np.abs(q - measured)) / cfg.peak_speed)
         m[_PHASE], m[_T_PHASE], m[_T_ATTEMPT] = ATTEMPT, t, t
+        m[_START_REST] = float(np.max(np.abs(np.asarray(measured) - self.rest)))
         if not np.isfinite(m[_T_PRESENT]):
             m[_T_PRESENT] = t
         m[_LIMIT] = max(duration + cfg.settle_time, cfg.hold_time)
@@ -451,6 +484,7 @@ class StudyCoordinator(LeafSystem):
         row[_R_ENTROPY] = m[_ENTROPY]
         row[_R_T_REQUEST], row[_R_T_PRESENT] = m[_T_REQUEST], m[_T_PRESENT]
         row[_R_T_ATTEMPT], row[_R_T_END], row[_R_ERROR] = m[_T_ATTEMPT], t, m[_ERROR]
+        row[_R_START_REST] = m[_START_REST]
         records = s.get(self._records)
         i = int(m[_N_TRIALS])
         records[i * _RECORD_SIZE : (i + 1) * _RECORD_SIZE] = row

@@ -48,6 +48,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..space import NUM_JOINTS
 from .assistance_planner import PLACEMENT_SIZE, REQUEST_SIZE
+from .coordinator import OFF_REST_RAD
 
 
 @dataclass
@@ -121,7 +122,11 @@ R_START = slice(8, 11)
 R_PLAN = slice(11, 14)
 R_FINAL = slice(14, 17)
 R_WORK, R_T_START, R_T_END, R_HAND_ERR = range(17, 21)
-RECORD_SIZE = 21
+# Start check of the item's attempts: the largest distance of the measured posture from
+# the rest posture when a reach started (largest joint difference, rad), and how many
+# attempts started more than OFF_REST_RAD from it.
+R_START_REST_MAX, R_OFF_REST = 21, 22
+RECORD_SIZE = 23
 
 
 class TaskCoordinator(LeafSystem):
@@ -427,10 +432,14 @@ class TaskCoordinator(LeafSystem):
         w.set(self._target, q)
         w.set(self._hand_goal, goal)
         w.set(self._window, np.zeros(1 + self._window_length * NUM_JOINTS))
+        row = self._row(w)
         if m[_ATTEMPTS] == 1:
-            row = self._row(w)
             row[R_FINAL] = p
-            self._write_record(w, row)
+            row[R_START_REST_MAX], row[R_OFF_REST] = 0.0, 0.0
+        start = float(np.max(np.abs(np.asarray(measured, dtype=float) - self.rest)))
+        row[R_START_REST_MAX] = max(row[R_START_REST_MAX], start)
+        row[R_OFF_REST] += float(start > OFF_REST_RAD)
+        self._write_record(w, row)
 
     def _judge(self, w, context, t):
         m = w.m
