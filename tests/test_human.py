@@ -248,6 +248,29 @@ def test_feasible_setpoint_walks_the_segment():
     np.testing.assert_allclose(feasible_setpoint(lambda q: -np.ones(len(q)), a, b), a)
 
 
+def test_the_way_back_to_rest_is_not_limited_by_the_envelope():
+    """A recorded envelope need not hold the rest posture (three of the four shared real
+    arms do not): an arm inside its envelope must still get back to rest, or every later
+    reach starts from the envelope's boundary; any other target still stops there."""
+    from reach_drake.systems.human import ReachReference
+
+    rest = Band().rest
+    centre = rest + deg([60.0, 60.0, 0.0, -30.0])
+    f = lambda q: 0.4 - np.max(np.abs(np.atleast_2d(q) - centre), axis=1)  # a box around centre
+    assert f(rest[None])[0] < 0 < f(centre[None])[0]
+    inside = centre + deg([5.0, -5.0, 3.0, 0.0])
+    with_rest = ReachReference(f_true=f, rest=rest)
+    np.testing.assert_array_equal(with_rest.setpoint(inside, rest), rest)
+    assert abs(f(feasible_setpoint(f, inside, rest)[None])[0]) < 1e-3  # the old rule: stuck on the boundary
+    elsewhere = rest + deg([0.0, 5.0, 0.0, 0.0])  # near rest, still outside the envelope
+    stop = with_rest.setpoint(inside, elsewhere)
+    assert abs(f(stop[None])[0]) < 1e-3 and not np.allclose(stop, elsewhere)
+    without = ReachReference(f_true=f)  # no rest given: every target is an active reach
+    assert abs(f(without.setpoint(inside, rest)[None])[0]) < 1e-3
+    with pytest.raises(ValueError, match="rest"):
+        ReachReference(f_true=f, rest=deg([500.0, 0.0, 0.0, 0.0]))
+
+
 # ------------------------------------------------------------------- dynamics
 class ReachAttempts:
     """One diagram and Simulator (human-only discrete plant with joint limits, band,

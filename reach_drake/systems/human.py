@@ -449,7 +449,12 @@ class ReachReference(LeafSystem):
     ends at the envelope boundary) and starts a minimum-jerk motion q0 -> setpoint of
     duration T = max(min_duration, c max|setpoint - q0| / peak_speed) (c = 1.875,
     :data:`~reach_drake.body.MIN_JERK_PEAK_VELOCITY`, the peak of ds/dtau). Between changes it samples that motion at the middle of each period
-    (zero-order hold). The first plan is made by an initialization event from the state
+    (zero-order hold). A target equal to ``rest`` (the band's rest posture) is reached
+    whatever the envelope: relaxing into the band is passive, not an active reach, and a
+    recorded envelope need not hold the rest posture (for three of the four shared real
+    arms the field is negative there, so before this rule an arm that had entered its
+    envelope stopped at the boundary on the way back and started every later reach from
+    there). The first plan is made by an initialization event from the state
     at Simulator.Initialize(), so ``target`` should start at the current posture (e.g.
     the band's rest posture) unless an immediate reach is meant. Choose ``period`` a
     multiple of the plant's time step (the default 0.02 s fits 1, 2, 4 and 5 ms) so its
@@ -478,6 +483,7 @@ class ReachReference(LeafSystem):
         peak_speed: float = 3.0,
         min_duration: float = 0.4,
         margin: float = 0.0,
+        rest=None,
         space: JointSpace = SPACE,
     ):
         super().__init__()
@@ -490,6 +496,7 @@ class ReachReference(LeafSystem):
         self._min_duration = float(min_duration)
         self._margin = float(margin)
         self._space = space
+        self._rest = None if rest is None else space.validate(np.asarray(rest, dtype=float), what="rest")
         n = NUM_JOINTS
         self.target_input = self.DeclareVectorInputPort("target", n)
         self.state_input = self.DeclareVectorInputPort("state", 2 * n)
@@ -505,8 +512,11 @@ class ReachReference(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
 
     def setpoint(self, q_from, target) -> np.ndarray:
-        """The feasible setpoint for ``target`` from ``q_from`` (see :func:`feasible_setpoint`)."""
+        """The feasible setpoint for ``target`` from ``q_from`` (see :func:`feasible_setpoint`);
+        the rest posture itself is always reached (class docstring)."""
         target = self._space.validate(target, what="target")
+        if self._rest is not None and np.allclose(target, self._rest, rtol=0.0, atol=1e-9):
+            return np.array(target, dtype=float)
         return feasible_setpoint(self._f_true, q_from, target, margin=self._margin)
 
     def _new_plan(self, context, target) -> np.ndarray:
@@ -612,6 +622,7 @@ class HumanMotorController(Diagram):
                 peak_speed=peak_speed,
                 min_duration=min_duration,
                 margin=margin,
+                rest=profile.band.rest,
             ),
         )
         # vd_cmd = a_ref + kp (q_ref - q) + kd (v_ref - v) on [x_ref, a_ref, x].
