@@ -377,16 +377,22 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
     """
     import torch
 
+    from ..systems.lifetime import release_python_systems
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # decoding is not the bottleneck; leave cores to others
+    held: list = []  # the session's Diagram, released afterwards (pydrake never frees it)
     try:
         return _run_session(scenario, out=out, model=model, record=record, progress=progress,
-                            log=log, occupancy_cache=occupancy_cache)
+                            log=log, occupancy_cache=occupancy_cache, held=held)
     finally:
         torch.set_num_threads(threads)
+        for built in held:
+            release_python_systems(built.diagram)
+        held.clear()
 
 
-def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache) -> dict:
+def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache, held) -> dict:
     import dataclasses
 
     from pydrake.common.yaml import yaml_dump_typed
@@ -414,6 +420,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     profiler = EventProfiler()
     start = time.perf_counter()
     built = build_diagram(scenario, model=model, profiler=profiler)
+    held.append(built)
     simulator = make_simulator(built, scenario=scenario)
     build_seconds = time.perf_counter() - start
     session = scenario.session

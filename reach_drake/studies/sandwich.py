@@ -147,9 +147,9 @@ def _scenario_for(base, spec: dict, *, quick: bool):
 def run_one(task: dict) -> dict:
     """One participant's whole session -> its row (pure data). Raises on failure. The
     participant's Diagram is released afterwards, also on failure
-    (:func:`reach_drake.studies.arat.release_python_systems`: pydrake never frees a
+    (:func:`reach_drake.systems.lifetime.release_python_systems`: pydrake never frees a
     Diagram holding Python systems, so each participant's would otherwise stay alive)."""
-    from .arat import release_python_systems
+    from ..systems.lifetime import release_python_systems
 
     held: list = []
     try:
