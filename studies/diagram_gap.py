@@ -28,11 +28,13 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
                                       "per_arm": {ARM: [iou@20 per seed]}}}, ...}
 
     .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
-        [--queries 20] [--ref-seeds 5]
+        [--queries 20] [--ref-seeds 5] [--lapse L]
 
+The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's
+``belief.lapse`` (0 gives the runs made before the Diagram had a lapse rate).
 results.json is rewritten atomically after each pool and bank with ``"complete": false``
 (per-session curves so far) and, at the end, with the means and ``"complete": true``. A
-killed run is not resumed: rerun it (deterministic; 11 minutes on 2 cores).
+killed run is not resumed: rerun it (deterministic; 7-11 minutes).
 
 Nothing here is fitted; it only measures.
 """
@@ -73,7 +75,16 @@ def main(argv=None) -> int:
     ap.add_argument("--queries", type=int, default=20)
     ap.add_argument("--ref-seeds", type=int, default=5,
                     help="perturbation seeds of the reference bank with membership outcomes")
+    ap.add_argument("--lapse", type=float, default=None,
+                    help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml "
+                         "belief.lapse; 0 reproduces the runs before the Diagram had one)")
     a = ap.parse_args(argv)
+    if a.lapse is None:
+        from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+
+        a.lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
+    if not 0.0 <= a.lapse < 1.0:
+        ap.error(f"--lapse must be in [0, 1); got {a.lapse}")
     if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
         ap.error(f"need --seeds >= 1, --ref-seeds >= 1 and --queries >= {max(COUNTS)}; "
                  f"got {a.seeds}, {a.ref_seeds}, {a.queries}")
@@ -108,7 +119,7 @@ def main(argv=None) -> int:
     grid = SPACE.grid(8)
     pools = {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid,
              "presentable": grid[presentable(grid)]}
-    cfg = BeliefConfig()
+    cfg = BeliefConfig(lapse=a.lapse)
     n_cells = 16**4
     cells = {}
     out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": [e.name for e in envs],
