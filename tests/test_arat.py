@@ -384,3 +384,25 @@ def test_a_released_diagram_lets_go_of_what_its_python_systems_held():
     del system, diagram, builder
     gc.collect()
     assert ref() is None
+
+
+def test_released_diagrams_releases_on_the_way_out_even_after_an_error():
+    """The context every per-session loop uses (ARAT, sandwich, calibrate.run_session)."""
+    from types import SimpleNamespace
+
+    from pydrake.systems.framework import DiagramBuilder
+
+    from reach_drake.body import DEFAULT_REST_POSTURE
+    from reach_drake.systems.coordinator import StudyCoordinator
+    from reach_drake.systems.lifetime import released_diagrams
+
+    builder = DiagramBuilder()
+    system = builder.AddSystem(StudyCoordinator(rest=DEFAULT_REST_POSTURE))
+    system.held = np.zeros(10)
+    built = SimpleNamespace(diagram=builder.Build())
+    with pytest.raises(RuntimeError, match="session failed"):
+        with released_diagrams() as held:
+            held.append(built)
+            assert system.__dict__  # still usable inside the block
+            raise RuntimeError("session failed")
+    assert not system.__dict__ and not held

@@ -1112,13 +1112,10 @@ def run_participant(task: dict) -> dict:
     """One participant: spots, calibration, then both methods on clones of the
     calibrated Context. Pure data out; raises on failure. The participant's Diagram is
     released afterwards (:func:`release_python_systems`), also on failure."""
-    held: list = []
-    try:
+    from ..systems.lifetime import released_diagrams
+
+    with released_diagrams() as held:
         return _run_participant(task, held)
-    finally:
-        for built in held:
-            release_python_systems(built.diagram)
-        held.clear()
 
 
 def _run_participant(task: dict, held: list) -> dict:

@@ -377,19 +377,16 @@ def run_session(scenario, *, out: Path, model=None, record: Path | None = None,
     """
     import torch
 
-    from ..systems.lifetime import release_python_systems
+    from ..systems.lifetime import released_diagrams
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # decoding is not the bottleneck; leave cores to others
-    held: list = []  # the session's Diagram, released afterwards (pydrake never frees it)
-    try:
-        return _run_session(scenario, out=out, model=model, record=record, progress=progress,
-                            log=log, occupancy_cache=occupancy_cache, held=held)
+    try:  # the session's Diagram is released afterwards (pydrake never frees it)
+        with released_diagrams() as held:
+            return _run_session(scenario, out=out, model=model, record=record, progress=progress,
+                                log=log, occupancy_cache=occupancy_cache, held=held)
     finally:
         torch.set_num_threads(threads)
-        for built in held:
-            release_python_systems(built.diagram)
-        held.clear()
 
 
 def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache, held) -> dict:

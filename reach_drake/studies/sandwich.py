@@ -149,15 +149,10 @@ def run_one(task: dict) -> dict:
     participant's Diagram is released afterwards, also on failure
     (:func:`reach_drake.systems.lifetime.release_python_systems`: pydrake never frees a
     Diagram holding Python systems, so each participant's would otherwise stay alive)."""
-    from ..systems.lifetime import release_python_systems
+    from ..systems.lifetime import released_diagrams
 
-    held: list = []
-    try:
+    with released_diagrams() as held:
         return _run_one(task, held)
-    finally:
-        for built in held:
-            release_python_systems(built.diagram)
-        held.clear()
 
 
 def _run_one(task: dict, held: list) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 
 def release_python_systems(diagram) -> int:
     """Drop what the Python-defined systems of ``diagram`` (recursively) refer to;
@@ -38,3 +40,23 @@ def release_python_systems(diagram) -> int:
             attributes.clear()
             cleared += 1
     return cleared
+
+
+@contextlib.contextmanager
+def released_diagrams():
+    """A list to append what built a Diagram (anything with a ``.diagram``); each one's
+    Python systems are released (:func:`release_python_systems`) when the block ends,
+    also when it raises. One home for the pattern every per-session loop uses::
+
+        with released_diagrams() as held:
+            built = build_diagram(...)
+            held.append(built)
+            ...
+    """
+    held: list = []
+    try:
+        yield held
+    finally:
+        for built in held:
+            release_python_systems(built.diagram)
+        held.clear()
