@@ -56,7 +56,9 @@ reach_tolerance: 0.05        # m, hand (FK of the mean measured posture) to goal
 query_tolerance_deg: 3.0
 hold_time: 0.4
 settle_time: 0.6
-rest_time: 1.2
+rest_time: 1.2               # s at rest before each attempt, at least ...
+rest_tolerance_deg: 10.0     # ... and until every measured joint is this close to rest,
+rest_timeout: 3.0            # s, at most (as the calibration coordinator)
 peak_speed: 3.0
 min_duration: 0.4
 

@@ -325,6 +325,48 @@ def test_an_attempt_from_rest_starts_at_rest_and_a_wedged_one_is_flagged(arat_se
     assert start_warning(start_check([normal]), "participant_1") is None
 
 
+def test_the_rest_phase_waits_for_the_arm_to_get_back():
+    """A return from a far posture takes longer than rest_time (1.875 max|dq| /
+    peak_speed: 1.76 s from participant 6's 171 deg of abduction, a calibration query of
+    the full study). The rest phase now lasts until every measured joint is within
+    rest_tolerance_deg of rest (at most rest_timeout); cut to rest_time, the next reach
+    starts half a radian off rest, as 8 of the study's calibration queries did."""
+    import dataclasses
+
+    from reach_drake.belief import BeliefConfig
+    from reach_drake.scenario import ParticipantConfig, make_participant
+    from reach_drake.studies.arat import OFF_REST_RAD, Session, _bank, build_arat_diagram
+
+    s = load_arat_scenario(quick=True)
+    profile, _ = make_participant(ParticipantConfig(source="population", index=6, seed=s.population_seed,
+                                                    strength_scale=s.strength_scale, band_tension=1.0))
+    pool, _ = _bank(s, profile.body, rest=profile.band.rest)
+    built = build_arat_diagram(s, profile, pool, BeliefConfig(method="fast", forgetting=1.0))
+    far, near = np.array([2.99, 0.79, -0.61, 1.4]), np.deg2rad([10.0, 60.0, 0.0, 30.0])
+    starts = {}
+    for name, sc in (("waited", s), ("cut", dataclasses.replace(s, rest_timeout=s.rest_time))):
+        session = Session(built, sc, seed=2)
+        reached = session.attempt(far)
+        assert 1.875 * np.max(np.abs(reached - profile.band.rest)) / sc.peak_speed > sc.rest_time
+        session.attempt(near)
+        starts[name] = session.last_start["start_from_rest_rad"]
+    assert starts["waited"] <= np.deg2rad(s.rest_tolerance_deg)
+    assert starts["cut"] > OFF_REST_RAD
+    with pytest.raises(ValueError, match="rest_timeout >= rest_time"):
+        load_arat_scenario_from_text("rest_time: 2.0\nrest_timeout: 1.0\n")
+
+
+def load_arat_scenario_from_text(text: str):
+    import tempfile
+
+    from reach_drake.studies.arat import default_file
+
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "arat.yaml"
+        f.write_text(default_file().read_text() + text)
+        return load_arat_scenario(f)
+
+
 def test_study_start_check_merges_the_phases_and_names_the_participants():
     from reach_drake.studies.arat import start_check, study_start_check
 

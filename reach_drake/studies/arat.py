@@ -122,7 +122,7 @@ Start check (nothing else checks that a reach starts from rest; a hand caught on
 table's edge once left the arm wedged and every later reach of the session started under
 the table): every attempt record (spot selection's simulated attempts, calibration and
 on-failure queries, cube attempts) carries, from the plant at the moment the reach
-starts (after ``rest_time`` at rest), ``start_from_rest_rad`` (largest joint difference
+starts (after the rest phase, ``Session.attempt``), ``start_from_rest_rad`` (largest joint difference
 of the TRUE posture from rest, max-abs), ``start_from_rest_norm_rad`` (Euclidean),
 ``start_table_gap_m`` (smallest signed distance between the arm's links and the table)
 and ``start_table_contact`` (gap <= ``CONTACT_GAP_M``). Summaries (:func:`start_check`):
@@ -295,6 +295,13 @@ class AratScenario:
     hold_time: float = 0.4
     settle_time: float = 0.6
     rest_time: float = 1.2
+    # The rest phase lasts at least rest_time and ends once every measured joint is within
+    # rest_tolerance_deg of the rest posture, or at rest_timeout, whichever comes first
+    # (as the calibration coordinator's): a return from a far posture takes longer than
+    # rest_time (1.875 max|dq| / peak_speed: 1.76 s from 171 deg of abduction), and a
+    # reach started mid-way does not start where the static truth assumes.
+    rest_tolerance_deg: float = 10.0
+    rest_timeout: float = 3.0
     peak_speed: float = 3.0
     min_duration: float = 0.4
     # The Panda that moves the cube: its controller (base pose ``panda.base_xyz`` /
@@ -373,6 +380,12 @@ def load_arat_scenario(filename: Path | str | None = None, *, quick: bool = Fals
 
     filename = Path(filename) if filename is not None else default_file()
     scenario = load_scenario(filename=filename, defaults=default_arat_scenario())
+    if not (scenario.rest_tolerance_deg > 0 and scenario.rest_timeout >= scenario.rest_time > 0):
+        from ..scenario import ScenarioError
+
+        raise ScenarioError(f"{filename}: need rest_tolerance_deg > 0 and rest_timeout >= rest_time > 0; got "
+                            f"rest_tolerance_deg {scenario.rest_tolerance_deg}, rest_time {scenario.rest_time}, "
+                            f"rest_timeout {scenario.rest_timeout}")
     if quick:
         q = scenario.quick
         scenario.participants = list(q.participants)
@@ -880,19 +893,26 @@ class Session:
     def attempt(self, q_target) -> np.ndarray:
         """Back to rest, then reach for q_target; the mean measured posture of the last
         ``hold_time`` s of the planned reach (minimum-jerk duration) plus ``settle_time``.
-        Where the arm was when the reach started (after ``rest_time`` at rest):
+        The rest phase lasts ``rest_time``, longer while a measured joint is more than
+        ``rest_tolerance_deg`` from rest, at most ``rest_timeout``. Where the arm was when
+        the reach started:
         :attr:`last_start` (:meth:`start_state`)."""
         sc = self.scenario
         rest = self.built.profile.band.rest
+        sensor = self.built.sensor
+        sensor_context = sensor.GetMyContextFromRoot(self.context)
         self._src(self.built.target).set_value(rest.copy())
-        self.simulator.AdvanceTo(self.time + sc.rest_time)
+        t_rest = self.time
+        self.simulator.AdvanceTo(t_rest + sc.rest_time)
+        tolerance = np.deg2rad(sc.rest_tolerance_deg)
+        while (self.time < t_rest + sc.rest_timeout - 1e-9 and np.max(np.abs(
+                sensor.measured_q_output.Eval(sensor_context) - rest)) > tolerance):
+            self.simulator.AdvanceTo(min(t_rest + sc.rest_timeout, self.time + 0.04))
         self.last_start = self.start_state()
         q_target = np.asarray(q_target, dtype=float)
         self._src(self.built.target).set_value(q_target)
         duration = max(sc.min_duration, 1.875 * float(np.max(np.abs(q_target - rest))) / sc.peak_speed)
         samples = []
-        sensor = self.built.sensor
-        sensor_context = sensor.GetMyContextFromRoot(self.context)
         end = self.time + max(duration + sc.settle_time, sc.hold_time)
         while self.time < end - 1e-9:
             self.simulator.AdvanceTo(min(end, self.time + 0.04))
