@@ -151,6 +151,13 @@ from typing import Any
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+# the start check's one home (reach_drake.start_check), under the names this module used
+from ..start_check import OFF_REST_RAD  # noqa: F401
+from ..start_check import event_summary as start_check
+from ..start_check import merge as merge_start_checks
+from ..start_check import study_line
+from ..start_check import warning as start_warning
+from ..systems.lifetime import release_python_systems  # noqa: F401  (its first home; re-exported)
 from ..systems.panda import PandaControllerConfig
 
 #: Environment variable naming participant indices (comma-separated) whose simulation
@@ -164,11 +171,6 @@ CUBE_START_XY = (0.95, 0.30)
 #: shelf board): the cube may overhang a little but stands.
 SUPPORT_MARGIN = 0.01
 METHODS = ("plain", "adaptive")
-#: An attempt whose arm starts more than this far from the rest posture (largest joint
-#: difference of the TRUE posture, rad) is counted as started off rest
-#: (``start_from_rest``): a wedged arm (e.g. a hand caught on the table's edge) makes
-#: every later reach start from the wrong place (module docstring, "Start check").
-OFF_REST_RAD = 0.2
 #: The arm counts as touching the table when one of its link geometries (upper arm,
 #: forearm, hand) is within this distance [m] of one of the table's.
 CONTACT_GAP_M = 0.002
@@ -1006,41 +1008,6 @@ def select_spots(session: Session, scenario: AratScenario, goals: np.ndarray, on
 
 
 # ------------------------------------------------------------------ start check
-def start_check(events: list[dict], threshold: float = OFF_REST_RAD) -> dict:
-    """How far from rest the attempts of ``events`` started (dicts with the
-    :data:`START_KEYS` of :meth:`Session.start_state` and any labels, e.g. participant,
-    trial, attempt; events without ``start_from_rest_rad`` -- a query never attempted --
-    are skipped): ``attempts``, ``off_rest`` (started more than ``threshold`` rad from
-    rest on some joint, TRUE posture), ``in_table_contact`` (the arm touched the table at
-    the start), the largest and median start distance, and the off-rest events
-    themselves (``off_rest_events``, at most 50)."""
-    ev = [e for e in events if e.get("start_from_rest_rad") is not None]
-    d = np.array([e["start_from_rest_rad"] for e in ev], dtype=float)
-    off = [e for e in ev if e["start_from_rest_rad"] > threshold]
-    return {"threshold_rad": float(threshold),
-            "measure": "largest joint difference |q - q_rest| of the true arm posture when the reach starts",
-            "attempts": len(ev), "off_rest": len(off),
-            "in_table_contact": int(sum(bool(e.get("start_table_contact")) for e in ev)),
-            "max_start_from_rest_rad": float(d.max()) if d.size else None,
-            "median_start_from_rest_rad": float(np.median(d)) if d.size else None,
-            "off_rest_events": off[:50]}
-
-
-def merge_start_checks(checks: list[dict], threshold: float = OFF_REST_RAD) -> dict:
-    """:func:`start_check` summaries (of several participants or phases) as one: counts
-    summed, the largest start distance, the off-rest events concatenated (at most 50);
-    no median."""
-    checks = [c for c in checks if c]
-    big = [c["max_start_from_rest_rad"] for c in checks if c.get("max_start_from_rest_rad") is not None]
-    return {"threshold_rad": float(threshold),
-            "measure": "largest joint difference |q - q_rest| of the true arm posture when the reach starts",
-            "attempts": int(sum(c["attempts"] for c in checks)),
-            "off_rest": int(sum(c["off_rest"] for c in checks)),
-            "in_table_contact": int(sum(c["in_table_contact"] for c in checks)),
-            "max_start_from_rest_rad": float(max(big)) if big else None,
-            "off_rest_events": [e for c in checks for e in c["off_rest_events"]][:50]}
-
-
 def method_start_events(index: int, trials: list[dict]) -> list[dict]:
     """A method's attempts (cube attempts and their on-failure queries), labelled with
     participant, trial, and attempt or query, with their start check fields."""
@@ -1123,9 +1090,6 @@ def _model(path):
     from ..latent.model import load_model_cached
 
     return load_model_cached(path)
-
-
-from ..systems.lifetime import release_python_systems  # noqa: E402,F401  (its first home; re-exported)
 
 
 def run_participant(task: dict) -> dict:
@@ -1395,15 +1359,6 @@ def study_start_check(rows: list[dict]) -> dict:
             "participants_off_rest": who, **phases, "methods": methods}
 
 
-def start_warning(check: dict, what: str) -> str | None:
-    """A one-line warning when attempts of ``check`` started off rest, else None."""
-    if not check or not check.get("off_rest"):
-        return None
-    return (f"WARNING: {what}: {check['off_rest']} of {check['attempts']} attempts started more than "
-            f"{check['threshold_rad']} rad from the rest posture (largest {check['max_start_from_rest_rad']:.2f} rad; "
-            f"{check['in_table_contact']} with the arm on the table): the arm may be wedged")
-
-
 # ------------------------------------------------------------------ command
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -1490,9 +1445,7 @@ def _run(args) -> int:
     if c["mean_difference"] is not None:
         print(f"adaptive - plain failures: {c['mean_difference']:+.2f} (95% CI {c['ci95'][0]}, {c['ci95'][1]}; "
               f"Wilcoxon p {c['wilcoxon_p']})")
-    sc = results["start_check"]
-    print(start_warning(sc, "study") or f"start check: all {sc['attempts']} attempts started within "
-          f"{sc['threshold_rad']} rad of rest (largest {sc['max_start_from_rest_rad'] or 0.0:.3f} rad)")
+    print(study_line(results["start_check"]))
     print(f"wall time {results['wall_time_s']:.1f} s; results in {run_.out / 'results.json'}")
     return 0
 

@@ -34,7 +34,7 @@ parameters) and cached. With a uniform prior the first estimate needs every embe
 Start check. Each trial's ``start_from_rest_rad`` is the largest joint difference of
 the measured posture from the rest posture when the reach started (the coordinator
 waits for rest, up to ``rest_timeout``); ``start_check`` counts the attempts that
-started more than ``systems.coordinator.OFF_REST_RAD`` (0.2 rad) off rest, and the
+started more than ``start_check.OFF_REST_RAD`` (0.2 rad) off rest, and the
 session logs a warning when any did (a wedged arm).
 
 Timing. ``real_time_factor`` is simulated time over the wall time spent inside
@@ -537,7 +537,8 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     results["done"] = coordinator.done(coordinator_context)
     results["end_reason"] = coordinator.end_reason(coordinator_context)
     log(f"session ended: {results['end_reason']}")
-    from ..systems.coordinator import start_summary, start_warning
+    from ..start_check import summary as start_summary
+    from ..start_check import warning as start_warning
 
     # where the attempts started (the measured posture against rest: a wedged arm)
     results["start_check"] = start_summary([t.get("start_from_rest_rad") for t in results["trials"]])

@@ -37,7 +37,7 @@ ResultsRun markers; ``OUT/rows.csv`` (one line per participant, condition and it
 Start check (a wedged arm would start every later reach from the wrong place): per
 item ``start_from_rest_max_rad`` (the largest joint difference of the measured posture
 from rest when one of its attempts started) and ``off_rest_attempts`` (attempts that
-started more than ``systems.coordinator.OFF_REST_RAD`` = 0.2 rad off rest), per row
+started more than ``start_check.OFF_REST_RAD`` = 0.2 rad off rest), per row
 ``calibration.start_check`` and ``task_start_check``, and the study's totals in
 ``OUT/start_check.json`` (:func:`study_start_check`; results.json keeps exactly the
 issue's keys); a warning is printed when any attempt started off rest.
@@ -226,7 +226,7 @@ def _run_one(task: dict, held: list) -> dict:
             "workload": float(sum(x["workload"] for x in rows)),
         }
     calib = out["calibration_trials"]
-    from ..systems.coordinator import start_summary
+    from ..start_check import summary as start_summary
 
     task_starts = start_summary([x["start_from_rest_max_rad"] for x in items],
                                 off_rest=sum(x["off_rest_attempts"] for x in items))
@@ -291,25 +291,17 @@ def summarise(rows: list[dict], *, n_total: int, wall: float, tests: bool = True
 
 def study_start_check(rows: list[dict]) -> dict:
     """Where the attempts of the participants' rows started (the measured posture against
-    rest, ``systems.coordinator.start_summary``): calibration and task attempts, counts
+    rest, ``reach_drake.start_check.summary``): calibration and task attempts, counts
     summed over participants, the largest distance, and who had attempts start off rest."""
-    from ..systems.coordinator import OFF_REST_RAD
+    from ..start_check import MEASURED, OFF_REST_RAD, merge
 
-    out = {"threshold_rad": OFF_REST_RAD,
-           "measure": "largest joint difference |q - q_rest| of the measured (PoseSensor) posture "
-                      "when the reach starts"}
+    out = {"threshold_rad": OFF_REST_RAD, "measure": MEASURED}
     for phase, get in (("calibration", lambda r: r["calibration"].get("start_check")),
                        ("task", lambda r: r.get("task_start_check"))):
-        checks = [c for c in map(get, rows) if c]
-        big = [c["max_start_from_rest_rad"] for c in checks if c["max_start_from_rest_rad"] is not None]
-        out[phase] = {"attempts": int(sum(c["attempts"] for c in checks)),
-                      "off_rest": int(sum(c["off_rest"] for c in checks)),
-                      "max_start_from_rest_rad": float(max(big)) if big else None}
-    out["attempts"] = out["calibration"]["attempts"] + out["task"]["attempts"]
-    out["off_rest"] = out["calibration"]["off_rest"] + out["task"]["off_rest"]
-    big = [out[p]["max_start_from_rest_rad"] for p in ("calibration", "task") if out[p]["max_start_from_rest_rad"]
-           is not None]
-    out["max_start_from_rest_rad"] = float(max(big)) if big else None
+        merged = merge([get(r) for r in rows], measure=MEASURED)
+        out[phase] = {k: merged[k] for k in ("attempts", "off_rest", "max_start_from_rest_rad")}
+    total = merge([out["calibration"], out["task"]], measure=MEASURED)
+    out.update({k: total[k] for k in ("attempts", "off_rest", "max_start_from_rest_rad")})
     out["participants_off_rest"] = [r["participant"]["index"] for r in rows
                                     if (r["calibration"].get("start_check") or {}).get("off_rest")
                                     or (r.get("task_start_check") or {}).get("off_rest")]
@@ -441,7 +433,7 @@ def _run(args) -> int:
             f"{row['sim_time_s']:.0f} s simulated in {row['wall_time_s']:.0f} s"
         print(f"{key}: {status}", file=sys.stderr)
         if not row.get("failed"):
-            from ..systems.coordinator import start_warning
+            from ..start_check import warning as start_warning
 
             warning = start_warning(study_start_check([row]), key)
             if warning:
@@ -470,9 +462,8 @@ def _run(args) -> int:
         stat = f" | Friedman chi2 {f['chi2']:.2f}, p {f['p']:.3g}, p_perm {f['p_permutation']:.3g}" \
             if f.get("chi2") is not None else ""
         print(f"{m}: {line}{stat}")
-    from ..systems.coordinator import start_warning
+    from ..start_check import study_line
 
-    print(start_warning(sc, "study") or f"start check: all {sc['attempts']} attempts started within "
-          f"{sc['threshold_rad']} rad of rest (largest {sc['max_start_from_rest_rad'] or 0.0:.3f} rad)")
+    print(study_line(sc))
     print(f"wall time {results['wall_time_s']:.1f} s; results in {run_.out / 'results.json'}")
     return 0

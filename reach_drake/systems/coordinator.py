@@ -21,41 +21,16 @@ from ..space import NUM_JOINTS, SPACE, JointSpace
 from .belief_system import OBSERVATION_SIZE
 from ..body import DEFAULT_BODY, MIN_JERK_PEAK_VELOCITY, HumanBody, hand_positions_np
 from .visualization import ReachOutcomes
+# the start check (reach_drake.start_check), re-exported under the names this module had
+from ..start_check import OFF_REST_RAD  # noqa: F401
+from ..start_check import summary as start_summary  # noqa: F401
+from ..start_check import warning as start_warning  # noqa: F401
 
 
 #: Largest ``num_queries`` and ``max_unpresented``: the trial table (13 numbers per
 #: trial) lives in the Context and is copied at every event, so it must stay small
 #: (2 x 10,000 trials: 2.1 MB). No study here asks for more than a few hundred.
 MAX_QUERIES = 10_000
-#: An attempt whose measured posture is more than this far from the rest posture when
-#: the reach starts (largest joint difference, rad) counts as started off rest (a
-#: wedged arm): ``start_from_rest_rad`` of a trial. Just above the default
-#: ``rest_tolerance_deg`` (10 deg = 0.175 rad), so with the defaults an attempt counted
-#: here is one that started because ``rest_timeout`` ran out, not because the arm was back.
-OFF_REST_RAD = 0.2
-
-
-def start_summary(distances, threshold: float = OFF_REST_RAD, off_rest: int | None = None) -> dict:
-    """How far from rest attempts started: ``distances`` are ``start_from_rest_rad``
-    values (None: not attempted, skipped); ``off_rest`` overrides the count of those
-    above ``threshold`` (for callers that counted per attempt but kept only a maximum)."""
-    d = np.array([v for v in distances if v is not None and np.isfinite(v)], dtype=float)
-    return {"threshold_rad": float(threshold),
-            "measure": "largest joint difference |q - q_rest| of the measured (PoseSensor) posture "
-                       "when the reach starts",
-            "attempts": int(d.size),
-            "off_rest": int((d > threshold).sum()) if off_rest is None else int(off_rest),
-            "max_start_from_rest_rad": float(d.max()) if d.size else None}
-
-
-def start_warning(summary: dict, what: str) -> str | None:
-    """A one-line warning when attempts of ``summary`` (:func:`start_summary`) started
-    off rest, else None."""
-    if not summary or not summary.get("off_rest"):
-        return None
-    return (f"WARNING: {what}: {summary['off_rest']} of {summary['attempts']} attempts started more than "
-            f"{summary['threshold_rad']} rad from the rest posture (largest "
-            f"{summary['max_start_from_rest_rad']:.2f} rad): the arm may be wedged")
 
 
 @dataclass

@@ -48,7 +48,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ..space import NUM_JOINTS
 from .assistance_planner import PLACEMENT_SIZE, REQUEST_SIZE
-from .coordinator import OFF_REST_RAD
+from ..start_check import OFF_REST_RAD
 
 
 @dataclass
