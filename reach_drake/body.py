@@ -232,6 +232,57 @@ def hand_positions_np(q, *, body: HumanBody = DEFAULT_BODY) -> np.ndarray:
     return ch.p_WWrist + body.p_WristHand * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
 
 
+TABLE_CLEARANCE = 0.03
+"""How far [m] above the table top the arm's checked points must stay where they are over
+it (:func:`clear_of_table`)."""
+
+
+def arm_points(q, *, body: HumanBody = DEFAULT_BODY) -> np.ndarray:
+    """(M, 4, 3) world positions [m] of the elbow, the wrist, the palm centre (the ``hand``
+    frame) and the fingertip (the far end of the hand's collision box, ``hand_length``
+    from the wrist) at configurations ``q`` (M, 4)."""
+    ch = _chain(np.asarray(q, dtype=float), body)
+    down = np.array([0.0, 0.0, -1.0])
+    palm = ch.p_WWrist + body.p_WristHand * (ch.R_WF @ down)
+    tip = ch.p_WWrist + body.hand_length * (ch.R_WF @ down)
+    return np.stack([ch.p_WElbow, ch.p_WWrist, palm, tip], axis=1)
+
+
+def clear_of_table(q, *, body: HumanBody = DEFAULT_BODY, clearance: float = TABLE_CLEARANCE,
+                   widen: float = 0.03) -> np.ndarray:
+    """Configurations q (M, 4) -> bool (M,): every point of :func:`arm_points` that is over
+    the table top (its footprint widened by ``widen`` [m] on each side) is at least
+    ``clearance`` [m] above it. A query posture inside the table is not an attempt at the
+    person's reach (the plant's contact stops the arm first)."""
+    pts = arm_points(q, body=body)
+    half = np.asarray(TABLE_TOP_SIZE) / 2 + widen
+    over = np.all(np.abs(pts[:, :, :2] - P_WTABLE[:2]) <= half, axis=2)
+    return np.all(~over | (pts[:, :, 2] >= TABLE_TOP_Z + clearance), axis=1)
+
+
+def path_clear(q, clear: Callable[[np.ndarray], np.ndarray], *, rest=None, steps: int = 16) -> np.ndarray:
+    """Configurations q (M, 4) -> bool (M,): ``clear`` holds at ``steps`` points of the
+    straight joint-space segment from ``rest`` (default :data:`DEFAULT_REST_POSTURE`) to q
+    (its start excluded), the path the motor controller's reference follows from rest
+    (:class:`~reach_drake.systems.human.ReachReference`)."""
+    q = np.asarray(q, dtype=float)
+    rest = DEFAULT_REST_POSTURE if rest is None else np.asarray(rest, dtype=float)
+    ok = np.ones(len(q), dtype=bool)
+    for s in np.linspace(0.0, 1.0, int(steps))[1:]:
+        ok &= clear(rest + s * (q - rest))
+    return ok
+
+
+def path_clear_of_table(q, *, body: HumanBody = DEFAULT_BODY, rest=None, steps: int = 16,
+                        clearance: float = TABLE_CLEARANCE) -> np.ndarray:
+    """:func:`path_clear` with :func:`clear_of_table`: the straight path from rest keeps
+    the arm above the table top. In the calibration Diagram (latent-64 model, 4 real arms x
+    5 seeds x 2 banks, 800 queries) every one of the 26 in-envelope targets the simulated
+    person missed, by 6-43 deg, was one whose path fails this (the hand caught on the
+    table), while the straight path itself stayed inside the envelope."""
+    return path_clear(q, lambda x: clear_of_table(x, body=body, clearance=clearance), rest=rest, steps=steps)
+
+
 def gravity_torques_np(q, *, body: HumanBody = DEFAULT_BODY) -> np.ndarray:
     """Generalized gravity forces tau_g(q) (M, 4) [Nm], as ``CalcGravityGeneralizedForces``.
 

@@ -19,7 +19,11 @@ postures). Keyword-only arguments throughout.
 The candidate pool. Queries are cell centres of a ``pool.grid_n``^4 grid of the joint
 space, restricted (``pool.presentable_only``) to those whose hand position the Panda can
 present: within ``pool.max_reach`` of the Panda's shoulder (its joint-2 centre) and
-``pool.min_target_height`` above the table top. (Measured with the PandaController's own
+``pool.min_target_height`` above the table top, and (``pool.clear_path``) whose straight
+joint-space path from the band's rest posture keeps the arm 3 cm above the table top
+(:func:`reach_drake.body.path_clear_of_table`; 1,182 of the default scene's 1,396
+presentable cells: without it 26 of 800 real-arm queries inside the envelope were missed
+because the hand caught on the table). (Measured with the PandaController's own
 IK on 600 uniform configurations of the default scene: within 0.9 m of the shoulder and
 above the table every target was presented, 0.9-1.0 m 41%, beyond 1.0 m none; about a
 third of the joint space qualifies.) The (N, M) field values are those of the latent
@@ -197,6 +201,11 @@ class PoolConfig:
     max_reach: float = 0.93
     # Smallest height [m] of a presentable target above the table top.
     min_target_height: float = 0.02
+    # Keep only candidates whose straight joint-space path from the band's rest posture
+    # keeps the arm (elbow, wrist, palm, fingertip) 3 cm above the table top
+    # (reach_drake.body.path_clear_of_table): elsewhere the hand catches on the table and
+    # the outcome is about the furniture, not the person.
+    clear_path: bool = True
 
 
 @dataclass
@@ -507,20 +516,38 @@ def presentable_mask(p_W, *, p_WShoulder, max_reach: float, min_height: float,
     return near & (p_W[:, 2] >= table_top_z + min_height)
 
 
+def pool_mask(q, *, config: PoolConfig, p_WShoulder, target_offset=(0.0, 0.0, 0.0),
+              body=DEFAULT_BODY, rest=None) -> np.ndarray:
+    """Which configurations q (M, 4) ``config`` keeps as candidates: presentable
+    (``presentable_only``, :func:`presentable_mask`) and with a straight path from ``rest``
+    (default: the band's default rest posture) clear of the table (``clear_path``,
+    :func:`reach_drake.body.path_clear_of_table`)."""
+    from .body import path_clear_of_table
+
+    q = np.asarray(q, dtype=float)
+    keep = np.ones(len(q), dtype=bool)
+    if config.presentable_only:
+        p_W = hand_positions_np(q, body=body) + np.asarray(target_offset, dtype=float)
+        keep &= presentable_mask(p_W, p_WShoulder=p_WShoulder, max_reach=config.max_reach,
+                                 min_height=config.min_target_height)
+    if config.clear_path:
+        keep &= path_clear_of_table(q, body=body, rest=rest)
+    return keep
+
+
 def make_pool(model, *, config: PoolConfig, p_WShoulder, target_offset=(0.0, 0.0, 0.0),
-              body=DEFAULT_BODY, chunk: int = 1000) -> tuple[CandidatePool, np.ndarray]:
-    """The candidate pool of ``config`` for latent ``model`` and the targets p_W (M, 3)."""
+              body=DEFAULT_BODY, chunk: int = 1000, rest=None) -> tuple[CandidatePool, np.ndarray]:
+    """The candidate pool of ``config`` for latent ``model`` and the targets p_W (M, 3)
+    (:func:`pool_mask`; ``rest``: the participant's band rest posture)."""
     from .field import evaluate_grid
 
     q = SPACE.grid(config.grid_n)
     p_W = hand_positions_np(q, body=body) + np.asarray(target_offset, dtype=float)
-    keep = np.ones(len(q), dtype=bool)
-    if config.presentable_only:
-        keep = presentable_mask(p_W, p_WShoulder=p_WShoulder, max_reach=config.max_reach,
-                                min_height=config.min_target_height)
+    keep = pool_mask(q, config=config, p_WShoulder=p_WShoulder, target_offset=target_offset,
+                     body=body, rest=rest)
     if not keep.any():
         raise ValueError("the candidate pool is empty: no grid configuration is presentable "
-                         f"(pool.max_reach = {config.max_reach} m)")
+                         f"(pool.max_reach = {config.max_reach} m, pool.clear_path = {config.clear_path})")
     params = model.decode()
     n = model.num_embeddings
     F = np.empty((n, int(keep.sum())), dtype=np.float32)
@@ -634,7 +661,8 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     plant_context = plant.CreateDefaultContext()
     p_WShoulder = plant.GetFrameByName("panda_link2", panda).CalcPoseInWorld(plant_context).translation()
     pool, pool_p_W = make_pool(model, config=scenario.pool, p_WShoulder=p_WShoulder,
-                               target_offset=session.target_offset, body=profile.body)
+                               target_offset=session.target_offset, body=profile.body,
+                               rest=profile.band.rest)
     belief_config = scenario.belief.to_config()
     half = 0.5 * session.period
     belief = builder.AddNamedSystem("belief", BeliefSystem(

@@ -181,7 +181,8 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
     plant_context = plant.CreateDefaultContext()
     p_WShoulder = plant.GetFrameByName("panda_link2", panda).CalcPoseInWorld(plant_context).translation()
     pool, pool_p_W = sc.make_pool(model, config=scenario.pool, p_WShoulder=p_WShoulder,
-                                  target_offset=session.target_offset, body=profile.body)
+                                  target_offset=session.target_offset, body=profile.body,
+                                  rest=profile.band.rest)
     belief_config = scenario.belief.to_config()
     half = 0.5 * session.period
     belief = builder.AddNamedSystem("belief", sc.BeliefSystem(

@@ -11,7 +11,8 @@ the belief's sessions with each combination of
 * pool: ``uniform`` (bench active: 4,096 configurations drawn uniformly, seed 0),
   ``grid`` (the Diagram's candidates before the Panda: the 8^4 cell centres) or
   ``presentable`` (the Diagram's default pool: the grid cells whose hand position the
-  Panda presents from its default base, ``scenario.presentable_mask``);
+  Panda presents from its default base and whose straight path from rest keeps the arm
+  above the table, ``scenario.pool_mask``);
 * outcomes: ``likelihood`` (bench active's real setting: y = 1 iff u_j < sigmoid(f(q_j)
   / gamma), one uniform per candidate and seed) or ``membership`` (y = 1 iff q_j is in
   the envelope: the Diagram's judged reach, whose sensor noise never flips an outcome);
@@ -56,15 +57,12 @@ COUNTS = (5, 10, 20)
 
 def presentable(q: np.ndarray) -> np.ndarray:
     """The Diagram's default pool filter (diagrams/calibration.yaml's ``pool``, default base)."""
-    from reach_drake.scenario import PoolConfig, presentable_mask
-    from reach_drake.systems.human import hand_positions_np
+    from reach_drake.scenario import PoolConfig, pool_mask
     from reach_drake.systems.panda import PANDA_BASE_XYZ_DEFAULT
 
-    cfg = PoolConfig()
     # panda_link2 (the Panda's shoulder): 0.333 m above the base (Franka DH, d1)
     shoulder = np.asarray(PANDA_BASE_XYZ_DEFAULT) + [0.0, 0.0, 0.333]
-    return presentable_mask(hand_positions_np(q), p_WShoulder=shoulder, max_reach=cfg.max_reach,
-                            min_height=cfg.min_target_height)
+    return pool_mask(q, config=PoolConfig(), p_WShoulder=shoulder)
 
 
 def main(argv=None) -> int:

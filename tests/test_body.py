@@ -12,6 +12,7 @@ from reach_drake.body import (
     MIN_JERK_PEAK_ACCELERATION,
     MIN_JERK_PEAK_VELOCITY,
     P_WSHOULDER,
+    TABLE_TOP_Z,
     ParticipantProfile,
     SignedDistanceEnvelope,
     gravity_torques_np,
@@ -207,3 +208,29 @@ def test_choose_posture_reaches_as_far_as_it_can_and_fails_beyond_the_envelope()
     assert choice.hand_error_m <= best + 0.01
     # a stronger band pulls the same person's reach shorter (tension in the truth)
     assert choose_posture(profile, goal, tension=0.0).hand_error_m <= choice.hand_error_m + 1e-9
+
+
+def test_clear_of_table_checks_every_arm_point_over_the_table():
+    from reach_drake.body import arm_points, clear_of_table
+
+    q = np.deg2rad([[90.9, 105.0, 77.8, 80.0],   # palm 3 cm above the top, fingertips 10 cm below
+                    [10.0, 90.0, 0.0, 0.0],       # arm straight forward at shoulder height
+                    [0.0, 0.0, 0.0, 0.0]])        # hanging beside the seat, not over the table
+    z = arm_points(q)[:, :, 2]
+    assert z[0, 2] > TABLE_TOP_Z + 0.02 and z[0, 3] < TABLE_TOP_Z  # presentable, yet in the table
+    np.testing.assert_array_equal(clear_of_table(q), [False, True, True])
+    # the palm-centre point is the hand frame
+    np.testing.assert_allclose(arm_points(q)[:, 2], hand_positions_np(q), atol=1e-12)
+
+
+def test_path_clear_of_table_rejects_a_clear_target_whose_path_from_rest_dips_into_the_table():
+    from reach_drake.body import DEFAULT_REST_POSTURE, arm_points, clear_of_table, path_clear_of_table
+
+    target = np.deg2rad([[10.3, 75.0, 77.8, 0.0]])  # hand 0.89 m high over the table
+    assert clear_of_table(target)[0]
+    assert not path_clear_of_table(target)[0]
+    s = np.linspace(0, 1, 16)[:, None]
+    path = DEFAULT_REST_POSTURE + s * (target - DEFAULT_REST_POSTURE)
+    assert (arm_points(path)[:, :, 2].min(axis=1) < TABLE_TOP_Z + 0.03).any()
+    # a target reached by raising the straight arm forward from rest stays clear
+    assert path_clear_of_table(np.deg2rad([[10.0, 90.0, 0.0, 95.0]]))[0]

@@ -345,3 +345,22 @@ def test_real_participants_get_the_reference_users_by_default():
     off = load_scenario(data="references: {for_real_participants: false}")
     off.participant = real.participant
     assert not refs_in_bank(off)
+
+
+def test_the_default_pool_keeps_only_presentable_targets_with_a_clear_path_from_rest():
+    from reach_drake.body import DEFAULT_REST_POSTURE, hand_positions_np, path_clear_of_table
+    from reach_drake.scenario import PoolConfig, pool_mask
+    from reach_drake.space import SPACE
+
+    q = SPACE.grid(8)
+    shoulder = [1.10, -0.20, 1.053]
+    present = presentable_mask(hand_positions_np(q), p_WShoulder=shoulder, max_reach=0.93, min_height=0.02)
+    keep = pool_mask(q, config=PoolConfig(), p_WShoulder=shoulder)
+    assert not (keep & ~present).any()
+    np.testing.assert_array_equal(keep, present & path_clear_of_table(q, rest=DEFAULT_REST_POSTURE))
+    assert 1000 < keep.sum() < present.sum()  # 1,182 of 1,396 in the default scene
+    # a presentable target with the fingertips in the table is dropped
+    inside = np.deg2rad([[90.9, 105.0, 77.8, 80.0]])
+    assert presentable_mask(hand_positions_np(inside), p_WShoulder=shoulder, max_reach=0.93, min_height=0.02)[0]
+    assert not pool_mask(inside, config=PoolConfig(), p_WShoulder=shoulder)[0]
+    np.testing.assert_array_equal(pool_mask(q, config=PoolConfig(clear_path=False), p_WShoulder=shoulder), present)

@@ -1035,35 +1035,27 @@ def clear_of_scene(q, scenario: AratScenario, body) -> np.ndarray:
     at its front edge passed, and in the plant the hand caught on that edge on the way
     back to rest and stayed wedged, so every later reach of the session started under the
     table (participant 2 of the latent-64 run: all its ~0.6 m misses)."""
-    from ..body import P_WTABLE, TABLE_TOP_SIZE, TABLE_TOP_Z, _chain, hand_positions_np
+    from ..body import arm_points, clear_of_table
 
-    ch = _chain(np.asarray(q, dtype=float), body)
-    tip = ch.p_WWrist + body.hand_length * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
-    pts = np.stack([ch.p_WElbow, ch.p_WWrist, hand_positions_np(q, body=body), tip], axis=1)  # (M, 4, 3)
+    pts = arm_points(q, body=body)  # (M, 4, 3)
     c = np.asarray(scenario.shelf_position, dtype=float)
     lo = c + [-0.15 - 0.05, -0.40 - 0.05, shelf_board_top() - 0.02 - 0.05]
     hi = c + [0.15 + 0.05, 0.40 + 0.05, shelf_board_top() + 0.05]
     in_shelf = np.all((pts >= lo) & (pts <= hi), axis=2).any(axis=1) if scenario.arm_shelf_contact \
         else np.zeros(len(pts), dtype=bool)
-    half = np.asarray(TABLE_TOP_SIZE) / 2 + 0.03
-    over = np.all(np.abs(pts[:, :, :2] - P_WTABLE[:2]) <= half, axis=2)
-    above_table = np.all(~over | (pts[:, :, 2] >= TABLE_TOP_Z + 0.03), axis=1)
-    return above_table & ~in_shelf
+    return clear_of_table(q, body=body) & ~in_shelf
 
 
 def path_clear(q, scenario: AratScenario, body, rest=None, steps: int = 16) -> np.ndarray:
     """Configurations q (M, 4) whose straight joint-space path from the band's rest
     posture (the motor controller's path) stays :func:`clear_of_scene` at ``steps``
     points: the robot asks only for postures the person can reach without hitting the
-    furniture (it knows the scene), so query outcomes are about the person's capability."""
-    from ..body import DEFAULT_REST_POSTURE
+    furniture (it knows the scene), so query outcomes are about the person's capability.
+    (The calibration Diagram's pool makes the same table check,
+    ``reach_drake.body.path_clear_of_table``.)"""
+    from ..body import path_clear as _path_clear
 
-    q = np.asarray(q, dtype=float)
-    rest = DEFAULT_REST_POSTURE if rest is None else np.asarray(rest, dtype=float)
-    ok = np.ones(len(q), dtype=bool)
-    for s in np.linspace(0.0, 1.0, steps)[1:]:
-        ok &= clear_of_scene(rest + s * (q - rest), scenario, body)
-    return ok
+    return _path_clear(q, lambda x: clear_of_scene(x, scenario, body), rest=rest, steps=steps)
 
 
 def _bank(scenario: AratScenario, body, rest=None):
