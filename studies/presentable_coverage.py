@@ -6,7 +6,10 @@ shoulder -- its joint-2 centre, 0.333 m above the base -- and ``min_target_heigh
 above the table). This script measures, for every learning-rom arm in DATA_DIR, how many
 of the arm's envelope cells (one-class SVM, ``reach_drake.envelopes.fit_envelope``) are
 presentable, and why the others are not (below the table top / out of the Panda's
-reach), for the default base pose and a few alternatives along the table.
+reach), for the default base pose and a few alternatives along the table; and the same
+shares for the pool the Diagram uses (``pool.clear_path``: the straight path from the
+band's rest posture keeps the arm 3 cm above the table top,
+``reach_drake.body.path_clear_of_table``), keys ending in " + clear path".
 
     .venv/bin/python studies/presentable_coverage.py [DATA_DIR] [--out OUT.json]
 """
@@ -20,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from reach_drake.envelopes import DEFAULT_DATA_DIR, fit_envelope, load_learning_rom_dir
+from reach_drake.body import path_clear_of_table
 from reach_drake.results import atomic_write_json
 from reach_drake.space import SPACE
 from reach_drake.systems.human import TABLE_TOP_Z, hand_positions_np
@@ -51,6 +55,10 @@ def main(argv=None) -> int:
         sh = np.array([x, y, TABLE_TOP_Z + PANDA_SHOULDER_ABOVE_BASE])
         masks[name] = above & (np.linalg.norm(p - sh, axis=1) <= a.max_reach)
         out.setdefault("presentable", {})[name] = int(masks[name].sum())
+    clear = path_clear_of_table(q)
+    for name in list(masks):
+        masks[f"{name} + clear path"] = masks[name] & clear
+        out["presentable"][f"{name} + clear path"] = int(masks[f"{name} + clear path"].sum())
     print(f"{len(q)} cells; above the table: {above.sum()}; presentable: "
           + ", ".join(f"{k}: {v}" for k, v in out["presentable"].items()))
     for rec in load_learning_rom_dir(a.data_dir):
