@@ -232,9 +232,13 @@ def hand_positions_np(q, *, body: HumanBody = DEFAULT_BODY) -> np.ndarray:
     return ch.p_WWrist + body.p_WristHand * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
 
 
-TABLE_CLEARANCE = 0.03
-"""How far [m] above the table top the arm's checked points must stay where they are over
-it (:func:`clear_of_table`)."""
+TABLE_CLEARANCE = 0.01
+"""Free space [m] :func:`clear_of_table` asks for between the arm's collision geometry
+and the table top."""
+
+HAND_BOX_SIZE = (0.085, 0.03)
+"""Width and thickness [m] of the hand's collision box (its length is ``hand_length``;
+the one home of the model's hand box, ``systems/human.py``)."""
 
 
 def arm_points(q, *, body: HumanBody = DEFAULT_BODY) -> np.ndarray:
@@ -249,15 +253,31 @@ def arm_points(q, *, body: HumanBody = DEFAULT_BODY) -> np.ndarray:
 
 
 def clear_of_table(q, *, body: HumanBody = DEFAULT_BODY, clearance: float = TABLE_CLEARANCE,
-                   widen: float = 0.03) -> np.ndarray:
-    """Configurations q (M, 4) -> bool (M,): every point of :func:`arm_points` that is over
-    the table top (its footprint widened by ``widen`` [m] on each side) is at least
-    ``clearance`` [m] above it. A query posture inside the table is not an attempt at the
-    person's reach (the plant's contact stops the arm first)."""
-    pts = arm_points(q, body=body)
-    half = np.asarray(TABLE_TOP_SIZE) / 2 + widen
-    over = np.all(np.abs(pts[:, :, :2] - P_WTABLE[:2]) <= half, axis=2)
-    return np.all(~over | (pts[:, :, 2] >= TABLE_TOP_Z + clearance), axis=1)
+                   samples: int = 6) -> np.ndarray:
+    """Configurations q (M, 4) -> bool (M,): the arm's collision geometry keeps
+    ``clearance`` [m] from the table top.
+
+    Each segment (upper arm and forearm capsules, the hand box from wrist to fingertip) is
+    checked at ``samples`` points from its proximal to its distal end, each as a sphere of
+    the segment's radius (the hand: half its box width, the larger half-extent) plus
+    ``clearance``: a point over the table's footprint widened by that radius must be that
+    far above the top. A query posture inside the table, or hooked under its edge, is not
+    an attempt at the person's reach (the plant's contact stops the arm first)."""
+    ch = _chain(np.asarray(q, dtype=float), body)
+    tip = ch.p_WWrist + body.hand_length * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
+    shoulder = np.broadcast_to(P_WSHOULDER, ch.p_WElbow.shape)
+    segments = ((shoulder, ch.p_WElbow, body.radius("upper_arm")),
+                (ch.p_WElbow, ch.p_WWrist, body.radius("forearm")),
+                (ch.p_WWrist, tip, HAND_BOX_SIZE[0] / 2))
+    half = np.asarray(TABLE_TOP_SIZE) / 2
+    ok = np.ones(len(tip), dtype=bool)
+    for a, b, radius in segments:
+        m = radius + clearance
+        for s in np.linspace(0.0, 1.0, int(samples)):
+            p = a + s * (b - a)
+            over = np.all(np.abs(p[:, :2] - P_WTABLE[:2]) <= half + m, axis=1)
+            ok &= ~over | (p[:, 2] >= TABLE_TOP_Z + m)
+    return ok
 
 
 def path_clear(q, clear: Callable[[np.ndarray], np.ndarray], *, rest=None, steps: int = 16) -> np.ndarray:
@@ -276,10 +296,10 @@ def path_clear(q, clear: Callable[[np.ndarray], np.ndarray], *, rest=None, steps
 def path_clear_of_table(q, *, body: HumanBody = DEFAULT_BODY, rest=None, steps: int = 16,
                         clearance: float = TABLE_CLEARANCE) -> np.ndarray:
     """:func:`path_clear` with :func:`clear_of_table`: the straight path from rest keeps
-    the arm above the table top. In the calibration Diagram (latent-64 model, 4 real arms x
-    5 seeds x 2 banks, 800 queries) every one of the 26 in-envelope targets the simulated
-    person missed, by 6-43 deg, was one whose path fails this (the hand caught on the
-    table), while the straight path itself stayed inside the envelope."""
+    the arm clear of the table top. In the calibration Diagram (latent-64 model, 4 real
+    arms x 5 seeds x 2 banks, 800 queries) every one of the 26 in-envelope targets the
+    simulated person missed, by 6-43 deg, was one whose path fails this (the hand caught
+    on the table), while the straight path itself stayed inside the envelope."""
     return path_clear(q, lambda x: clear_of_table(x, body=body, clearance=clearance), rest=rest, steps=steps)
 
 

@@ -20,10 +20,10 @@ The candidate pool. Queries are cell centres of a ``pool.grid_n``^4 grid of the 
 space, restricted (``pool.presentable_only``) to those whose hand position the Panda can
 present: within ``pool.max_reach`` of the Panda's shoulder (its joint-2 centre) and
 ``pool.min_target_height`` above the table top, and (``pool.clear_path``) whose straight
-joint-space path from the band's rest posture keeps the arm 3 cm above the table top
-(:func:`reach_drake.body.path_clear_of_table`; 1,182 of the default scene's 1,396
-presentable cells: without it 26 of 800 real-arm queries inside the envelope were missed
-because the hand caught on the table). (Measured with the PandaController's own
+joint-space path from the band's rest posture keeps the arm's collision geometry 1 cm
+clear of the table top (:func:`reach_drake.body.path_clear_of_table`; 1,126 of the
+default scene's 1,396 presentable cells: without it 26 of 800 real-arm queries inside
+the envelope were missed because the hand caught on the table). (Measured with the PandaController's own
 IK on 600 uniform configurations of the default scene: within 0.9 m of the shoulder and
 above the table every target was presented, 0.9-1.0 m 41%, beyond 1.0 m none; about a
 third of the joint space qualifies.) The (N, M) field values are those of the latent
@@ -202,7 +202,7 @@ class PoolConfig:
     # Smallest height [m] of a presentable target above the table top.
     min_target_height: float = 0.02
     # Keep only candidates whose straight joint-space path from the band's rest posture
-    # keeps the arm (elbow, wrist, palm, fingertip) 3 cm above the table top
+    # keeps the arm's collision geometry 1 cm clear of the table top
     # (reach_drake.body.path_clear_of_table): elsewhere the hand catches on the table and
     # the outcome is about the furniture, not the person.
     clear_path: bool = True

@@ -8,7 +8,7 @@ of the arm's envelope cells (one-class SVM, ``reach_drake.envelopes.fit_envelope
 presentable, and why the others are not (below the table top / out of the Panda's
 reach), for the default base pose and a few alternatives along the table; and the same
 shares for the pool the Diagram uses (``pool.clear_path``: the straight path from the
-band's rest posture keeps the arm 3 cm above the table top,
+band's rest posture keeps the arm's geometry 1 cm clear of the table top,
 ``reach_drake.body.path_clear_of_table``), keys ending in " + clear path".
 
     .venv/bin/python studies/presentable_coverage.py [DATA_DIR] [--out OUT.json]

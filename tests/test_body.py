@@ -234,3 +234,20 @@ def test_path_clear_of_table_rejects_a_clear_target_whose_path_from_rest_dips_in
     assert (arm_points(path)[:, :, 2].min(axis=1) < TABLE_TOP_Z + 0.03).any()
     # a target reached by raising the straight arm forward from rest stays clear
     assert path_clear_of_table(np.deg2rad([[10.0, 90.0, 0.0, 95.0]]))[0]
+
+
+def test_clear_of_table_keeps_each_segments_radius_from_the_table():
+    """Subject0 healthy's remaining Diagram miss under the point check: the hand hangs just in
+    front of the table's front edge (x = 0.22-0.26 m, edge 0.30) with the fingertips 10 cm
+    below the top; the points are not over the top, the hand box (half width 4.25 cm)
+    reaches under its edge."""
+    from reach_drake.body import HAND_BOX_SIZE, P_WTABLE, TABLE_TOP_SIZE, arm_points, clear_of_table
+
+    q = np.deg2rad([[90.9, 105.0, 77.8, 100.0]])
+    pts = arm_points(q)[0]
+    edge = P_WTABLE[0] - TABLE_TOP_SIZE[0] / 2
+    assert (pts[1:, 0] < edge).all() and (edge - pts[1:, 0] < HAND_BOX_SIZE[0] / 2 + 0.05).all()
+    assert pts[3, 2] < TABLE_TOP_Z
+    assert not clear_of_table(q)[0]
+    # without any free space asked for, lifting the same arm 10 cm higher everywhere is clear
+    assert clear_of_table(np.deg2rad([[10.0, 90.0, 0.0, 0.0]]), clearance=0.0)[0]

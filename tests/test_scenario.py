@@ -358,7 +358,7 @@ def test_the_default_pool_keeps_only_presentable_targets_with_a_clear_path_from_
     keep = pool_mask(q, config=PoolConfig(), p_WShoulder=shoulder)
     assert not (keep & ~present).any()
     np.testing.assert_array_equal(keep, present & path_clear_of_table(q, rest=DEFAULT_REST_POSTURE))
-    assert 1000 < keep.sum() < present.sum()  # 1,182 of 1,396 in the default scene
+    assert 1000 < keep.sum() < present.sum()  # 1,126 of 1,396 in the default scene
     # a presentable target with the fingertips in the table is dropped
     inside = np.deg2rad([[90.9, 105.0, 77.8, 80.0]])
     assert presentable_mask(hand_positions_np(inside), p_WShoulder=shoulder, max_reach=0.93, min_height=0.02)[0]

@@ -1024,17 +1024,21 @@ def method_start_events(index: int, trials: list[dict]) -> list[dict]:
 
 # ------------------------------------------------------------------ one participant
 def clear_of_scene(q, scenario: AratScenario, body) -> np.ndarray:
-    """Configurations q (M, 4) whose elbow, wrist, hand (palm centre) and fingertips are
-    3 cm above the table top where they are over it (its footprint widened by 3 cm)
-    (and, with ``arm_shelf_contact``, 5 cm clear of the shelf's board) (the query pool: a query
-    posture inside the furniture is not an attempt at the person's reach).
+    """Configurations q (M, 4) whose arm keeps clear of the table top
+    (:func:`reach_drake.body.clear_of_table`: every segment's collision geometry 1 cm
+    clear) and, with ``arm_shelf_contact``, whose elbow, wrist, palm centre and fingertip
+    are 5 cm clear of the shelf's board (the query pool: a query posture inside the
+    furniture is not an attempt at the person's reach).
 
     The fingertip (the far end of the hand's collision box, ``hand_length`` from the
     wrist, 13.6 cm beyond the palm centre for the default body) matters: without it, low
     postures in front of the table whose path from rest sweeps the fingers below the top
     at its front edge passed, and in the plant the hand caught on that edge on the way
     back to rest and stayed wedged, so every later reach of the session started under the
-    table (participant 2 of the latent-64 run: all its ~0.6 m misses)."""
+    table (participant 2 of the latent-64 run: all its ~0.6 m misses). The table check
+    was then points 3 cm above the top (the capsules' radii are 3.6-4.4 cm, the hand box's
+    half width 4.25 cm); it is now the segments' own geometry, shared with the calibration
+    Diagram's pool, so the 8^4 pool is 2,662 configurations (2,833 with the point check)."""
     from ..body import arm_points, clear_of_table
 
     pts = arm_points(q, body=body)  # (M, 4, 3)

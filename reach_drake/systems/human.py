@@ -49,6 +49,7 @@ from ..body import (  # noqa: F401  (re-exported: the pure body model's home is 
     DEFAULT_STRENGTH_NEGATIVE,
     DEFAULT_STRENGTH_POSITIVE,
     GRAVITY_W,
+    HAND_BOX_SIZE,
     MIN_JERK_PEAK_VELOCITY,
     P_WSHOULDER,
     P_WTABLE,
@@ -269,12 +270,12 @@ def human_arm_sdf(body: HumanBody = DEFAULT_BODY) -> str:
       {seg["hand"]}
       <visual name="hand_visual">
         <pose>0 0 {_f(-lh / 2)} 0 0 0</pose>
-        <geometry><box><size>0.085 0.03 {_f(lh)}</size></box></geometry>
+        <geometry><box><size>{_f(HAND_BOX_SIZE[0])} {_f(HAND_BOX_SIZE[1])} {_f(lh)}</size></box></geometry>
         {skin}
       </visual>
       <collision name="hand_collision">
         <pose>0 0 {_f(-lh / 2)} 0 0 0</pose>
-        <geometry><box><size>0.085 0.03 {_f(lh)}</size></box></geometry>
+        <geometry><box><size>{_f(HAND_BOX_SIZE[0])} {_f(HAND_BOX_SIZE[1])} {_f(lh)}</size></box></geometry>
       </collision>
     </link>
     <frame name="{HAND_FRAME}" attached_to="hand_link">

@@ -70,7 +70,7 @@ pool:
   presentable_only: true    # ... whose hand position the Panda can present
   max_reach: 0.93           # m from the Panda's shoulder
   min_target_height: 0.02   # m above the table top
-  clear_path: true          # ... and whose straight path from rest keeps the arm 3 cm above the table
+  clear_path: true          # ... and whose straight path from rest keeps the arm clear of the table
 
 session:
   num_queries: 20
