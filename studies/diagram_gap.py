@@ -29,7 +29,7 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
                                       "per_arm": {ARM: [iou@20 per seed]}}}, ...}
 
     .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
-        [--queries 20] [--ref-seeds 5] [--lapse L]
+        [--queries 20] [--ref-seeds 5] [--lapse L] [--arms NAME,NAME]
 
 The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's
 ``belief.lapse`` (0 gives the runs made before the Diagram had a lapse rate).
@@ -73,6 +73,9 @@ def main(argv=None) -> int:
     ap.add_argument("--queries", type=int, default=20)
     ap.add_argument("--ref-seeds", type=int, default=5,
                     help="perturbation seeds of the reference bank with membership outcomes")
+    ap.add_argument("--arms", default=None,
+                    help="comma-separated recordings to replay (default: every one in --data-dir); "
+                         "the references still leave out each replayed arm's subject")
     ap.add_argument("--lapse", type=float, default=None,
                     help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml "
                          "belief.lapse; 0 reproduces the runs before the Diagram had one)")
@@ -101,8 +104,15 @@ def main(argv=None) -> int:
     from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
 
     t0 = time.time()
-    a.out.mkdir(parents=True, exist_ok=True)
     recs = load_learning_rom_dir(a.data_dir)
+    if a.arms:
+        wanted = [x for x in a.arms.split(",") if x]
+        unknown = sorted(set(wanted) - {r.name for r in recs})
+        if unknown:
+            ap.error(f"--arms: no recording {', '.join(unknown)} in {a.data_dir} "
+                     f"(there: {', '.join(r.name for r in recs)})")
+        recs = [r for r in recs if r.name in wanted]
+    a.out.mkdir(parents=True, exist_ok=True)
     envs = [fit_envelope(r.q, name=r.name) for r in recs]
     subjects = [r.subject for r in recs]
     truth_bits = [pack(e.occupancy(16)) for e in envs]
