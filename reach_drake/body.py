@@ -298,7 +298,7 @@ def path_clear_of_table(q, *, body: HumanBody = DEFAULT_BODY, rest=None, steps: 
     """:func:`path_clear` with :func:`clear_of_table`: the straight path from rest keeps
     the arm clear of the table top. In the calibration Diagram (latent-64 model, 4 real
     arms x 5 seeds x 2 banks, 800 queries) every one of the 26 in-envelope targets the
-    simulated person missed, by 6-43 deg, was one whose path fails this (the hand caught
+    simulated person missed, by 4-43 deg, was one whose path fails this (the hand caught
     on the table), while the straight path itself stayed inside the envelope."""
     return path_clear(q, lambda x: clear_of_table(x, body=body, clearance=clearance), rest=rest, steps=steps)
 
