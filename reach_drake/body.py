@@ -263,12 +263,11 @@ def clear_of_table(q, *, body: HumanBody = DEFAULT_BODY, clearance: float = TABL
     ``clearance``: a point over the table's footprint widened by that radius must be that
     far above the top. A query posture inside the table, or hooked under its edge, is not
     an attempt at the person's reach (the plant's contact stops the arm first)."""
-    ch = _chain(np.asarray(q, dtype=float), body)
-    tip = ch.p_WWrist + body.hand_length * (ch.R_WF @ np.array([0.0, 0.0, -1.0]))
-    shoulder = np.broadcast_to(P_WSHOULDER, ch.p_WElbow.shape)
-    segments = ((shoulder, ch.p_WElbow, body.radius("upper_arm")),
-                (ch.p_WElbow, ch.p_WWrist, body.radius("forearm")),
-                (ch.p_WWrist, tip, HAND_BOX_SIZE[0] / 2))
+    pts = arm_points(q, body=body)
+    elbow, wrist, tip = pts[:, 0], pts[:, 1], pts[:, 3]
+    segments = ((np.broadcast_to(P_WSHOULDER, elbow.shape), elbow, body.radius("upper_arm")),
+                (elbow, wrist, body.radius("forearm")),
+                (wrist, tip, HAND_BOX_SIZE[0] / 2))
     half = np.asarray(TABLE_TOP_SIZE) / 2
     ok = np.ones(len(tip), dtype=bool)
     for a, b, radius in segments:

@@ -12,7 +12,7 @@ the belief's sessions with each combination of
   ``grid`` (the Diagram's candidates before the Panda: the 8^4 cell centres) or
   ``presentable`` (the Diagram's default pool: the grid cells whose hand position the
   Panda presents from its default base and whose straight path from rest keeps the arm
-  above the table, ``scenario.pool_mask``);
+  clear of the table, ``scenario.pool_mask``);
 * outcomes: ``likelihood`` (bench active's real setting: y = 1 iff u_j < sigmoid(f(q_j)
   / gamma), one uniform per candidate and seed) or ``membership`` (y = 1 iff q_j is in
   the envelope: the Diagram's judged reach, whose sensor noise never flips an outcome);

@@ -25,6 +25,7 @@ import numpy as np
 from reach_drake.envelopes import DEFAULT_DATA_DIR, fit_envelope, load_learning_rom_dir
 from reach_drake.body import path_clear_of_table
 from reach_drake.results import atomic_write_json
+from reach_drake.scenario import presentable_mask
 from reach_drake.space import SPACE
 from reach_drake.systems.human import TABLE_TOP_Z, hand_positions_np
 
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
     masks = {}
     for name, (x, y) in BASES.items():
         sh = np.array([x, y, TABLE_TOP_Z + PANDA_SHOULDER_ABOVE_BASE])
-        masks[name] = above & (np.linalg.norm(p - sh, axis=1) <= a.max_reach)
+        masks[name] = presentable_mask(p, p_WShoulder=sh, max_reach=a.max_reach, min_height=a.min_height)
         out.setdefault("presentable", {})[name] = int(masks[name].sum())
     clear = path_clear_of_table(q)
     for name in list(masks):

@@ -80,8 +80,9 @@ truth says reachable: contact on the path, not a controller bug (with the shelf'
 collisions filtered out the same reaches arrive within 1 mm). A person would go around
 the board; the controller cannot, so by default the arm does not collide with the shelf
 (the cube does rest on it), and the query pool keeps only configurations whose straight
-path from rest keeps elbow, wrist, hand and fingertips above the table top where over it
-(:func:`path_clear`), so query outcomes are about the person's capability.
+path from rest keeps the arm's collision geometry clear of the table top
+(:func:`path_clear`, :func:`reach_drake.body.clear_of_table`), so query outcomes are about
+the person's capability.
 
 Session: ``calibration_queries`` active queries at the first tension (uniform prior,
 plain accumulation; the person attempts each query posture, reached when the mean
