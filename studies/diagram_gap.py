@@ -29,13 +29,16 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
                                       "per_arm": {ARM: [iou@20 per seed]}}}, ...}
 
     .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
-        [--queries 20] [--ref-seeds 5] [--lapse L] [--arms NAME,NAME]
+        [--queries 20] [--ref-seeds 5] [--lapse L] [--arms NAME,NAME] [--resume]
 
 The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's
 ``belief.lapse`` (0 gives the runs made before the Diagram had a lapse rate).
-results.json is rewritten atomically after each pool and bank with ``"complete": false``
-(per-session curves so far) and, at the end, with the means and ``"complete": true``. A
-killed run is not resumed: rerun it (deterministic; 7-11 minutes).
+Every session is a row of OUT/rows.jsonl, appended as it finishes
+(:class:`reach_drake.results.ResultsRun`, key ``POOL/OUTCOMES/BANK/ARM/rREF_SEED/sSEED``);
+results.json is rewritten atomically from the rows after each pool and bank with
+``"complete": false`` and ``"progress"`` (the means of the sessions so far) and, at the
+end, with ``"complete": true``. ``--resume`` continues a killed run from its rows (a run
+of other arguments is refused); the whole replay is 7-11 minutes.
 
 Nothing here is fitted; it only measures.
 """
@@ -65,6 +68,54 @@ def presentable(q: np.ndarray) -> np.ndarray:
     return pool_mask(q, config=PoolConfig(), p_WShoulder=shoulder)
 
 
+def session_plan(subjects: list[str], seeds: int, ref_seeds: int) -> dict:
+    """Every session of the replay, by (pool, bank), in the order they run: tuples
+    (outcomes, arm index, reference seed, outcome seed). ``subjects``: each arm's subject
+    (the reference bank's sessions are grouped by the left-out subject and seed, so each
+    bank is built once)."""
+    plan = {}
+    for pname in POOLS:
+        for bank in BANKS:
+            runs = [(i, 0) for i in range(len(subjects))]
+            if bank == "references":
+                runs = sorted(((i, r) for i in range(len(subjects)) for r in range(ref_seeds)),
+                              key=lambda x: (subjects[x[0]], x[1], x[0]))
+            plan[pname, bank] = [(outcome, i, ref_seed, seed) for i, ref_seed in runs
+                                 for outcome in (OUTCOMES if ref_seed == 0 else ("membership",))
+                                 for seed in range(seeds if outcome == "likelihood" else 1)]
+    return plan
+
+
+def session_key(pname: str, outcome: str, bank: str, arm: str, ref_seed: int, seed: int) -> str:
+    """A session's row key in OUT/rows.jsonl."""
+    return f"{pname}/{outcome}/{bank}/{arm}/r{ref_seed}/s{seed}"
+
+
+def run_config(arms: list[str], data_dir, seeds: int, ref_seeds: int, queries: int, lapse: float) -> dict:
+    """What decides the rows' values (a resume with anything else is refused; the arms'
+    order does not matter)."""
+    return {"arms": sorted(arms), "data_dir": str(data_dir), "seeds": seeds, "ref_seeds": ref_seeds,
+            "queries": queries, "lapse": lapse, "model": "shipped", "references": "shipped"}
+
+
+def summarise(rows: dict, arms: list[str]) -> dict:
+    """Per protocol cell (``POOL/OUTCOMES/BANK``) from the session rows: the mean IoU after
+    each of :data:`COUNTS` queries, every arm's IoU at the last count per session, and its
+    mean per arm (arms in the order given)."""
+    cells: dict[str, dict] = {}
+    for key, row in rows.items():
+        pname, outcome, bank, arm = key.split("/")[:4]
+        cell = cells.setdefault(f"{pname}/{outcome}/{bank}", {"curves": [], "per_arm": {a: [] for a in arms}})
+        cell["curves"].append(row["curve"])
+        cell["per_arm"][arm].append(row["curve"][str(max(COUNTS))])
+    for cell in cells.values():
+        cell["iou"] = {str(c): float(np.mean([cv[str(c)] for cv in cell["curves"]])) for c in COUNTS}
+        cell["per_arm"] = {k: v for k, v in cell["per_arm"].items() if v}
+        cell["per_arm_mean"] = {k: float(np.mean(v)) for k, v in cell["per_arm"].items()}
+        cell["sessions"] = len(cell.pop("curves"))
+    return cells
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
@@ -76,6 +127,8 @@ def main(argv=None) -> int:
     ap.add_argument("--arms", default=None,
                     help="comma-separated recordings to replay (default: every one in --data-dir); "
                          "the references still leave out each replayed arm's subject")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the run in --out from its rows.jsonl (same arguments)")
     ap.add_argument("--lapse", type=float, default=None,
                     help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml "
                          "belief.lapse; 0 reproduces the runs before the Diagram had one)")
@@ -99,12 +152,15 @@ def main(argv=None) -> int:
     from reach_drake.field import evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
     from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
-    from reach_drake.results import atomic_write_json
+    from reach_drake.results import ResultsRun, UserError
     from reach_drake.space import SPACE
     from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
 
     t0 = time.time()
     recs = load_learning_rom_dir(a.data_dir)
+    # an arm's outcome draws are seeded by its place among all of DATA_DIR's recordings, so
+    # a replay of some arms (--arms) repeats the full replay's sessions of those arms
+    draw_id = {r.name: k for k, r in enumerate(recs)}
     if a.arms:
         wanted = [x for x in a.arms.split(",") if x]
         unknown = sorted(set(wanted) - {r.name for r in recs})
@@ -112,38 +168,61 @@ def main(argv=None) -> int:
             ap.error(f"--arms: no recording {', '.join(unknown)} in {a.data_dir} "
                      f"(there: {', '.join(r.name for r in recs)})")
         recs = [r for r in recs if r.name in wanted]
-    a.out.mkdir(parents=True, exist_ok=True)
-    envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    config = run_config([r.name for r in recs], a.data_dir, a.seeds, a.ref_seeds, a.queries, a.lapse)
+    try:
+        run = ResultsRun(a.out, command="studies/diagram_gap.py", config=config,
+                         resume="always" if a.resume else "never")
+    except UserError as e:
+        ap.error(str(e))
+    if run.resumed:
+        print(f"resuming: {run.resumed} sessions already in {run.rows_path}", flush=True)
+    arms = [r.name for r in recs]
     subjects = [r.subject for r in recs]
-    truth_bits = [pack(e.occupancy(16)) for e in envs]
-    model = load_model(None)
-    bits = pack(occupancy_grid(model.decode()))
-    refs = load_references(None)
-    ref_sets = {}
-    for s in sorted(set(subjects)):
-        for r in range(a.ref_seeds):
-            params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=r, exclude_subjects={s})
-            ref_sets[s, r] = (params, pack(occupancy_grid(params)))
     grid = SPACE.grid(8)
     pools = {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid,
              "presentable": grid[presentable(grid)]}
     cfg = BeliefConfig(lapse=a.lapse)
     n_cells = 16**4
-    cells = {}
-    out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": [e.name for e in envs],
+    out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": arms,
            "seeds": a.seeds, "ref_seeds": a.ref_seeds, "queries": a.queries, "belief": vars(cfg),
-           "cells": cells, "complete": False,
            "command": " ".join(["studies/diagram_gap.py"] + (argv or sys.argv[1:]))}
-    bar = tqdm(total=len(POOLS) * len(envs) * (2 * (a.seeds + 1) + a.ref_seeds - 1), desc="sessions")
+    plan = session_plan(subjects, a.seeds, a.ref_seeds)
+    total = sum(len(v) for v in plan.values())
+
+    def key_of(pname, outcome, bank, i, ref_seed, seed):
+        return session_key(pname, outcome, bank, arms[i], ref_seed, seed)
+
+    todo = {pb: [x for x in v if not run.done(key_of(pb[0], x[0], pb[1], *x[1:]))]
+            for pb, v in plan.items()}
+    n_todo = sum(len(v) for v in todo.values())
+    if n_todo:  # the bank, references and truths (a resumed complete run needs none of it)
+        envs = [fit_envelope(r.q, name=r.name) for r in recs]
+        truth_bits = [pack(e.occupancy(16)) for e in envs]
+        model = load_model(None)
+        bits = pack(occupancy_grid(model.decode()))
+        refs = load_references(None)
+        ref_sets = {}
+        for s in sorted({subjects[i] for (_, b), v in todo.items() if b == "references" for _, i, _, _ in v}):
+            for r in range(a.ref_seeds):
+                params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=r, exclude_subjects={s})
+                ref_sets[s, r] = (params, pack(occupancy_grid(params)))
+
+    def write(complete):
+        out["cells"] = summarise(run.rows, arms)
+        out["wall_s"] = time.time() - t0
+        run.write(out, complete=complete, total=total)
+
+    write(False)
+    bar = tqdm(total=total, initial=total - n_todo, desc="sessions")
     for pname, q in pools.items():
-        F_latent = model.field_values(q)
+        F_latent = None
         for bank in BANKS:
+            if not todo[pname, bank]:
+                continue
+            if F_latent is None:
+                F_latent = model.field_values(q)
             beliefs = {}  # one per bank (and left-out subject): tables and policy tree once
-            runs = [(i, 0) for i in range(len(envs))]
-            if bank == "references":
-                runs = sorted(((i, r) for i in range(len(envs)) for r in range(a.ref_seeds)),
-                              key=lambda x: (subjects[x[0]], x[1], x[0]))  # one bank at a time
-            for i, ref_seed in runs:
+            for outcome, i, ref_seed, seed in todo[pname, bank]:
                 env = envs[i]
                 key = None if bank == "latent" else (subjects[i], ref_seed)
                 if key not in beliefs:
@@ -156,38 +235,28 @@ def main(argv=None) -> int:
                         bank_bits = np.concatenate([bits, rbits])
                     beliefs[key] = (Belief(CandidatePool(q, F), cfg), bank_bits)
                 belief, bank_bits = beliefs[key]
-                f_true = SignedDistanceEnvelope(env).f(q)
-                member = env.decision(q) >= 0
-                for outcome in OUTCOMES if ref_seed == 0 else ("membership",):
-                    for seed in range(a.seeds if outcome == "likelihood" else 1):
-                        if outcome == "likelihood":
-                            u = np.random.default_rng([seed, i, 0xD1]).random(len(q))
-                            ys = (u < expit(f_true / cfg.gamma)).astype(int)
-                        else:
-                            ys = member.astype(int)
-                        belief.reset()
-                        curve = {}
-                        for t in range(1, a.queries + 1):
-                            j = belief.next_query()[0]
-                            belief.update(int(j), int(ys[j]))
-                            if t in COUNTS:
-                                vote = posterior_vote(belief.weights, bank_bits, n_cells)
-                                curve[t] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits[i])[0])
-                        cell = cells.setdefault(f"{pname}/{outcome}/{bank}", {"curves": [], "per_arm": {}})
-                        cell["curves"].append(curve)
-                        cell["per_arm"].setdefault(env.name, []).append(curve[max(COUNTS)])
-                        bar.update()
+                if outcome == "likelihood":
+                    f_true = SignedDistanceEnvelope(env).f(q)
+                    u = np.random.default_rng([seed, draw_id[arms[i]], 0xD1]).random(len(q))
+                    ys = (u < expit(f_true / cfg.gamma)).astype(int)
+                else:
+                    ys = (env.decision(q) >= 0).astype(int)
+                belief.reset()
+                curve = {}
+                for t in range(1, a.queries + 1):
+                    j = belief.next_query()[0]
+                    belief.update(int(j), int(ys[j]))
+                    if t in COUNTS:
+                        vote = posterior_vote(belief.weights, bank_bits, n_cells)
+                        curve[str(t)] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits[i])[0])
+                run.add(key_of(pname, outcome, bank, i, ref_seed, seed), {"curve": curve})
+                bar.update()
             beliefs.clear()
-            atomic_write_json(a.out / "results.json", out)
+            write(False)
     bar.close()
-    for cell in cells.values():
-        cell["iou"] = {str(c): float(np.mean([cv[c] for cv in cell["curves"]])) for c in COUNTS}
-        cell["per_arm_mean"] = {k: float(np.mean(v)) for k, v in cell["per_arm"].items()}
-        del cell["curves"]
-    out["wall_s"] = time.time() - t0
-    out["complete"] = True
-    atomic_write_json(a.out / "results.json", out)
-    print(f"pools: {out['pools']}; mean IoU over {len(envs)} arms "
+    write(True)
+    cells = out["cells"]
+    print(f"pools: {out['pools']}; mean IoU over {len(arms)} arms "
           f"(likelihood: x {a.seeds} seeds) after {', '.join(map(str, COUNTS))} queries")
     for key, cell in cells.items():
         print(f"  {key:38s} " + " ".join(f"{cell['iou'][str(c)]:.3f}" for c in COUNTS))

@@ -1,5 +1,6 @@
 """studies/diagram_gap.py on one real arm: the replay's pools are the Diagram's, its
-results file has every protocol cell, and a bad --arms is refused before any work."""
+results file has every protocol cell, a bad --arms is refused before any work, and a
+resumed run keeps the recorded sessions (and refuses the rows of other arguments)."""
 
 import json
 import sys
@@ -24,12 +25,21 @@ def test_the_presentable_pool_is_the_diagrams_pool():
     assert 1000 < keep.sum() < 1396  # the clear-path rule drops the postures in the table
 
 
-@pytest.mark.slow  # the whole replay on one arm: ~2 min on 2 cores (`pytest -m slow tests/test_diagram_gap.py`)
-def test_diagram_gap_on_one_arm_writes_every_cell(tmp_path, data_dir):
+@pytest.mark.slow  # the whole replay on one arm, then half of it again: ~3 min on 2 cores (`pytest -m slow tests/test_diagram_gap.py`)
+def test_diagram_gap_on_one_arm_writes_every_cell_and_resumes(tmp_path, data_dir):
     out = tmp_path / "gap"
-    assert diagram_gap.main(["--out", str(out), "--data-dir", str(data_dir), "--arms", ARM,
-                             "--seeds", "1", "--ref-seeds", "1"]) == 0
+    args = ["--out", str(out), "--data-dir", str(data_dir), "--arms", ARM, "--seeds", "1", "--ref-seeds", "1"]
+    assert diagram_gap.main(args) == 0
     r = json.loads((out / "results.json").read_text())
+    # a run killed after the first pool: its rows only; the resumed run redoes the rest
+    rows = (out / "rows.jsonl").read_text().splitlines()
+    kept = [ln for ln in rows if '"key": "uniform/' in ln or '"header"' in ln]
+    assert 1 < len(kept) < len(rows)
+    (out / "rows.jsonl").write_text("\n".join(kept) + "\n")
+    assert diagram_gap.main(args + ["--resume"]) == 0
+    again = json.loads((out / "results.json").read_text())
+    assert again["complete"] is True and again["cells"] == r["cells"]  # deterministic replay
+    assert len((out / "rows.jsonl").read_text().splitlines()) == len(rows)
     assert r["complete"] is True and r["arms"] == [ARM]
     assert r["pools"]["uniform"] == 4096 and r["pools"]["grid"] == 4096
     assert set(r["cells"]) == {f"{p}/{o}/{b}" for p in diagram_gap.POOLS for o in diagram_gap.OUTCOMES
@@ -43,3 +53,50 @@ def test_diagram_gap_refuses_an_unknown_arm_before_any_work(tmp_path, data_dir):
     with pytest.raises(SystemExit):
         diagram_gap.main(["--out", str(tmp_path / "gap"), "--data-dir", str(data_dir), "--arms", "ROM_nobody"])
     assert not (tmp_path / "gap").exists()
+
+
+def _fake_rows(tmp_path, data_dir, arms, curve_of):
+    """A rows log of every session of a one-seed replay of ``arms`` (curves from
+    ``curve_of(key)``), as a finished run would leave it."""
+    from reach_drake.envelopes import load_learning_rom_dir
+    from reach_drake.results import ResultsRun
+    from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+
+    lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
+    subjects = {r.name: r.subject for r in load_learning_rom_dir(data_dir)}
+    out = tmp_path / "gap"
+    run = ResultsRun(out, command="studies/diagram_gap.py",
+                     config=diagram_gap.run_config(arms, data_dir, 1, 1, 20, lapse))
+    keys = [diagram_gap.session_key(p, o, b, arms[i], r, s)
+            for (p, b), v in diagram_gap.session_plan([subjects[x] for x in arms], 1, 1).items()
+            for o, i, r, s in v]
+    for k in keys:
+        run.add(k, {"curve": curve_of(k)})
+    return out, keys
+
+
+def test_resuming_a_finished_run_recomputes_nothing_and_summarises_its_rows(tmp_path, data_dir):
+    arms = [ARM, "ROM_Subject0_healthyR_Active"]
+    curve_of = lambda k: {"5": 0.1, "10": 0.2, "20": 0.5 if k.startswith("grid/") else 0.3}  # noqa: E731
+    out, keys = _fake_rows(tmp_path, data_dir, arms, curve_of)
+    # 3 pools x (latent: likelihood + membership; references, one seed: the same) per arm
+    assert len(keys) == len(set(keys)) == 3 * 2 * 2 * len(arms)
+    assert diagram_gap.main(["--out", str(out), "--data-dir", str(data_dir), "--arms", ",".join(arms),
+                             "--seeds", "1", "--ref-seeds", "1", "--resume"]) == 0
+    r = json.loads((out / "results.json").read_text())
+    assert r["complete"] is True and r["progress"] == {"done": len(keys), "total": len(keys)}
+    assert set(r["cells"]) == {f"{p}/{o}/{b}" for p in diagram_gap.POOLS for o in diagram_gap.OUTCOMES
+                               for b in diagram_gap.BANKS}
+    for name, cell in r["cells"].items():
+        want = 0.5 if name.startswith("grid/") else 0.3
+        assert cell["iou"] == {"5": 0.1, "10": 0.2, "20": want} and cell["sessions"] == len(arms)
+        assert cell["per_arm"] == {a: [want] for a in arms}
+
+
+def test_resume_refuses_the_rows_of_other_arguments(tmp_path, data_dir):
+    out, _ = _fake_rows(tmp_path, data_dir, [ARM], lambda k: {"5": 0.0, "10": 0.0, "20": 0.0})
+    before = (out / "rows.jsonl").read_text()
+    with pytest.raises(SystemExit):  # two outcome seeds instead of the recorded one
+        diagram_gap.main(["--out", str(out), "--data-dir", str(data_dir), "--arms", ARM,
+                          "--seeds", "2", "--ref-seeds", "1", "--resume"])
+    assert (out / "rows.jsonl").read_text() == before  # nothing lost
