@@ -104,3 +104,47 @@ def test_pick_and_place_moves_the_item_to_the_plan_and_it_stays():
     assert np.linalg.norm(later - rest) < 1e-3  # and stays there
     others_after = np.delete(items.positions(plant, plant_context), k, axis=0)
     assert np.max(np.abs(others_after - others_before)) < 3e-3  # nothing else disturbed
+
+
+def test_box_shaped_objects_rest_flat_and_still_on_the_table_and_the_shelf():
+    """Box items touch their support at corner spheres: with the box itself as collision
+    geometry, Drake's box-box point contact gave one contact point, so a resting box
+    rocked and walked (cube 0.26 mm/s, bread and cheese tilted 0.5-0.9 deg)."""
+    from pydrake.math import RigidTransform
+
+    from reach_drake.systems.human import PACKAGE_NAME
+    from reach_drake.systems.items import ITEM_URL
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=0.004, discrete_contact_approximation="lagged"), builder)
+    parser = make_parser(plant)
+    add_table(plant, parser=parser)
+    (shelf,) = parser.AddModelsFromUrl(f"package://{PACKAGE_NAME}/shelf.sdf")
+    board_top = TABLE_TOP_Z + 0.37  # models/shelf.sdf, welded on the table top
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("shelf", shelf),
+                     RigidTransform([0.55, -0.25, TABLE_TOP_Z]))
+    spots = {"bread": (0.40, 0.10, TABLE_TOP_Z, 0.02), "cheese": (0.40, 0.30, TABLE_TOP_Z, 0.015),
+             "cube": (0.40, -0.60, TABLE_TOP_Z, 0.025)}
+    bodies = {}
+    for name, (x, y, z, half) in spots.items():
+        (inst,) = parser.AddModelsFromUrl(ITEM_URL.format(name=name))
+        bodies[name] = plant.GetBodyByName(name, inst)
+        plant.SetDefaultFloatingBaseBodyPose(bodies[name], RigidTransform([x, y, z + half]))
+    parser.SetAutoRenaming(True)  # a second cube, on the shelf
+    (inst,) = parser.AddModelsFromUrl(ITEM_URL.format(name="cube"))
+    on_shelf = plant.GetBodyByName("cube", inst)
+    plant.SetDefaultFloatingBaseBodyPose(on_shelf, RigidTransform([0.55, -0.25, board_top + 0.025]))
+    bodies["cube on the shelf"] = on_shelf
+    plant.Finalize()
+    simulator = Simulator(builder.Build())
+    plant_context = plant.GetMyContextFromRoot(simulator.get_context())
+    simulator.AdvanceTo(1.0)  # settle
+    before = {k: b.EvalPoseInWorld(plant_context) for k, b in bodies.items()}
+    simulator.AdvanceTo(6.0)
+    for name, body in bodies.items():
+        X = body.EvalPoseInWorld(plant_context)
+        moved = np.linalg.norm(X.translation() - before[name].translation())
+        tilt = np.degrees(np.arccos(np.clip(X.rotation().matrix()[2, 2], -1.0, 1.0)))
+        assert moved < 2e-5, (name, moved)  # < 0.02 mm in 5 s (the box contact: 1.3 mm for the cube)
+        assert tilt < 0.05, (name, tilt)
