@@ -107,9 +107,11 @@ def test_pick_and_place_moves_the_item_to_the_plan_and_it_stays():
 
 
 def test_box_shaped_objects_rest_flat_and_still_on_the_table_and_the_shelf():
-    """Box items touch their support at corner spheres: with the box itself as collision
-    geometry, Drake's box-box point contact gave one contact point, so a resting box
-    rocked and walked (cube 0.26 mm/s, bread and cheese tilted 0.5-0.9 deg)."""
+    """Box items touch their support at small spheres (a grid on the bottom face): with the
+    box itself as collision geometry, Drake's box-box point contact gave one contact
+    point, so a resting box rocked and walked (cube 0.26 mm/s, bread and cheese tilted
+    0.5-0.9 deg); with spheres at the corners only, a cube overhanging the shelf's edge
+    tipped off it."""
     from pydrake.math import RigidTransform
 
     from reach_drake.systems.human import PACKAGE_NAME
@@ -136,6 +138,11 @@ def test_box_shaped_objects_rest_flat_and_still_on_the_table_and_the_shelf():
     on_shelf = plant.GetBodyByName("cube", inst)
     plant.SetDefaultFloatingBaseBodyPose(on_shelf, RigidTransform([0.55, -0.25, board_top + 0.025]))
     bodies["cube on the shelf"] = on_shelf
+    # a cube spot may be 1 cm from the board's front edge (arat.SUPPORT_MARGIN): 1.5 cm overhang
+    (inst,) = parser.AddModelsFromUrl(ITEM_URL.format(name="cube"))
+    at_edge = plant.GetBodyByName("cube", inst)
+    plant.SetDefaultFloatingBaseBodyPose(at_edge, RigidTransform([0.40 + 0.01, -0.10, board_top + 0.025]))
+    bodies["cube at the shelf's edge"] = at_edge
     plant.Finalize()
     simulator = Simulator(builder.Build())
     plant_context = plant.GetMyContextFromRoot(simulator.get_context())
