@@ -1,0 +1,85 @@
+"""Would wider perturbations of the reference users express the real arms better?
+
+    .venv/bin/python studies/reference_spread.py [DATA_DIR] [--members 1000] [--out OUT.json]
+
+The reference bank (``reach_drake.references.reference_bank``) perturbs each reference
+fit by a per-joint shift N(0, 6 deg) and stretch exp(N(0, 0.1)). This measures, leave one
+subject out as ``bench active`` does (a real arm's own subject is never among its
+references), the best IoU any single member reaches with each real arm -- the bank's
+oracle, the ceiling of every posterior over it -- for the shipped spread and three wider
+ones, fixed before the run. The first ``reach_drake.references.DEFAULT_PER_REFERENCE``
+members of each reference give the 500-member column, all ``--members`` the other (the
+fit itself is not among them: only perturbations are drawn). A diagnosis; nothing is
+fitted or shipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: (shift [deg], stretch sigma), the shipped one first.
+SPREADS = ((6.0, 0.1), (12.0, 0.2), (20.0, 0.3), (30.0, 0.4))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data_dir", nargs="?", type=Path, default=Path("../shared/data/learning_rom"))
+    ap.add_argument("--members", type=int, default=1000, help="perturbations per reference (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None, help="also write the rows to this JSON file")
+    a = ap.parse_args(argv)
+    from reach_drake.references import DEFAULT_PER_REFERENCE
+
+    if a.members < DEFAULT_PER_REFERENCE:
+        ap.error(f"--members must be >= {DEFAULT_PER_REFERENCE}; got {a.members}")
+
+    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
+    from reach_drake.field import occupancy_grid
+    from reach_drake.references import load_references, perturb
+    from reach_drake.results import atomic_write_json
+    from reach_drake.studies.bench_active import iou_packed, pack
+
+    t0 = time.time()
+    recs = load_learning_rom_dir(a.data_dir)
+    envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    refs = load_references()
+    rows = []
+    for shift, stretch in SPREADS:
+        members = {}  # reference name -> packed occupancy of its perturbations
+        for i, ref in enumerate(refs):
+            rng = np.random.default_rng([a.seed, i])
+            cand = perturb(ref.params, a.members, rng, shift_deg=shift, stretch_sigma=stretch)
+            members[ref.name] = (ref.subject, pack(occupancy_grid(cand, 16)))
+        per_arm = {}
+        for r, e in zip(recs, envs):
+            truth = pack(e.occupancy(16)[None])[0]
+            best = {k: 0.0 for k in ("500", "all")}
+            for subject, bits in members.values():
+                if subject == r.subject:
+                    continue
+                iou = iou_packed(bits, truth)
+                best["500"] = max(best["500"], float(iou[:DEFAULT_PER_REFERENCE].max()))
+                best["all"] = max(best["all"], float(iou.max()))
+            per_arm[r.name] = best
+        row = {"shift_deg": shift, "stretch_sigma": stretch, "per_arm": per_arm,
+               "oracle_500": float(np.mean([v["500"] for v in per_arm.values()])),
+               "oracle_all": float(np.mean([v["all"] for v in per_arm.values()]))}
+        rows.append(row)
+        print(f"shift {shift:4.0f} deg, stretch {stretch:.1f}: mean oracle {row['oracle_500']:.3f} "
+              f"({DEFAULT_PER_REFERENCE} per reference), {row['oracle_all']:.3f} ({a.members}); per arm "
+              + ", ".join(f"{k.split('_')[1]}_{k.split('_')[2]} {v['all']:.3f}" for k, v in per_arm.items()),
+              flush=True)
+        if a.out:
+            atomic_write_json(a.out, {"rows": rows, "members": a.members, "seed": a.seed,
+                                      "complete": len(rows) == len(SPREADS),
+                                      "wall_s": time.time() - t0})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
