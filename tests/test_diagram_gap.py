@@ -25,7 +25,7 @@ def test_the_presentable_pool_is_the_diagrams_pool():
     assert 1000 < keep.sum() < 1396  # the clear-path rule drops the postures in the table
 
 
-@pytest.mark.slow  # the whole replay on one arm, then half of it again: ~3 min on 2 cores (`pytest -m slow tests/test_diagram_gap.py`)
+@pytest.mark.slow  # the whole replay on one arm, then two thirds of it again: 9 min on a slow host under load (`pytest -m slow tests/test_diagram_gap.py`)
 def test_diagram_gap_on_one_arm_writes_every_cell_and_resumes(tmp_path, data_dir):
     out = tmp_path / "gap"
     args = ["--out", str(out), "--data-dir", str(data_dir), "--arms", ARM, "--seeds", "1", "--ref-seeds", "1"]
