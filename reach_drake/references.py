@@ -237,6 +237,7 @@ def _concat(batches: list[FieldParams]) -> FieldParams:
 
 def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFERENCE, *,
                    seed: int = 0, exclude_subjects=(), min_volume: float = 0.002,
+                   shift_deg: float = 6.0, stretch_sigma: float = 0.1,
                    space: JointSpace = SPACE) -> tuple[FieldParams, list[str]]:
     """``per_reference`` members per reference whose subject is not in
     ``exclude_subjects`` -- the fit itself and ``per_reference - 1`` non-empty, one-piece
@@ -246,7 +247,8 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
     the occupied cells (a sub-cell shift of a thin real envelope leaves a few stray cells
     that a strict one-island rule would reject). Deterministic from ``seed``; a
     reference's perturbations do not depend on which other references are excluded.
-    Raises ``ValueError`` if every reference is excluded.
+    Raises ``ValueError`` if every reference is excluded. ``shift_deg`` and
+    ``stretch_sigma`` are :func:`perturb`'s spread (the defaults are the shipped one).
     """
     from .envelopes import largest_island_fraction
 
@@ -261,7 +263,8 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
         rng = np.random.default_rng([seed, i])
         got = [FieldParams.stack([ref.params])]  # the fit itself, then its neighbours
         for _ in range(MAX_DRAW_ROUNDS):  # redraw empty or fragmented perturbations
-            cand = perturb(ref.params, per_reference, rng, space=space)
+            cand = perturb(ref.params, per_reference, rng, shift_deg=shift_deg,
+                           stretch_sigma=stretch_sigma, space=space)
             occ = occupancy_grid(cand, 16, space=space)
             whole = np.array([largest_island_fraction(o) for o in occ])
             ok = (occ.mean(axis=1) >= min_volume) & (whole >= 0.99)

@@ -189,11 +189,10 @@ def main(argv=None) -> int:
     plan = session_plan(subjects, a.seeds, a.ref_seeds)
     total = sum(len(v) for v in plan.values())
 
-    def key_of(pname, outcome, bank, i, ref_seed, seed):
+    def key_of(pname, bank, outcome, i, ref_seed, seed):
         return session_key(pname, outcome, bank, arms[i], ref_seed, seed)
 
-    todo = {pb: [x for x in v if not run.done(key_of(pb[0], x[0], pb[1], *x[1:]))]
-            for pb, v in plan.items()}
+    todo = {pb: [x for x in v if not run.done(key_of(*pb, *x))] for pb, v in plan.items()}
     n_todo = sum(len(v) for v in todo.values())
     if n_todo:  # the bank, references and truths (a resumed complete run needs none of it)
         envs = [fit_envelope(r.q, name=r.name) for r in recs]
@@ -249,7 +248,7 @@ def main(argv=None) -> int:
                     if t in COUNTS:
                         vote = posterior_vote(belief.weights, bank_bits, n_cells)
                         curve[str(t)] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits[i])[0])
-                run.add(key_of(pname, outcome, bank, i, ref_seed, seed), {"curve": curve})
+                run.add(key_of(pname, bank, outcome, i, ref_seed, seed), {"curve": curve})
                 bar.update()
             beliefs.clear()
             write(False)

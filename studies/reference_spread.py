@@ -6,10 +6,10 @@ The reference bank (``reach_drake.references.reference_bank``) perturbs each ref
 fit by a per-joint shift N(0, 6 deg) and stretch exp(N(0, 0.1)). This measures, leave one
 subject out as ``bench active`` does (a real arm's own subject is never among its
 references), the best IoU any single member reaches with each real arm -- the bank's
-oracle, the ceiling of every posterior over it -- for the shipped spread and three wider
-ones, fixed before the run. The first ``reach_drake.references.DEFAULT_PER_REFERENCE``
-members of each reference give the 500-member column, all ``--members`` the other (the
-fit itself is not among them: only perturbations are drawn). A diagnosis; nothing is
+oracle -- for the shipped spread and three wider ones, fixed before the run, with banks
+of ``reach_drake.references.DEFAULT_PER_REFERENCE`` and of ``--members`` members per
+reference (``reference_bank`` itself: the fit and its non-empty, one-piece
+perturbations). A diagnosis; nothing is
 fitted or shipped.
 """
 
@@ -40,32 +40,25 @@ def main(argv=None) -> int:
 
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.field import occupancy_grid
-    from reach_drake.references import load_references, perturb
+    from reach_drake.references import load_references, reference_bank
     from reach_drake.results import atomic_write_json
     from reach_drake.studies.bench_active import iou_packed, pack
 
     t0 = time.time()
     recs = load_learning_rom_dir(a.data_dir)
-    envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    truths = {r.name: pack(fit_envelope(r.q, name=r.name).occupancy(16)[None])[0] for r in recs}
     refs = load_references()
     rows = []
     for shift, stretch in SPREADS:
-        members = {}  # reference name -> packed occupancy of its perturbations
-        for i, ref in enumerate(refs):
-            rng = np.random.default_rng([a.seed, i])
-            cand = perturb(ref.params, a.members, rng, shift_deg=shift, stretch_sigma=stretch)
-            members[ref.name] = (ref.subject, pack(occupancy_grid(cand, 16)))
-        per_arm = {}
-        for r, e in zip(recs, envs):
-            truth = pack(e.occupancy(16)[None])[0]
-            best = {k: 0.0 for k in ("500", "all")}
-            for subject, bits in members.values():
-                if subject == r.subject:
-                    continue
-                iou = iou_packed(bits, truth)
-                best["500"] = max(best["500"], float(iou[:DEFAULT_PER_REFERENCE].max()))
-                best["all"] = max(best["all"], float(iou.max()))
-            per_arm[r.name] = best
+        per_arm = {r.name: {} for r in recs}
+        for subject in sorted({r.subject for r in recs}):
+            for col, n in (("500", DEFAULT_PER_REFERENCE), ("all", a.members)):
+                params, _ = reference_bank(refs, n, seed=a.seed, exclude_subjects={subject},
+                                           shift_deg=shift, stretch_sigma=stretch)
+                bits = pack(occupancy_grid(params, 16))
+                for r in recs:
+                    if r.subject == subject:
+                        per_arm[r.name][col] = float(iou_packed(bits, truths[r.name]).max())
         row = {"shift_deg": shift, "stretch_sigma": stretch, "per_arm": per_arm,
                "oracle_500": float(np.mean([v["500"] for v in per_arm.values()])),
                "oracle_all": float(np.mean([v["all"] for v in per_arm.values()]))}

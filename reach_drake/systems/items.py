@@ -4,7 +4,8 @@
 (primitive shapes, masses of real ingredients; the box-shaped ones -- bread, cheese and
 the ARAT cube -- collide through small spheres, a grid on the bottom face and the top
 corners, because Drake's point contact between two boxes reports a single point and a
-resting box rocked and walked on it, see the model files) as free bodies, and one SAP weld constraint per item between the Panda's hand and the item
+resting box rocked and walked on it, see the model files) as free bodies, and one SAP
+weld constraint per item between the Panda's hand and the item
 (``MultibodyPlant.AddWeldConstraint``, added before ``Finalize``). The constraints start
 inactive; :meth:`ItemSet.set_grasp` switches them in a plant Context with
 ``SetConstraintActiveStatus``. This needs a discrete SAP plant
