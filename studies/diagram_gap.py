@@ -61,11 +61,9 @@ COUNTS = (5, 10, 20)
 def presentable(q: np.ndarray) -> np.ndarray:
     """The Diagram's default pool filter (diagrams/calibration.yaml's ``pool``, default base)."""
     from reach_drake.scenario import PoolConfig, pool_mask
-    from reach_drake.systems.panda import PANDA_BASE_XYZ_DEFAULT
+    from reach_drake.systems.panda import panda_shoulder_position
 
-    # panda_link2 (the Panda's shoulder): 0.333 m above the base (Franka DH, d1)
-    shoulder = np.asarray(PANDA_BASE_XYZ_DEFAULT) + [0.0, 0.0, 0.333]
-    return pool_mask(q, config=PoolConfig(), p_WShoulder=shoulder)
+    return pool_mask(q, config=PoolConfig(), p_WShoulder=panda_shoulder_position())
 
 
 def session_plan(subjects: list[str], seeds: int, ref_seeds: int) -> dict:

@@ -28,8 +28,8 @@ from reach_drake.results import atomic_write_json
 from reach_drake.scenario import presentable_mask
 from reach_drake.space import SPACE
 from reach_drake.systems.human import TABLE_TOP_Z, hand_positions_np
+from reach_drake.systems.panda import panda_shoulder_position
 
-PANDA_SHOULDER_ABOVE_BASE = 0.333  # panda_link2's origin above panda_link0 (Franka DH, d1)
 BASES = {  # base position on the table [m]; the default is systems/panda.py's
     "default (1.10, -0.20)": (1.10, -0.20),
     "closer (0.90, -0.20)": (0.90, -0.20),
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
            "cells": int(len(q)), "above_table": int(above.sum()), "arms": {}}
     masks = {}
     for name, (x, y) in BASES.items():
-        sh = np.array([x, y, TABLE_TOP_Z + PANDA_SHOULDER_ABOVE_BASE])
+        sh = panda_shoulder_position((x, y, TABLE_TOP_Z))
         masks[name] = presentable_mask(p, p_WShoulder=sh, max_reach=a.max_reach, min_height=a.min_height)
         out.setdefault("presentable", {})[name] = int(masks[name].sum())
     clear = path_clear_of_table(q)

@@ -37,6 +37,7 @@ from reach_drake.systems.panda import (
     PandaControllerConfig,
     _quintic_to_rest,
     add_panda,
+    panda_shoulder_position,
 )
 
 # Franka Emika, Panda datasheet / FCI "Limits for Panda".
@@ -123,6 +124,23 @@ def test_forward_kinematics_matches_published_geometry(network_unrestricted):
     for frame_name, p_BaseF in expected_in_base.items():
         p_WF = plant.GetFrameByName(frame_name, panda).CalcPoseInWorld(context).translation()
         np.testing.assert_allclose(p_WF, X_WBase @ np.array(p_BaseF), atol=1e-9)
+
+
+def test_shoulder_position_matches_the_plant_at_any_posture_and_base(network_unrestricted):
+    """panda_shoulder_position (used by scripts that filter pools without a plant) is
+    panda_link2's origin for a moved, turned base and random arm postures."""
+    from pydrake.math import RollPitchYaw
+
+    base = (0.9, -0.45, 0.74)
+    plant = MultibodyPlant(time_step=0.0)
+    panda = add_panda(plant, X_WBase=RigidTransform(RollPitchYaw(0.0, 0.0, 2.0), list(base)))
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(Q_MIN, Q_MAX, size=(5, 7)):
+        plant.SetPositions(context, panda, q)
+        p = plant.GetFrameByName("panda_link2", panda).CalcPoseInWorld(context).translation()
+        np.testing.assert_allclose(panda_shoulder_position(base), p, atol=1e-9)
 
 
 def test_quintic_meets_its_boundary_conditions():

@@ -84,6 +84,17 @@ PANDA_BASE_XYZ_DEFAULT = (1.10, -0.20, TABLE_TOP_Z)
 PANDA_BASE_YAW_DEFAULT = np.pi
 X_W_PANDA_BASE_DEFAULT = RigidTransform(RollPitchYaw(0.0, 0.0, PANDA_BASE_YAW_DEFAULT), list(PANDA_BASE_XYZ_DEFAULT))
 
+#: Height [m] of panda_link2's origin (the shoulder, joint 2's centre) above the base
+#: frame panda_link0 (Franka's DH parameter d1; models/panda/panda.sdf).
+PANDA_SHOULDER_ABOVE_BASE = 0.333
+
+
+def panda_shoulder_position(base_xyz=PANDA_BASE_XYZ_DEFAULT) -> np.ndarray:
+    """p_WShoulder [m] of a Panda whose base (panda_link0) stands upright at ``base_xyz``
+    (any yaw): where panda_link2 is at every arm posture (joint 1 turns about the base's
+    vertical axis through it), without building a plant."""
+    return np.asarray(base_xyz, dtype=float) + [0.0, 0.0, PANDA_SHOULDER_ABOVE_BASE]
+
 #: Robot points kept clear of the person and the table: (frame, p_FP) pairs.
 _CLEARANCE_POINTS: tuple[tuple[str, tuple[float, float, float]], ...] = (
     ("panda_link3", (0.0, 0.0, 0.0)),  # top of the upper arm
