@@ -451,3 +451,59 @@ def weighted_fraction(w: np.ndarray, bits: np.ndarray, n_cells: int, *, chunk: i
     for s in range(0, len(wt), chunk):
         acc += wt[s:s + chunk] @ np.unpackbits(bits[s:s + chunk], axis=1, count=n_cells).astype(np.float32)
     return acc
+
+
+def systematic_resample(w: np.ndarray, k: int) -> np.ndarray:
+    """``k`` indices drawn from weights ``w`` by systematic resampling (one offset of 1/2:
+    deterministic, each index appears floor or ceil of k w_i / sum w times)."""
+    w = np.asarray(w, dtype=float)
+    c = np.cumsum(w / w.sum())
+    c[-1] = 1.0
+    return np.searchsorted(c, (np.arange(k) + 0.5) / k)
+
+
+def expected_iou_levels(w: np.ndarray, bits: np.ndarray, n_cells: int, vote: np.ndarray, *,
+                        levels: int = 100, mass: float = 0.999, samples: int = 512):
+    """The posterior's expected IoU of each level set {vote >= t} of the vote.
+
+    w, bits: the posterior weights of the members and their bit-packed occupancies
+    (K, n_cells / 8); vote: sum_i w_i occ_i (n_cells,), e.g. :func:`weighted_fraction`.
+    E[IoU(S_t, Z)] is taken over the members carrying ``mass`` of the posterior (their
+    weights renormalised), by systematic resampling to ``samples`` members when more carry
+    it, for t = j / levels, j = 1 .. levels. Returns (t, expected IoU), each (levels,).
+    """
+    top = top_mass(w, mass)
+    wt = np.asarray(w, dtype=float)[top]
+    if len(top) > samples:
+        top = top[systematic_resample(wt, samples)]
+        wt = np.ones(len(top))
+    wt = wt / wt.sum()
+    t = np.arange(1, levels + 1) / levels
+    # the level bin of each cell: cell c is in S_t, t = j / levels, iff bin[c] >= j
+    vote = np.asarray(vote, dtype=float)
+    b = np.clip(np.floor(vote * levels + 1e-9).astype(np.int64), 0, levels)  # 0 .. levels
+    n_at = np.bincount(b, minlength=levels + 1)  # cells per bin
+    size = np.cumsum(n_at[::-1])[::-1]  # size[j] = #cells with bin >= j
+    occ = np.unpackbits(bits[top], axis=1, count=n_cells).astype(bool)
+    rows, cols = np.nonzero(occ)
+    h = np.bincount(rows * (levels + 1) + b[cols], minlength=len(top) * (levels + 1)).reshape(len(top), levels + 1)
+    inter = np.cumsum(h[:, ::-1], axis=1)[:, ::-1]  # inter[k, j] = |Z_k and bin >= j|
+    z = occ.sum(1)[:, None]
+    j = np.arange(1, levels + 1)
+    s = size[j][None, :]
+    i = inter[:, j]
+    union = s + z - i
+    e = (wt[:, None] * np.where(union > 0, i / np.maximum(union, 1), 1.0)).sum(0)
+    return t, e
+
+
+def expected_iou_estimate(w: np.ndarray, bits: np.ndarray, n_cells: int, vote: np.ndarray, **kw) -> np.ndarray:
+    """The level set {vote >= t} of the posterior vote whose expected IoU under the
+    posterior is largest (the decision that maximises expected IoU among level sets of
+    the marginal, after Nowozin, "Optimal decisions from probabilistic models: the
+    intersection-over-union case", CVPR 2014), instead of the fixed t = 1/2. Ties go to
+    the t nearest 1/2. Returns the boolean occupancy (n_cells,)."""
+    t, e = expected_iou_levels(w, bits, n_cells, vote, **kw)
+    best = np.flatnonzero(e >= e.max() - 1e-12)
+    tb = t[best[np.argmin(np.abs(t[best] - 0.5))]]
+    return np.asarray(vote, dtype=float) >= tb - 1e-9

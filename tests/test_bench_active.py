@@ -111,6 +111,23 @@ def test_residual_estimates_ride_on_their_base_methods_sessions(quick):
     assert res["real"]["ours_references_residual"][0] == pytest.approx(res["real"]["ours_references"][0])
 
 
+def test_expected_iou_estimates_ride_on_their_base_methods_sessions(quick):
+    """ours_eiou / ours_references_eiou: the same queries and outcomes as ours /
+    ours_references, another decision from the same posterior (which may differ even
+    before the first query)."""
+    rows = _rows(quick)
+    n, differs = 0, 0
+    for key, r in rows.items():
+        if not r["method"].endswith("_eiou"):
+            continue
+        base = rows[key.replace(r["method"], ba._DERIVED[r["method"]], 1)]
+        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+        assert len(r["curve"]) == len(base["curve"]) and all(0.0 <= v <= 1.0 for v in r["curve"])
+        n += 1
+        differs += any(abs(a - b) > 1e-9 for a, b in zip(r["curve"], base["curve"]))
+    assert n == 2 * 4 * 2 and differs  # both methods, 4 settings, 2 users; another estimate
+
+
 def test_nearest_real_leaves_out_the_users_whole_subject(quick):
     subjects = ["Subject0", "Subject0", "Subject1", "Subject1"]
     ll = np.array([0.0, -1.0, -5.0, -6.0])

@@ -196,3 +196,60 @@ def test_fit_envelope_rejects_bad_input():
     q[3, 2] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         fit_envelope(q)
+
+
+def _brute_expected_iou(w, occ, vote, t):
+    S = vote >= t - 1e-9
+    wn = np.asarray(w, float) / np.sum(w)
+    return sum(wn[k] * ((S & occ[k]).sum() / max((S | occ[k]).sum(), 1) if (S | occ[k]).any() else 1.0)
+               for k in range(len(occ)))
+
+
+def test_expected_iou_of_level_sets_matches_the_definition():
+    from reach_drake.envelopes import expected_iou_levels, weighted_fraction
+
+    rng = np.random.default_rng(0)
+    occ = rng.random((30, 800)) < rng.uniform(0.1, 0.6, (30, 1))
+    w = rng.random(30) ** 4
+    bits = np.packbits(occ, axis=1)
+    vote = weighted_fraction(w, bits, 800)
+    t, e = expected_iou_levels(w, bits, 800, vote, mass=1.0)
+    assert len(t) == 100 and t[0] == pytest.approx(0.01) and t[-1] == pytest.approx(1.0)
+    for j in (1, 5, 30, 50, 77, 100):
+        assert e[j - 1] == pytest.approx(_brute_expected_iou(w, occ, vote, t[j - 1]), abs=1e-12)
+    # more members than ``samples``: systematic resampling, close to the exact value
+    t, e_s = expected_iou_levels(w, bits, 800, vote, mass=1.0, samples=20)
+    assert np.abs(e_s - e).max() < 0.05 and not np.allclose(e_s, e)
+
+
+def test_expected_iou_estimate_decides_from_the_posterior():
+    from reach_drake.envelopes import expected_iou_estimate, systematic_resample, weighted_fraction
+
+    rng = np.random.default_rng(1)
+    occ = rng.random((8, 512)) < 0.4
+    bits = np.packbits(occ, axis=1)
+    # one member holds all the mass: every level set is that member, the estimate is it
+    w = np.zeros(8)
+    w[3] = 1.0
+    np.testing.assert_array_equal(expected_iou_estimate(w, bits, 512, weighted_fraction(w, bits, 512)), occ[3])
+    # random posteriors: the chosen level set's expected IoU (by the definition) is never
+    # below the 1/2 level set's, and above it for some posteriors (then it is another set)
+    better = 0
+    for seed in range(20):
+        r = np.random.default_rng(seed)
+        occ = r.random((12, 512)) < r.uniform(0.05, 0.7, (12, 1))
+        bits = np.packbits(occ, axis=1)
+        w = r.random(12) ** 3
+        vote = weighted_fraction(w, bits, 512)
+        est = expected_iou_estimate(w, bits, 512, vote, mass=1.0)
+        t_est = vote[est].min() if est.any() else 1.0
+        e_est = _brute_expected_iou(w, occ, vote, t_est)
+        e_half = _brute_expected_iou(w, occ, vote, 0.5)
+        assert e_est >= e_half - 1e-9
+        better += e_est > e_half + 1e-6
+    assert better >= 3
+    # systematic resampling: each index floor or ceil of k w_i times
+    w = rng.random(10)
+    counts = np.bincount(systematic_resample(w, 37), minlength=10)
+    expect = 37 * w / w.sum()
+    assert counts.sum() == 37 and np.all(counts >= np.floor(expect)) and np.all(counts <= np.ceil(expect))

@@ -45,6 +45,11 @@ Methods (keys of ``results.json``):
   (:mod:`reach_drake.residual`), so outcomes can overrule the bank where no member
   explains them. Hyper-parameters fixed from generated users only
   (:data:`reach_drake.residual.DEFAULT_RESIDUAL`).
+* ``ours_eiou`` / ``ours_references_eiou`` -- the same sessions as ``ours`` /
+  ``ours_references``, another decision from the same posterior: the level set of the
+  posterior vote whose expected IoU under the posterior is largest
+  (:func:`reach_drake.envelopes.expected_iou_estimate`) instead of the vote >= 1/2. No
+  constant to tune: the threshold is the posterior's own decision at every estimate.
 
 Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
 j), seeded by (``--seed``, setting, user) only; every method's attempt at candidate j
@@ -104,7 +109,8 @@ QUICK_COUNTS = [0, 5, 10]
 # seeds its outcomes (they depend on setting, user and candidate only); it still orders the
 # rows and the plot.
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
-           "ours_references", "oracle_references", "gp_classifier", "ours_residual", "ours_references_residual"]
+           "ours_references", "oracle_references", "gp_classifier", "ours_residual", "ours_references_residual",
+           "ours_eiou", "ours_references_eiou"]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
 MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 exp(-|d| / w)
@@ -122,7 +128,8 @@ _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_referenc
 # Estimates that ride on another method's session (same queries and outcomes, another
 # estimate from them): derived method -> the method whose session it reads.
 _DERIVED = {"nearest_generated": "ours", "nearest_real": "ours",
-            "ours_residual": "ours", "ours_references_residual": "ours_references"}
+            "ours_residual": "ours", "ours_references_residual": "ours_references",
+            "ours_eiou": "ours", "ours_references_eiou": "ours_references"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -452,7 +459,7 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from ..belief import Belief, BeliefConfig, CandidatePool
-    from ..envelopes import fit_envelope
+    from ..envelopes import expected_iou_estimate, fit_envelope
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
     from ..residual import DEFAULT_RESIDUAL, corrected_occupancy, vote_at
@@ -477,7 +484,7 @@ def run(args) -> int:
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
 
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
-    if {"ours_references", "oracle_references", "ours_references_residual"} & set(methods):
+    if {"ours_references", "oracle_references", "ours_references_residual", "ours_references_eiou"} & set(methods):
         from ..references import DEFAULT_PER_REFERENCE, load_references
         try:
             refs = load_references(args.references)
@@ -706,6 +713,10 @@ def run(args) -> int:
                 if name in need:
                     derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
                         pack(residual_occupancy(b, vote))[None], truth_bits)[0])
+            for name in ("ours_eiou", "ours_references_eiou"):
+                if name in need:
+                    derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
+                        pack(expected_iou_estimate(b.weights, bank, n_cells, vote))[None], truth_bits)[0])
             for method in [m for m in _ACTIVE_LOOP if m in need or derived[m]]:
                 extras = derived[method]
                 try:
@@ -770,8 +781,13 @@ def _plot(results, settings, path):
     x = results["queries"]
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
-            color = plt.cm.tab10(METHODS.index(m) % 10) if m in METHODS else None  # one colour per method
-            (line,) = ax.plot(x, c, label=m, color=color, ls="--" if m.startswith("oracle") else "-")
+            # one colour per method; another estimate from a method's sessions (residual,
+            # expected IoU) takes its base method's colour, dotted / dash-dotted
+            variant = {"_residual": ":", "_eiou": "-."}.get(m[m.rfind("_"):]) if m in _DERIVED else None
+            own = _DERIVED[m] if variant else m
+            color = plt.cm.tab10(METHODS.index(own) % 10) if own in METHODS else None
+            ls = variant or ("--" if m.startswith("oracle") else "-")
+            (line,) = ax.plot(x, c, label=m, color=color, ls=ls)
             ci = results.get("ci95", {}).get(setting, {}).get(m)
             if ci is not None and not m.startswith("oracle"):
                 lo, hi = np.asarray(ci, dtype=float).T
