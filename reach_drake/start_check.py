@@ -28,15 +28,27 @@ TRUE = "largest joint difference |q - q_rest| of the true arm posture when the r
 """``measure`` of a summary of the plant's true postures (the ARAT study)."""
 
 
-def summary(distances, threshold: float = OFF_REST_RAD, off_rest: int | None = None) -> dict:
+def summary(distances, threshold: float = OFF_REST_RAD) -> dict:
     """How far from rest attempts started: ``distances`` are ``start_from_rest_rad``
-    values of the measured posture (None: not attempted, skipped); ``off_rest`` overrides
-    the count of those above ``threshold`` (for callers that counted per attempt but kept
-    only a maximum)."""
+    values of the measured posture, one per attempt (None: not attempted, skipped)."""
     d = np.array([v for v in distances if v is not None and np.isfinite(v)], dtype=float)
     return {"threshold_rad": float(threshold), "measure": MEASURED,
-            "attempts": int(d.size),
-            "off_rest": int((d > threshold).sum()) if off_rest is None else int(off_rest),
+            "attempts": int(d.size), "off_rest": int((d > threshold).sum()),
+            "max_start_from_rest_rad": float(d.max()) if d.size else None}
+
+
+def summary_of_groups(maxima, attempts, off_rest, threshold: float = OFF_REST_RAD) -> dict:
+    """:func:`summary`'s dict for attempts counted in groups (e.g. a task's items) that
+    keep, per group, only the largest start distance ``maxima`` (None: none attempted),
+    the number of ``attempts`` and how many of them started more than ``threshold`` from
+    rest (``off_rest``, counted by the caller with the same threshold)."""
+    maxima, attempts, off_rest = list(maxima), list(attempts), list(off_rest)
+    if not len(maxima) == len(attempts) == len(off_rest):
+        raise ValueError(f"summary_of_groups: {len(maxima)} maxima, {len(attempts)} attempt counts "
+                         f"and {len(off_rest)} off-rest counts; one of each per group")
+    d = np.array([v for v in maxima if v is not None and np.isfinite(v)], dtype=float)
+    return {"threshold_rad": float(threshold), "measure": MEASURED,
+            "attempts": int(sum(attempts)), "off_rest": int(sum(off_rest)),
             "max_start_from_rest_rad": float(d.max()) if d.size else None}
 
 

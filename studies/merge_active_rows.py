@@ -54,7 +54,8 @@ def main(dest, *sources):
     settings, methods = ba.SETTINGS, ba.METHODS
     res = {"queries": cfg["counts"], "settings": {"config": cfg, "merged_from": [str(s) for s in sources]}}
     res.update(ba.summarize(rr.rows, settings, methods, cfg["users"], cfg["seed"]))
-    total = len(settings) * len(methods) * cfg["users"]
+    n_real = cfg["users"] if cfg.get("quick") else ba.real_user_count(cfg["users"], len(cfg.get("data") or []))
+    total = len(methods) * sum(n_real if s in ba.REAL_SETTINGS else cfg["users"] for s in settings)
     rr.write(res, complete=len(rr.rows) == total, done=len(rr.rows), total=total)
     ba._plot(res, [s for s in settings if s in res], dest / "active.png")
     print(f"{len(rows)} of {total} rows -> {dest}")

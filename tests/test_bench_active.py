@@ -128,6 +128,47 @@ def test_expected_iou_estimates_ride_on_their_base_methods_sessions(quick):
     assert n == 2 * 4 * 2 and differs  # both methods, 4 settings, 2 users; another estimate
 
 
+def test_a_real_setting_takes_every_arm_equally_often(tmp_path):
+    """With 3 recorded arms and --users 4 the real setting has 6 users, every arm twice
+    (not arms 0, 1, 2, 0); the generated settings keep --users. The GP classifier needs
+    no latent bank, so this runs in seconds."""
+    data = tmp_path / "data"
+    data.mkdir()
+    for f in sorted(DATA.glob("*.mat"))[:3]:
+        (data / f.name).symlink_to(f)
+    out = tmp_path / "out"
+    assert main(["bench", "active", "--out", str(out), "--data-dir", str(data), "--settings", "real",
+                 "--methods", "gp_classifier", "--users", "4", "--max-queries", "2", "--pool", "64"]) == 0
+    rows = _rows(out)
+    names = sorted(r["name"] for r in rows.values())
+    assert len(names) == 6 and {n.split("#")[1] for n in names} == {"0", "1"}
+    assert len({n.split("#")[0] for n in names}) == 3
+    res = json.loads((out / "results.json").read_text())
+    assert res["settings"]["users_per_setting"] == {"real": 6} and res["users_done"]["real"]["gp_classifier"] == 6
+    assert ba.real_user_count(20, 4) == 20 and ba.real_user_count(20, 30) == 30 and ba.real_user_count(5, 0) == 5
+
+
+def test_rows_split_by_method_merge_to_the_runs_results(quick, tmp_path):
+    """studies/merge_active_rows.py: the quick run's rows split into two sources by method
+    (one row in both) merge to the run's own means, intervals and completeness."""
+    import runpy
+
+    lines = (quick / "rows.jsonl").read_text().splitlines()
+    header, body = lines[0], lines[1:]
+    a = [l for l in body if json.loads(l)["row"]["method"] in ("ours", "bald", "oracle")]
+    b = [l for l in body if l not in a] + a[:1]
+    for name, part in (("a", a), ("b", b)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "rows.jsonl").write_text("\n".join([header] + part) + "\n")
+    merge = runpy.run_path(str(_REPO / "studies" / "merge_active_rows.py"))["main"]
+    merge(str(tmp_path / "m"), str(tmp_path / "a"), str(tmp_path / "b"))
+    got, want = (json.loads((d / "results.json").read_text()) for d in (tmp_path / "m", quick))
+    for setting in ALL_SETTINGS:
+        assert got[setting] == want[setting]
+        assert got["ci95"][setting] == want["ci95"][setting]
+    assert got["complete"] is True and got["progress"]["done"] == want["progress"]["total"]
+
+
 def test_nearest_real_leaves_out_the_users_whole_subject(quick):
     subjects = ["Subject0", "Subject0", "Subject1", "Subject1"]
     ll = np.array([0.0, -1.0, -5.0, -6.0])

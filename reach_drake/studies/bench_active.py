@@ -143,7 +143,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
                    help="folder of learning-rom .mat files for the real users (default: %(default)s)")
     p.add_argument("--model", type=Path, default=None, help="latent checkpoint (default: shipped model)")
-    p.add_argument("--users", type=int, default=20, help="test users per setting (default: %(default)s)")
+    p.add_argument("--users", type=int, default=20,
+                   help="test users per setting (default: %(default)s); a real setting takes every "
+                        "recorded arm the same number of times, at least this many users in all")
     p.add_argument("--max-queries", type=int, default=100, help="default: %(default)s")
     p.add_argument("--pool", type=int, default=4096, help="candidate pool size (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0,
@@ -222,6 +224,15 @@ def nearest_real_index(log_lik: np.ndarray, subjects: list, subject) -> int:
         return -1
     ll = np.where(keep, log_lik, -np.inf)
     return int(np.argmax(ll))
+
+
+def real_user_count(n_users: int, n_arms: int) -> int:
+    """Users of a real setting for ``--users`` = n_users and n_arms recorded arms: every
+    arm with the same number of outcome seeds, at least n_users users in all (n_arms x
+    ceil(n_users / n_arms)), so no arm is left out and none weighs more in the mean."""
+    if n_arms < 1:
+        return n_users
+    return n_arms * -(-n_users // n_arms)
 
 
 def _users(setting, n_users, seed, real_envs, real_subject):
@@ -391,16 +402,20 @@ def bootstrap_ci(curves_by_method: dict, clusters: list, seed: int, n_boot: int 
 
 def summarize(rows: dict, settings, methods, n_users: int, seed: int) -> dict:
     """Means, paired CIs, failures and per-query cost from the recorded rows (keys
-    ``SETTING/METHOD/USER``); users without a row are left out."""
+    ``SETTING/METHOD/USER``); users without a row are left out. A setting's users are
+    0 .. n_users - 1 and any higher index its rows hold (the real settings may have more:
+    :func:`real_user_count`)."""
     out = {"failures": [dict(setting=r["setting"], user=r["name"], method=r["method"], error=r["error"])
                         for r in rows.values() if r.get("error")],
            "ci95": {}, "ci95_diff_vs_ours": {}}
     cost = {}
+    n_of = {s: max([n_users] + [int(r["user"]) + 1 for r in rows.values() if r.get("setting") == s])
+            for s in settings}
     for s in settings:
         by_m = {m: {} for m in methods}
         clusters = {}
         for m in methods:
-            for ui in range(n_users):
+            for ui in range(n_of[s]):
                 r = rows.get(f"{s}/{m}/{ui}")
                 if r and not r.get("error"):
                     by_m[m][ui] = r["curve"]
@@ -411,9 +426,9 @@ def summarize(rows: dict, settings, methods, n_users: int, seed: int) -> dict:
         if by_m:
             out[s] = {m: np.mean([c[ui] for ui in sorted(c)], axis=0).round(5).tolist() for m, c in by_m.items()}
             out["ci95"][s], out["ci95_diff_vs_ours"][s] = bootstrap_ci(
-                by_m, [clusters.get(ui) for ui in range(n_users)], seed=seed + SETTINGS.index(s))
+                by_m, [clusters.get(ui) for ui in range(n_of[s])], seed=seed + SETTINGS.index(s))
     out["cost_per_query_cpu_ms"] = {m: round(float(np.mean(v)), 4) for m, v in cost.items()}
-    out["users_done"] = {s: {m: sum(1 for ui in range(n_users) if f"{s}/{m}/{ui}" in rows) for m in methods}
+    out["users_done"] = {s: {m: sum(1 for ui in range(n_of[s]) if f"{s}/{m}/{ui}" in rows) for m in methods}
                          for s in settings}
     return out
 
@@ -529,7 +544,14 @@ def run(args) -> int:
                                                      "users (generated) / subjects (real) resampled, paired",
                                                "quick": bool(args.quick), "seed": args.seed,
                                                "settings": settings, "methods": methods}}
-    keys = [(s, m, ui) for s in settings for m in methods for ui in range(n_users)]
+    # a real setting's users: every arm x the same number of outcome seeds (--quick: 2)
+    n_real = n_users if args.quick else real_user_count(n_users, len(recs))
+    n_of = {s: n_real if s in REAL_SETTINGS else n_users for s in settings}
+    if n_real != n_users and set(settings) & set(REAL_SETTINGS):
+        print(f"real settings: {n_real} users ({len(recs)} arms x {n_real // len(recs)} outcome seeds; "
+              f"--users {n_users})", flush=True)
+    results["settings"]["users_per_setting"] = n_of
+    keys = [(s, m, ui) for s in settings for m in methods for ui in range(n_of[s])]
     key = lambda s, m, ui: f"{s}/{m}/{ui}"  # noqa: E731
 
     def write(complete=False):
@@ -666,7 +688,7 @@ def run(args) -> int:
         todo_s = [k for k in todo if k[0] == setting]
         if not todo_s:
             continue
-        users = _users(setting, n_users, args.seed, real_envs, real_subject)
+        users = _users(setting, n_of[setting], args.seed, real_envs, real_subject)
         bar = tqdm(sorted({ui for _, _, ui in todo_s}), desc=setting, unit="user")
         for ui in bar:
             uname, f_true, occ, env, subject = users[ui]

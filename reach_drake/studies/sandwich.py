@@ -227,10 +227,10 @@ def _run_one(task: dict, held: list) -> dict:
         }
     calib = out["calibration_trials"]
     from ..start_check import summary as start_summary
+    from ..start_check import summary_of_groups
 
-    task_starts = start_summary([x["start_from_rest_max_rad"] for x in items],
-                                off_rest=sum(x["off_rest_attempts"] for x in items))
-    task_starts["attempts"] = int(sum(x["attempts"] for x in items))
+    task_starts = summary_of_groups([x["start_from_rest_max_rad"] for x in items],
+                                    [x["attempts"] for x in items], [x["off_rest_attempts"] for x in items])
     return {"participant": spec, "order": order, "about": built.participant,
             "measures": measures, "items": items,
             "calibration": {"queries": len(calib), "reached": int(sum(t["outcome"] for t in calib)),
