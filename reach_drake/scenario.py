@@ -605,37 +605,11 @@ def add_participant_and_sensor(builder: DiagramBuilder, *, plant, human, scenari
     return profile, about, parts, sensor
 
 
-def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = None,
-                  profiler=None) -> CalibrationDiagram:
-    """Build the calibration-study Diagram of ``scenario`` (fixed order: module docstring).
-
-    Args:
-        scenario: the scenario (validated here).
-        model: a :class:`~reach_drake.latent.LatentModel` to use instead of loading
-            ``scenario.model`` (the shipped default when that is null).
-        meshcat: a Meshcat to draw in; when None and the scenario asks for Meshcat,
-            one is started on localhost.
-        profiler: an optional :class:`~reach_drake.systems.profiling.EventProfiler` that
-            the BeliefSystem and QueryPlanner report their handlers' wall-clock time to.
-    """
-    from .latent import load_model
-    from .systems.planners import QueryPlanner
-    from .systems.visualization import ReachabilityVisualizer, set_scene_camera, start_meshcat
-
-    scenario.validate()
-    session = scenario.session
-    builder = DiagramBuilder()
-
-    # Plant and models.
-    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    parser = make_parser(plant)  # offline; the project's packages (systems/parsing.py)
-    human = add_human_arm(plant, parser=parser)
-    table = add_table(plant, parser=parser)
-    panda = add_panda(plant, parser=parser, X_WBase=scenario.panda.base_pose())
-    plant.Finalize()
-    # The participant's hand closes on the target between the Panda's fingers:
-    # contact between person and robot is not simulated (the IK keeps the robot clear
-    # of the torso; the arm is the participant's to move).
+def exclude_person_robot_contact(plant, scene_graph, human, panda) -> None:
+    """Filter contact between the participant's arm and the Panda (with the target it
+    holds). The participant's hand closes on the target between the Panda's fingers:
+    contact between person and robot is not simulated (the IK keeps the robot clear of
+    the torso; the arm is the participant's to move). ``plant`` must be finalized."""
     human_geometries = plant.CollectRegisteredGeometries(
         [plant.get_body(b) for b in plant.GetBodyIndices(human)])
     panda_geometries = plant.CollectRegisteredGeometries(
@@ -644,11 +618,36 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeBetween(human_geometries, panda_geometries))
 
-    # The participant and the sensing.
-    profile, about, parts, sensor = add_participant_and_sensor(
-        builder, plant=plant, human=human, scenario=scenario)
 
-    # Belief and queries.
+@dataclass
+class CalibrationSystems:
+    """What :func:`add_calibration` added."""
+
+    model: Any  # LatentModel, or a references.ReferenceBank around it (refs_in_bank)
+    pool: CandidatePool
+    pool_p_W: np.ndarray
+    belief: BeliefSystem
+    planner: Any  # QueryPlanner
+    panda_controller: PandaController
+    coordinator: StudyCoordinator
+
+
+def add_calibration(builder: DiagramBuilder, *, scenario: Scenario, plant, panda, profile, about,
+                    sensor, model=None, profiler=None) -> CalibrationSystems:
+    """Add ``scenario``'s calibration session: the belief's bank (``model``, default
+    ``scenario.model``, with the reference users when :func:`refs_in_bank`), the pool the
+    Panda can present (:func:`make_pool`), the BeliefSystem, QueryPlanner, Panda
+    controller and StudyCoordinator, in that order, connected to each other and to
+    ``sensor``. Shared by every study Diagram (calibration here, the sandwich task's).
+
+    The coordinator's ``panda_command`` and ``human_target`` outputs are left to the
+    caller: the calibration Diagram connects them to the Panda's and the participant's
+    controllers, the sandwich Diagram routes them through its task coordinator.
+    ``profiler``: see :func:`build_diagram`."""
+    from .latent import load_model
+    from .systems.planners import QueryPlanner
+
+    session = scenario.session
     if model is None:
         model = load_model(scenario.model)
     refs = scenario.references
@@ -689,10 +688,51 @@ def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = N
         (belief.applied_id_output, coordinator.belief_applied_id_input),
         (coordinator.query_request_output, planner.request_input),
         (coordinator.observation_output, belief.observation_input),
-        (coordinator.panda_command_output, panda_controller.command_input),
-        (coordinator.human_target_output, parts.controller.target_input),
     ):
         builder.Connect(src, dst)
+    return CalibrationSystems(model=model, pool=pool, pool_p_W=pool_p_W, belief=belief, planner=planner,
+                              panda_controller=panda_controller, coordinator=coordinator)
+
+
+def build_diagram(scenario: Scenario, *, model=None, meshcat: Meshcat | None = None,
+                  profiler=None) -> CalibrationDiagram:
+    """Build the calibration-study Diagram of ``scenario`` (fixed order: module docstring).
+
+    Args:
+        scenario: the scenario (validated here).
+        model: a :class:`~reach_drake.latent.LatentModel` to use instead of loading
+            ``scenario.model`` (the shipped default when that is null).
+        meshcat: a Meshcat to draw in; when None and the scenario asks for Meshcat,
+            one is started on localhost.
+        profiler: an optional :class:`~reach_drake.systems.profiling.EventProfiler` that
+            the BeliefSystem and QueryPlanner report their handlers' wall-clock time to.
+    """
+    from .systems.visualization import ReachabilityVisualizer, set_scene_camera, start_meshcat
+
+    scenario.validate()
+    session = scenario.session
+    builder = DiagramBuilder()
+
+    # Plant and models.
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    parser = make_parser(plant)  # offline; the project's packages (systems/parsing.py)
+    human = add_human_arm(plant, parser=parser)
+    table = add_table(plant, parser=parser)
+    panda = add_panda(plant, parser=parser, X_WBase=scenario.panda.base_pose())
+    plant.Finalize()
+    exclude_person_robot_contact(plant, scene_graph, human, panda)
+
+    # The participant and the sensing.
+    profile, about, parts, sensor = add_participant_and_sensor(
+        builder, plant=plant, human=human, scenario=scenario)
+
+    # Belief and queries, the robot and the session.
+    cal = add_calibration(builder, scenario=scenario, plant=plant, panda=panda, profile=profile,
+                          about=about, sensor=sensor, model=model, profiler=profiler)
+    belief, planner, coordinator = cal.belief, cal.planner, cal.coordinator
+    panda_controller, pool, pool_p_W, model = cal.panda_controller, cal.pool, cal.pool_p_W, cal.model
+    builder.Connect(coordinator.panda_command_output, panda_controller.command_input)
+    builder.Connect(coordinator.human_target_output, parts.controller.target_input)
 
     # Visualization.
     viz = scenario.visualization

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from pydrake.geometry import CollisionFilterDeclaration, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
 from .systems.parsing import make_parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
@@ -30,7 +30,7 @@ from . import scenario as sc
 from .systems.assistance_planner import AssistancePlanner
 from .systems.human import add_human_arm, add_table, hand_positions_np
 from .systems.items import ITEM_HALF_HEIGHT, ITEM_NAMES, PLATE_XY, add_items, filter_item_collisions
-from .systems.panda import PandaController, PandaControllerConfig, add_panda
+from .systems.panda import PandaControllerConfig, add_panda
 from .systems.task_coordinator import TaskConfig, TaskCoordinator
 
 DEFAULT_SANDWICH_FILE = sc.DIAGRAMS_DIR / "sandwich.yaml"  # the installed diagrams/
@@ -148,11 +148,7 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
         decide_factory: ``decide_factory(model, profile, pool) -> decide`` builds the
             AssistancePlanner's pure decision function.
     """
-    from .latent import load_model
-    from .systems.planners import QueryPlanner
-
     scenario.validate()
-    session = scenario.session
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = make_parser(plant)
@@ -165,49 +161,17 @@ def build_sandwich_diagram(scenario: "SandwichScenario", *, conditions: list, po
                       names=tuple(item_names))
     plant.Finalize()
     target_instance = plant.GetModelInstanceByName("panda_target")
-    human_geometries = plant.CollectRegisteredGeometries(
-        [plant.get_body(b) for b in plant.GetBodyIndices(human)])
-    panda_geometries = plant.CollectRegisteredGeometries(
-        [plant.get_body(b) for instance in (panda, target_instance) for b in plant.GetBodyIndices(instance)])
-    scene_graph.collision_filter_manager().Apply(
-        CollisionFilterDeclaration().ExcludeBetween(human_geometries, panda_geometries))
+    sc.exclude_person_robot_contact(plant, scene_graph, human, panda)
     filter_item_collisions(plant, scene_graph, items, others=[panda, target_instance, human])
 
     profile, about, parts, sensor = sc.add_participant_and_sensor(
         builder, plant=plant, human=human, scenario=scenario)
 
-    if model is None:
-        model = load_model(scenario.model)
-    plant_context = plant.CreateDefaultContext()
-    p_WShoulder = plant.GetFrameByName("panda_link2", panda).CalcPoseInWorld(plant_context).translation()
-    pool, pool_p_W = sc.make_pool(model, config=scenario.pool, p_WShoulder=p_WShoulder,
-                                  target_offset=session.target_offset, body=profile.body,
-                                  rest=profile.band.rest)
-    belief_config = scenario.belief.to_config()
-    half = 0.5 * session.period
-    belief = builder.AddNamedSystem("belief", sc.BeliefSystem(
-        pool=pool, config=belief_config, period=session.period, offset=half))
-    planner = builder.AddNamedSystem("query_planner", QueryPlanner(
-        pool=pool, config=belief_config, period=session.period, offset=half))
-    builder.Connect(belief.posterior_output, planner.posterior_input)
-
-    panda_controller = PandaController.AddToBuilder(builder, plant=plant, panda_instance=panda,
-                                                    config=scenario.panda)
-    calibration = builder.AddNamedSystem("coordinator", sc.StudyCoordinator(
-        config=session, rest=profile.band.rest, body=profile.body))
-    for src, dst in (
-        (planner.query_output, calibration.query_input),
-        (planner.query_id_output, calibration.query_id_input),
-        (planner.query_entropy_output, calibration.query_entropy_input),
-        (sensor.measured_q_output, calibration.measured_q_input),
-        (panda_controller.presenting_output, calibration.presenting_input),
-        (panda_controller.ik_success_output, calibration.ik_success_input),
-        (panda_controller.command_id_output, calibration.command_id_input),
-        (belief.applied_id_output, calibration.belief_applied_id_input),
-        (calibration.query_request_output, planner.request_input),
-        (calibration.observation_output, belief.observation_input),
-    ):
-        builder.Connect(src, dst)
+    # The calibration session (its Panda command and human target go through the task).
+    cal = sc.add_calibration(builder, scenario=scenario, plant=plant, panda=panda, profile=profile,
+                             about=about, sensor=sensor, model=model)
+    belief, calibration, panda_controller = cal.belief, cal.coordinator, cal.panda_controller
+    model, pool = cal.model, cal.pool
 
     # Assistance and the task.
     decide = decide_factory(model, profile, pool)

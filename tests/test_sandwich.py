@@ -187,3 +187,28 @@ def test_quick_results_record_where_the_attempts_started(quick_run):
     assert len(good) == 1
     for item in good[0]["items"]:
         assert 0.0 <= item["start_from_rest_max_rad"] < 0.2 and item["off_rest_attempts"] == 0
+
+
+def test_the_sandwich_diagram_takes_the_reference_users_when_the_scenario_asks():
+    """The sandwich Diagram builds its calibration with the calibration Diagram's
+    add_calibration, so ``references.enabled`` adds the reference users to its bank
+    (before, the sandwich builder had its own copy that ignored the key); the
+    assistance planner's posterior covers them."""
+    import dataclasses
+
+    from reach_drake.latent import load_model
+    from reach_drake.references import load_references
+    from reach_drake.studies.sandwich import make_decide
+    from reach_drake.task_scenario import build_sandwich_diagram, load_sandwich_scenario
+
+    base = load_sandwich_scenario()
+    n_refs = len(load_references())
+    for enabled, extra in ((False, 0), (True, 3 * n_refs)):
+        scenario = dataclasses.replace(base, references=dataclasses.replace(
+            base.references, enabled=enabled, per_reference=3))
+        model = load_model(base.model)
+        model.codes = model.codes[:100]
+        built = build_sandwich_diagram(scenario, conditions=[0], policies=list(CONDITIONS),
+                                       decide_factory=make_decide, model=model, item_names=["bread"])
+        assert built.model.num_embeddings == 100 + extra and built.pool.F.shape[0] == 100 + extra
+        assert built.assistance.posterior_input.size() == 100 + extra  # the posterior's weights
