@@ -212,3 +212,21 @@ def test_the_sandwich_diagram_takes_the_reference_users_when_the_scenario_asks()
                                        decide_factory=make_decide, model=model, item_names=["bread"])
         assert built.model.num_embeddings == 100 + extra and built.pool.F.shape[0] == 100 + extra
         assert built.assistance.posterior_input.size() == 100 + extra  # the posterior's weights
+
+
+def test_scenario_keys_the_study_would_override_are_errors(tmp_path, capsys):
+    """A sandwich scenario whose participant is not generated, or that asks for Meshcat
+    itself, is refused with the key named (the study would override or ignore it), and
+    nothing is written."""
+    base = (REPO / "diagrams" / "sandwich.yaml").read_text()
+    for change, key in (("participant:\n  source: population", "participant.source"),
+                        ("visualization:\n  publish_period: 0.1", "visualization.meshcat")):
+        bad = base.replace(change, {"participant.source": "participant:\n  source: real\n  envelope: ROM_Subject0_impairedR_Active",
+                                    "visualization.meshcat": "visualization:\n  meshcat: true\n  publish_period: 0.1"}[key])
+        assert bad != base
+        f = tmp_path / f"{key}.yaml"
+        f.write_text(bad)
+        out = tmp_path / f"out_{key}"
+        assert cli_main(["study", "sandwich", "--quick", "--scenario", str(f), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert key in err and str(f) in err and not out.exists()

@@ -367,6 +367,25 @@ def plot(path: Path, results: dict) -> None:
 
 
 # ------------------------------------------------------------------ command
+def check_study_scenario(scenario, where) -> None:
+    """Keys of a sandwich scenario that the study would silently override or not use are
+    an error naming the key: its participants are generated (participant.source
+    population; it sets index, band tension, strength and the sensor seed itself), and it
+    records one participant only through ``--record-one`` (visualization.meshcat /
+    record)."""
+    from ..results import UserError
+
+    if scenario.participant.source != "population":
+        raise UserError(f"{where}: participant.source must be population in a sandwich study "
+                        f"(its participants are generated users, chosen by index); got "
+                        f"{scenario.participant.source!r}")
+    viz = scenario.visualization
+    for key in ("meshcat", "record"):
+        if getattr(viz, key):
+            raise UserError(f"{where}: visualization.{key} is not used by the sandwich study; "
+                            "record participant 0 with --record-one FILE.html")
+
+
 def run(args) -> int:
     from ..results import ResultsRun, UserError, check_writable_file
     from ..task_scenario import DEFAULT_SANDWICH_FILE, load_sandwich_scenario
@@ -390,9 +409,10 @@ def _run(args) -> int:
         raise UserError(f"--workers must be >= 0; got {args.workers}")
     scenario_file = Path(args.scenario) if args.scenario is not None else DEFAULT_SANDWICH_FILE
     try:
-        load_sandwich_scenario(scenario_file)
+        base = load_sandwich_scenario(scenario_file)
     except ValueError as e:
         raise UserError(str(e)) from None
+    check_study_scenario(base, scenario_file)
     if args.record_one is not None:
         check_writable_file(args.record_one, option="--record-one")
     config = {"participants": n, "seed": args.seed, "quick": bool(args.quick),
