@@ -784,7 +784,8 @@ def run(args) -> int:
                 wtr.writerow([s, r["name"], m] + list(r["curve"]))
     write(complete=True)
     _plot(results, settings, args.out / "active.png")
-    print(f"\nIoU by number of queries ({n_users} users per setting), wall time {time.time() - t_start:.0f} s")
+    real_note = f", {n_real} in the real ones" if n_real != n_users and set(settings) & set(REAL_SETTINGS) else ""
+    print(f"\nIoU by number of queries ({n_users} users per setting{real_note}), wall time {time.time() - t_start:.0f} s")
     for setting in settings:
         print(f"  {setting}:")
         for m, c in results.get(setting, {}).items():
