@@ -31,10 +31,8 @@ TRUE = "largest joint difference |q - q_rest| of the true arm posture when the r
 def summary(distances, threshold: float = OFF_REST_RAD) -> dict:
     """How far from rest attempts started: ``distances`` are ``start_from_rest_rad``
     values of the measured posture, one per attempt (None: not attempted, skipped)."""
-    d = np.array([v for v in distances if v is not None and np.isfinite(v)], dtype=float)
-    return {"threshold_rad": float(threshold), "measure": MEASURED,
-            "attempts": int(d.size), "off_rest": int((d > threshold).sum()),
-            "max_start_from_rest_rad": float(d.max()) if d.size else None}
+    d = [float(v) for v in distances if v is not None and np.isfinite(v)]
+    return summary_of_groups(d, [1] * len(d), [int(v > threshold) for v in d], threshold)
 
 
 def summary_of_groups(maxima, attempts, off_rest, threshold: float = OFF_REST_RAD) -> dict:

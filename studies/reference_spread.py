@@ -9,8 +9,7 @@ references), the best IoU any single member reaches with each real arm -- the ba
 oracle -- for the shipped spread and three wider ones, fixed before the run, with banks
 of ``reach_drake.references.DEFAULT_PER_REFERENCE`` and of ``--members`` members per
 reference (``reference_bank`` itself: the fit and its non-empty, one-piece
-perturbations). A diagnosis; nothing is
-fitted or shipped.
+perturbations). A diagnosis; nothing is fitted or shipped.
 """
 
 from __future__ import annotations

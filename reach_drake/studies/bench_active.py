@@ -130,6 +130,9 @@ _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_referenc
 _DERIVED = {"nearest_generated": "ours", "nearest_real": "ours",
             "ours_residual": "ours", "ours_references_residual": "ours_references",
             "ours_eiou": "ours", "ours_references_eiou": "ours_references"}
+# methods that need the reference users: the references' own and every estimate on their sessions
+_NEED_REFERENCES = {"ours_references", "oracle_references"} | {
+    m for m, base in _DERIVED.items() if base == "ours_references"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -499,7 +502,7 @@ def run(args) -> int:
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
 
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
-    if {"ours_references", "oracle_references", "ours_references_residual", "ours_references_eiou"} & set(methods):
+    if _NEED_REFERENCES & set(methods):
         from ..references import DEFAULT_PER_REFERENCE, load_references
         try:
             refs = load_references(args.references)
@@ -547,7 +550,8 @@ def run(args) -> int:
     # a real setting's users: every arm x the same number of outcome seeds (--quick: 2)
     n_real = n_users if args.quick else real_user_count(n_users, len(recs))
     n_of = {s: n_real if s in REAL_SETTINGS else n_users for s in settings}
-    if n_real != n_users and set(settings) & set(REAL_SETTINGS):
+    more_real = n_real != n_users and bool(set(settings) & set(REAL_SETTINGS))
+    if more_real:
         print(f"real settings: {n_real} users ({len(recs)} arms x {n_real // len(recs)} outcome seeds; "
               f"--users {n_users})", flush=True)
     results["settings"]["users_per_setting"] = n_of
@@ -784,7 +788,7 @@ def run(args) -> int:
                 wtr.writerow([s, r["name"], m] + list(r["curve"]))
     write(complete=True)
     _plot(results, settings, args.out / "active.png")
-    real_note = f", {n_real} in the real ones" if n_real != n_users and set(settings) & set(REAL_SETTINGS) else ""
+    real_note = f", {n_real} in the real ones" if more_real else ""
     print(f"\nIoU by number of queries ({n_users} users per setting{real_note}), wall time {time.time() - t_start:.0f} s")
     for setting in settings:
         print(f"  {setting}:")
