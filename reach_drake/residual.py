@@ -134,6 +134,10 @@ class ResidualGP:
             obj_old = obj
         pi = 1.0 / (1.0 + np.exp(-(m + f)))
         self._resid = y - pi  # E[r*] = k(x*, X) (y - pi_hat)
+        # for the predictive variance (R&W Alg. 3.2): W and the Cholesky factor at the mode
+        sw = np.sqrt(np.maximum(pi * (1.0 - pi), 1e-12))
+        self._sw = sw
+        self._L = np.linalg.cholesky(np.eye(len(x)) + sw[:, None] * K * sw[None, :])
         return self
 
     def latent(self, x_star, m_star, *, chunk: int = 16384) -> np.ndarray:
@@ -150,6 +154,33 @@ class ResidualGP:
         for s in range(0, len(x_star), chunk):
             out[s:s + chunk] += rbf(x_star[s:s + chunk], self._x, c.variance, c.length) @ self._resid
         return out
+
+    def latent_variance(self, x_star, *, chunk: int = 16384) -> np.ndarray:
+        """Var[r*] at x_star (k, 4) under the Laplace posterior (R&W Alg. 3.2):
+        k(x*, x*) - v^T v, v = L \\ (W^1/2 k(X, x*)); the prior variance s2 before any fit
+        point."""
+        if self._x is None:
+            raise RuntimeError("ResidualGP.latent_variance called before fit")
+        x_star = np.atleast_2d(np.asarray(x_star, dtype=float))
+        c = self.config
+        out = np.full(len(x_star), c.variance)
+        if len(self._x) == 0:
+            return out
+        from scipy.linalg import solve_triangular
+
+        for s in range(0, len(x_star), chunk):
+            ks = rbf(self._x, x_star[s:s + chunk], c.variance, c.length)  # (n, k)
+            v = solve_triangular(self._L, self._sw[:, None] * ks, lower=True, check_finite=False)
+            out[s:s + chunk] -= np.einsum("ij,ij->j", v, v)
+        return np.maximum(out, 0.0)
+
+    def predictive(self, x_star, m_star) -> np.ndarray:
+        """P(y = 1 | x*): the logistic likelihood averaged over the latent's Laplace
+        posterior by the probit approximation sigmoid(mu / sqrt(1 + pi var / 8))
+        (MacKay 1992; R&W Sec. 3.4.2)."""
+        mu = self.latent(x_star, m_star)
+        var = self.latent_variance(x_star)
+        return 1.0 / (1.0 + np.exp(-mu / np.sqrt(1.0 + np.pi * var / 8.0)))
 
     def estimate(self, x_star, m_star) -> np.ndarray:
         """Boolean estimate P(y = 1 | x*) >= 0.5."""

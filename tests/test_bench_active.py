@@ -128,6 +128,23 @@ def test_expected_iou_estimates_ride_on_their_base_methods_sessions(quick):
     assert n == 2 * 4 * 2 and differs  # both methods, 4 settings, 2 users; another estimate
 
 
+def test_model_averaged_estimates_ride_on_their_base_methods_sessions(quick):
+    """ours_bma / ours_references_bma: the same queries and outcomes as ours /
+    ours_references; before the first outcome the evidences are equal and the estimate
+    is the bank's."""
+    rows = _rows(quick)
+    n = 0
+    for key, r in rows.items():
+        if not r["method"].endswith("_bma"):
+            continue
+        base = rows[key.replace(r["method"], ba._DERIVED[r["method"]], 1)]
+        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+        assert r["curve"][0] == pytest.approx(base["curve"][0])
+        assert len(r["curve"]) == len(base["curve"]) and all(0.0 <= v <= 1.0 for v in r["curve"])
+        n += 1
+    assert n == 2 * 4 * 2  # both methods, 4 settings, 2 users
+
+
 def test_a_real_setting_takes_every_arm_equally_often(tmp_path):
     """With 3 recorded arms and --users 4 the real setting has 6 users, every arm twice
     (not arms 0, 1, 2, 0); the generated settings keep --users. The GP classifier needs

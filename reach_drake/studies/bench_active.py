@@ -50,6 +50,10 @@ Methods (keys of ``results.json``):
   posterior vote whose expected IoU under the posterior is largest
   (:func:`reach_drake.envelopes.expected_iou_estimate`) instead of the vote >= 1/2. No
   constant to tune: the threshold is the posterior's own decision at every estimate.
+* ``ours_bma`` / ``ours_references_bma`` -- the same sessions again, the bank and the GP
+  classifier (the ``gp_classifier`` baseline's kernel, zero mean) averaged by their
+  prequential evidence on the session's outcomes (:mod:`reach_drake.model_choice`):
+  the outcomes decide how far the estimate leaves the bank for the GP.
 
 Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
 j), seeded by (``--seed``, setting, user) only; every method's attempt at candidate j
@@ -110,7 +114,7 @@ QUICK_COUNTS = [0, 5, 10]
 # rows and the plot.
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
            "ours_references", "oracle_references", "gp_classifier", "ours_residual", "ours_references_residual",
-           "ours_eiou", "ours_references_eiou"]
+           "ours_eiou", "ours_references_eiou", "ours_bma", "ours_references_bma"]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
 MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 exp(-|d| / w)
@@ -129,7 +133,8 @@ _ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_referenc
 # estimate from them): derived method -> the method whose session it reads.
 _DERIVED = {"nearest_generated": "ours", "nearest_real": "ours",
             "ours_residual": "ours", "ours_references_residual": "ours_references",
-            "ours_eiou": "ours", "ours_references_eiou": "ours_references"}
+            "ours_eiou": "ours", "ours_references_eiou": "ours_references",
+            "ours_bma": "ours", "ours_references_bma": "ours_references"}
 # methods that need the reference users: the references' own and every estimate on their sessions
 _NEED_REFERENCES = {"ours_references", "oracle_references"} | {
     m for m, base in _DERIVED.items() if base == "ours_references"}
@@ -480,6 +485,7 @@ def run(args) -> int:
     from ..envelopes import expected_iou_estimate, fit_envelope
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
+    from ..model_choice import averaged_occupancy, bank_log_predictive
     from ..residual import DEFAULT_RESIDUAL, corrected_occupancy, vote_at
     from ..references import prior_logits as reference_prior
     from ..results import ResultsRun, UserError, prepare_out_dir
@@ -597,7 +603,8 @@ def run(args) -> int:
     real_F = np.stack([RealTruth(e).f(pool_q) for e in real_envs]) if real_envs else None
     real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
     sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
-    need_grid = bool({"gp_classifier", "ours_residual", "ours_references_residual"} & todo_methods)
+    need_grid = bool({"gp_classifier", "ours_residual", "ours_references_residual", "ours_bma",
+                      "ours_references_bma"} & todo_methods)
     grid_norm = SPACE.normalize(SPACE.grid(16)) if need_grid else None
     n_cells = 16**4
     if refs is not None:
@@ -631,6 +638,15 @@ def run(args) -> int:
         ys = np.array([ob.y for ob in belief.history], dtype=float)
         return corrected_occupancy(vote, grid_norm, pool.normalized[idx],
                                    vote_at(belief.weights, belief.pool.F, idx), ys)
+
+    def bma_occupancy(belief, vote):
+        """The bank and the GP classifier averaged by their prequential evidence on the
+        session's outcomes (:mod:`reach_drake.model_choice`)."""
+        idx = np.array([ob.index for ob in belief.history], dtype=int)
+        ys = np.array([ob.y for ob in belief.history], dtype=float)
+        occ, _ = averaged_occupancy(vote, grid_norm, pool.normalized[idx], ys,
+                                    float(bank_log_predictive(belief).sum()))
+        return occ
 
     def simulate(belief, p_success, u, truth_bits, bank_bits, chooser, retrieval=None):
         curve, extra = [], {k: [] for k in (retrieval or {})}
@@ -743,6 +759,10 @@ def run(args) -> int:
                 if name in need:
                     derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
                         pack(expected_iou_estimate(b.weights, bank, n_cells, vote))[None], truth_bits)[0])
+            for name in ("ours_bma", "ours_references_bma"):
+                if name in need:
+                    derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
+                        pack(bma_occupancy(b, vote))[None], truth_bits)[0])
             for method in [m for m in _ACTIVE_LOOP if m in need or derived[m]]:
                 extras = derived[method]
                 try:
@@ -809,8 +829,9 @@ def _plot(results, settings, path):
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
             # one colour per method; another estimate from a method's sessions (residual,
-            # expected IoU) takes its base method's colour, dotted / dash-dotted
-            variant = {"_residual": ":", "_eiou": "-."}.get(m[m.rfind("_"):]) if m in _DERIVED else None
+            # expected IoU, model averaging) takes its base method's colour and a line style
+            styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1))}
+            variant = styles.get(m[m.rfind("_"):]) if m in _DERIVED else None
             own = _DERIVED[m] if variant else m
             color = plt.cm.tab10(METHODS.index(own) % 10) if own in METHODS else None
             ls = variant or ("--" if m.startswith("oracle") else "-")

@@ -1,0 +1,88 @@
+"""Why does model averaging by evidence fail? The bank's and the GP's prequential evidence.
+
+    .venv/bin/python studies/evidence_replay.py [DATA_DIR] [--users 8] [--queries 20] [--out OUT.json]
+
+Replays ``bench active``'s ``ours`` sessions (latent bank only, the same users, seeds and
+common-random-number outcomes) for ``--users`` users of the in-distribution and the real
+setting, and prints for each user the two log evidences of
+``reach_drake.model_choice`` after ``--queries`` queries, their mean per query over the
+second half of the session, and the bank's posterior probability P(bank | D). A
+diagnosis of the ``ours_bma`` result (README, "Letting the outcomes choose between the
+bank and a GP"); nothing is fitted or shipped. About 2 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data_dir", nargs="?", type=Path, default=Path("../shared/data/learning_rom"))
+    ap.add_argument("--users", type=int, default=8, help="users per setting (default: %(default)s)")
+    ap.add_argument("--queries", type=int, default=20, help="queries per session (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None, help="also write the rows to this JSON file")
+    a = ap.parse_args(argv)
+    if a.users < 1 or a.queries < 2:
+        ap.error(f"--users must be >= 1 and --queries >= 2; got {a.users} and {a.queries}")
+
+    from threadpoolctl import threadpool_limits
+
+    from reach_drake.belief import Belief, BeliefConfig, CandidatePool
+    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
+    from reach_drake.latent import load_model
+    from reach_drake.model_choice import bank_log_predictive, gp_log_predictive
+    from reach_drake.results import atomic_write_json
+    from reach_drake.studies import bench_active as ba
+
+    threadpool_limits(1)
+    t0 = time.time()
+    recs = load_learning_rom_dir(a.data_dir)
+    real_envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    real_subject = {r.name: r.subject for r in recs}
+    model = load_model(None)
+    pool_q = CandidatePool.sample_configs(4096, seed=a.seed)  # bench active's pool
+    pool = CandidatePool(pool_q, model.field_values(pool_q))
+    cfg = BeliefConfig()
+    belief = Belief(pool, cfg)
+    half = a.queries // 2
+    rows = []
+    for setting in ("in_distribution", "real"):
+        users = ba._users(setting, a.users, a.seed, real_envs, real_subject)
+        for ui in range(a.users):
+            name, f_true, _, env, _ = users[ui]
+            member = env.decision(pool_q) >= 0 if env is not None else None
+            p = ba.success_probability(setting, np.asarray(f_true(pool_q), float), member, cfg.gamma)
+            u = ba.outcome_uniforms(a.seed, setting, ui, pool.size)
+            belief.reset()
+            for _ in range(a.queries):
+                j = int(belief.next_query()[0])
+                belief.update(j, int(u[j] < p[j]))
+            lb = bank_log_predictive(belief)
+            idx = [ob.index for ob in belief.history]
+            lg = gp_log_predictive(pool.normalized[idx], [ob.y for ob in belief.history])
+            d = float(lb.sum() - lg.sum())
+            row = {"setting": setting, "user": ui, "name": name, "bank_log_evidence": float(lb.sum()),
+                   "gp_log_evidence": float(lg.sum()), "bank_per_query_late": float(lb[half:].mean()),
+                   "gp_per_query_late": float(lg[half:].mean()),
+                   "p_bank": 1.0 / (1.0 + math.exp(-d)) if d > -700 else 0.0}
+            rows.append(row)
+            print(f"{setting:16s} {name:36s} bank {row['bank_log_evidence']:7.2f}  GP {row['gp_log_evidence']:7.2f}"
+                  f"  per query {half + 1}-{a.queries}: bank {row['bank_per_query_late']:.3f} GP "
+                  f"{row['gp_per_query_late']:.3f}  P(bank | D) {row['p_bank']:.3f}", flush=True)
+    if a.out:
+        atomic_write_json(a.out, {"rows": rows, "users": a.users, "queries": a.queries, "seed": a.seed,
+                                  "complete": True, "wall_s": time.time() - t0})
+    print(f"log(1/2) x {a.queries} = {a.queries * math.log(0.5):.2f}; {time.time() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
