@@ -1,6 +1,6 @@
 """Would wider perturbations of the reference users express the real arms better?
 
-    .venv/bin/python studies/reference_spread.py [DATA_DIR] [--members 1000] [--out OUT.json]
+    .venv/bin/python studies/reference_spread.py [DATA_DIR] [--members 1000] [--out OUT.json [--resume]]
 
 The reference bank (``reach_drake.references.reference_bank``) perturbs each reference
 fit by a per-joint shift N(0, 6 deg) and stretch exp(N(0, 0.1)). This measures, leave one
@@ -9,12 +9,15 @@ references), the best IoU any single member reaches with each real arm -- the ba
 oracle -- for the shipped spread and three wider ones, fixed before the run, with banks
 of ``reach_drake.references.DEFAULT_PER_REFERENCE`` and of ``--members`` members per
 reference (``reference_bank`` itself: the fit and its non-empty, one-piece
-perturbations). A diagnosis; nothing is fitted or shipped.
+perturbations). A diagnosis; nothing is fitted or shipped. ``--out`` is rewritten
+atomically after each spread (``"complete": false`` until the last); ``--resume`` keeps
+the spreads a killed run of the same data, members and seed already wrote.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -31,7 +34,10 @@ def main(argv=None) -> int:
     ap.add_argument("--members", type=int, default=1000, help="perturbations per reference (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="also write the rows to this JSON file")
+    ap.add_argument("--resume", action="store_true", help="keep the spreads already in --out (same data, members, seed)")
     a = ap.parse_args(argv)
+    if a.resume and a.out is None:
+        ap.error("--resume needs --out")
     from reach_drake.references import DEFAULT_PER_REFERENCE
 
     if a.members < DEFAULT_PER_REFERENCE:
@@ -45,10 +51,26 @@ def main(argv=None) -> int:
 
     t0 = time.time()
     recs = load_learning_rom_dir(a.data_dir)
-    truths = {r.name: pack(fit_envelope(r.q, name=r.name).occupancy(16)[None])[0] for r in recs}
     refs = load_references()
+    data = sorted(r.name for r in recs)
     rows = []
+    if a.resume and a.out.exists():
+        try:
+            old = json.loads(a.out.read_text())
+        except (OSError, ValueError) as e:
+            ap.error(f"--resume: cannot read {a.out}: {e}")
+        mine = {"members": a.members, "seed": a.seed, "data": data}
+        theirs = {k: old.get(k) for k in mine}
+        if theirs != mine:
+            ap.error(f"--resume: {a.out} holds another run ({theirs} vs {mine}); use a new --out or drop --resume")
+        rows = [r for r in old.get("rows", []) if (r["shift_deg"], r["stretch_sigma"]) in SPREADS]
+        print(f"resuming: {len(rows)} of {len(SPREADS)} spreads already in {a.out}", flush=True)
+    done = {(r["shift_deg"], r["stretch_sigma"]) for r in rows}
+    if len(done) < len(SPREADS):
+        truths = {r.name: pack(fit_envelope(r.q, name=r.name).occupancy(16)[None])[0] for r in recs}
     for shift, stretch in SPREADS:
+        if (shift, stretch) in done:
+            continue
         per_arm = {r.name: {} for r in recs}
         for subject in sorted({r.subject for r in recs}):
             for col, n in (("500", DEFAULT_PER_REFERENCE), ("all", a.members)):
@@ -67,7 +89,7 @@ def main(argv=None) -> int:
               + ", ".join(f"{k.split('_')[1]}_{k.split('_')[2]} {v['all']:.3f}" for k, v in per_arm.items()),
               flush=True)
         if a.out:
-            atomic_write_json(a.out, {"rows": rows, "members": a.members, "seed": a.seed,
+            atomic_write_json(a.out, {"rows": rows, "members": a.members, "seed": a.seed, "data": data,
                                       "complete": len(rows) == len(SPREADS),
                                       "wall_s": time.time() - t0})
     return 0
