@@ -37,6 +37,12 @@ a coin at those queries. On the real arms it does (the bank is uninformed there)
 generated users it often does too, and the blurred average costs them about 0.1 IoU at
 20 queries. A fair contest would need queries the bank did not choose.
 
+Leave-one-out forecasts (:func:`bank_loo_log_predictive`, :func:`gp_loo_log_predictive`)
+do not have that flaw: each outcome is forecast from all the others, so the bank's are
+informed. :func:`gp_forecasts_better` compares the two; ``bench active``'s
+``ours_hybrid`` uses it to hand the session to the GP (its queries and its estimate)
+once the GP forecasts the held-out outcomes better.
+
 The GP's hyper-parameters are those of the ``gp_classifier`` baseline (variance 10,
 length 0.35 normalised joint units, chosen on generated users only:
 ``studies/results/gp_sweep.txt``); nothing here is fitted to recordings. Pure numpy; no
@@ -121,3 +127,52 @@ def averaged_occupancy(vote, grid_norm, x, y, bank_log_evidence: float,
         with np.errstate(divide="ignore", invalid="ignore"):
             p_gp = np.where(sd > 0, ndtr(mu / np.where(sd > 0, sd, 1.0)), (mu >= 0).astype(float))
     return w_bank * vote + (1.0 - w_bank) * p_gp >= 0.5, w_bank
+
+
+# ------------------------------------------------------------ leave-one-out comparison
+def bank_loo_log_predictive(belief: Belief) -> np.ndarray:
+    """log p(y_t | q_t, D without t) under the bank for each observation (t,).
+
+    The posterior without outcome t is the belief's with that outcome's tempered
+    log-likelihood taken out (exact for the belief's update when ``forgetting`` is 1);
+    its forecast is sum_i w_i p(y_t | q_t, z_i) as in :func:`bank_log_predictive`. Unlike
+    the prequential forecasts, these are not 1/2 by construction at the belief's own
+    queries: the other outcomes, later ones included, inform each.
+    """
+    cfg = belief.config
+    if cfg.forgetting != 1.0:
+        raise ValueError(f"leave-one-out needs forgetting = 1 (every outcome weighs the same); got {cfg.forgetting!r}")
+    l = belief.logits
+    out = np.empty(belief.n_observations)
+    for t, ob in enumerate(belief.history):
+        f = belief.pool.FT[ob.index] if ob.index is not None else belief.pool.evaluate(ob.q[None])[:, 0]
+        ll = belief.log_likelihood(f, ob.y)
+        lm = l - cfg.eta * ll
+        out[t] = logsumexp(lm + ll) - logsumexp(lm)
+    return out
+
+
+def gp_loo_log_predictive(x: np.ndarray, y: np.ndarray, config: ResidualConfig = DEFAULT_GP) -> np.ndarray:
+    """log p(y_t | x_t, D without t) of the zero-mean Laplace GP classifier (n,), each from
+    a fit to the other n - 1 outcomes."""
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    y = np.asarray(y, dtype=float).reshape(-1)
+    if len(x) != len(y):
+        raise ValueError(f"x and y must have one row per observation; got {len(x)} and {len(y)}")
+    out = np.empty(len(y))
+    for t in range(len(y)):
+        keep = np.arange(len(y)) != t
+        gp = ResidualGP(config).fit(x[keep], y[keep], np.zeros(len(y) - 1))
+        p1 = float(gp.predictive(x[t:t + 1], np.zeros(1))[0])
+        out[t] = math.log(max(p1 if y[t] == 1 else 1.0 - p1, 1e-300))
+    return out
+
+
+def gp_forecasts_better(belief: Belief, x: np.ndarray, config: ResidualConfig = DEFAULT_GP) -> bool:
+    """Whether the GP classifier's mean leave-one-out log score on the belief's outcomes
+    beats the bank's (x (n, 4): the observed queries, normalised, in the belief's order).
+    No margin: the better forecaster of held-out outcomes wins."""
+    ys = [ob.y for ob in belief.history]
+    if not ys:
+        return False
+    return float(gp_loo_log_predictive(x, ys, config).mean()) > float(bank_loo_log_predictive(belief).mean())

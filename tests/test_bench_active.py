@@ -30,7 +30,8 @@ def _rows(out):
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "quick"
-    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA)]) == 0
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA),
+                 "--methods", ",".join(ba.METHODS)]) == 0  # the default set and the experiments
     return out
 
 
@@ -141,6 +142,25 @@ def test_model_averaged_estimates_ride_on_their_base_methods_sessions(quick):
         assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
         assert r["curve"][0] == pytest.approx(base["curve"][0])
         assert len(r["curve"]) == len(base["curve"]) and all(0.0 <= v <= 1.0 for v in r["curve"])
+        n += 1
+    assert n == 2 * 4 * 2  # both methods, 4 settings, 2 users
+
+
+def test_hybrid_sessions_are_their_base_methods_until_they_hand_over(quick):
+    """ours_hybrid / ours_references_hybrid ask the base method's queries and give its
+    estimate until the hand-over, which is tested first after query HYBRID_FIRST_CHECK
+    (the --quick run's last); a session that never hands over is the base's."""
+    rows = _rows(quick)
+    n = 0
+    for key, r in rows.items():
+        if r["method"] not in ba._HYBRID:
+            continue
+        base = rows[key.replace(r["method"], ba._HYBRID[r["method"]], 1)]
+        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+        assert r["switched_at"] in (None, ba.HYBRID_FIRST_CHECK)
+        assert r["curve"][:-1] == base["curve"][:-1]
+        if r["switched_at"] is None:
+            assert r["curve"] == base["curve"]
         n += 1
     assert n == 2 * 4 * 2  # both methods, 4 settings, 2 users
 

@@ -7,7 +7,8 @@ import pytest
 from scipy.special import expit
 
 from reach_drake.belief import Belief, BeliefConfig, CandidatePool
-from reach_drake.model_choice import DEFAULT_GP, averaged_occupancy, bank_log_predictive, gp_log_predictive
+from reach_drake.model_choice import (DEFAULT_GP, averaged_occupancy, bank_log_predictive, bank_loo_log_predictive,
+                                      gp_forecasts_better, gp_log_predictive, gp_loo_log_predictive)
 from reach_drake.residual import ResidualConfig, ResidualGP, rbf
 from reach_drake.space import SPACE
 
@@ -102,3 +103,47 @@ def test_bad_inputs_name_the_value():
         gp_log_predictive(np.zeros((3, 4)), [0, 1])
     with pytest.raises(ValueError, match="nan"):
         averaged_occupancy(np.zeros(2), np.zeros((2, 4)), np.zeros((0, 4)), [], float("nan"))
+
+
+def test_bank_leave_one_out_is_the_posterior_refitted_without_that_outcome():
+    rng = np.random.default_rng(5)
+    F = rng.normal(0.0, 0.1, (30, 48)).astype(np.float32)
+    cfg = BeliefConfig(lapse=0.05, method="dense", tree_depth=0)
+    pool = _pool(F)
+    b = Belief(pool, cfg)
+    obs = [(int(j), int(rng.random() < 0.5)) for j in rng.choice(48, 9, replace=False)]
+    for j, y in obs:
+        b.update(j, y)
+    loo = bank_loo_log_predictive(b)
+    for t, (j, y) in enumerate(obs):
+        other = Belief(pool, cfg)
+        for k, (j2, y2) in enumerate(obs):
+            if k != t:
+                other.update(j2, y2)
+        p = float(other.weights @ np.exp(other.log_likelihood(F[:, j], y)))
+        assert loo[t] == pytest.approx(math.log(p), rel=1e-9)
+    with pytest.raises(ValueError, match="forgetting"):
+        bank_loo_log_predictive(Belief(pool, BeliefConfig(forgetting=0.9, method="dense", tree_depth=0)))
+
+
+def test_gp_leave_one_out_and_the_hand_over_test():
+    """The GP's held-out forecasts beat a coin on a clean boundary; the hand-over test
+    says the GP forecasts better than a bank whose members all miss the person, and not
+    better than a bank holding the person's own field."""
+    rng = np.random.default_rng(1)
+    qn = rng.random((300, 4))
+    q = SPACE.lower + qn * SPACE.span
+    truth = 0.6 * (qn[:, 0] - 0.5)
+    wrong = np.stack([0.6 * (0.3 - np.abs(qn[:, k] - c)) for k in (1, 2, 3) for c in (0.2, 0.5, 0.8)])
+    cfg = BeliefConfig(method="dense", tree_depth=0)
+    order = rng.permutation(300)[:40]
+    ys = (rng.random(40) < expit(truth[order] / cfg.gamma)).astype(int)
+    assert gp_loo_log_predictive(qn[order], ys).mean() > math.log(0.5)
+    verdict = {}
+    for name, F in (("wrong", wrong), ("right", np.vstack([wrong, truth[None]]))):
+        b = Belief(CandidatePool(q, F.astype(np.float32)), cfg)
+        assert not gp_forecasts_better(b, np.zeros((0, 4)))  # no outcome: the bank stays
+        for j, y in zip(order, ys):
+            b.update(int(j), int(y))
+        verdict[name] = gp_forecasts_better(b, qn[order])
+    assert verdict == {"wrong": True, "right": False}

@@ -54,6 +54,13 @@ Methods (keys of ``results.json``):
   classifier (the ``gp_classifier`` baseline's kernel, zero mean) averaged by their
   prequential evidence on the session's outcomes (:mod:`reach_drake.model_choice`):
   the outcomes decide how far the estimate leaves the bank for the GP.
+* ``ours_hybrid`` / ``ours_references_hybrid`` -- a session of its own: ``ours`` /
+  ``ours_references`` until the GP classifier (that kernel, zero mean) forecasts the
+  session's held-out outcomes better than the bank (mean leave-one-out log score,
+  :func:`reach_drake.model_choice.gp_forecasts_better`, tested from query
+  :data:`HYBRID_FIRST_CHECK` on, every :data:`HYBRID_CHECK_EVERY`), then the GP's:
+  maximum-entropy queries over the same pool and minimum distance, and its estimate
+  (latent mean >= 0). Rows record ``switched_at`` (None: never handed over).
 
 Outcomes (common random numbers). One uniform u_j is drawn per (setting, user, candidate
 j), seeded by (``--seed``, setting, user) only; every method's attempt at candidate j
@@ -114,7 +121,12 @@ QUICK_COUNTS = [0, 5, 10]
 # rows and the plot.
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
            "ours_references", "oracle_references", "gp_classifier", "ours_residual", "ours_references_residual",
-           "ours_eiou", "ours_references_eiou", "ours_bma", "ours_references_bma"]
+           "ours_eiou", "ours_references_eiou", "ours_bma", "ours_references_bma", "ours_hybrid",
+           "ours_references_hybrid"]
+# what a run without --methods computes: every method but the two model-choice
+# experiments (measured, not adopted: README "Letting the outcomes choose between the bank
+# and a GP"), which --methods still runs; the committed studies/results/active.json is this set
+DEFAULT_METHODS = [m for m in METHODS if not m.endswith(("_bma", "_hybrid"))]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
 MISSPEC_WIDTH = 0.1  # [rad] decay length of real_misspecified's flip rate 0.5 exp(-|d| / w)
@@ -135,9 +147,15 @@ _DERIVED = {"nearest_generated": "ours", "nearest_real": "ours",
             "ours_residual": "ours", "ours_references_residual": "ours_references",
             "ours_eiou": "ours", "ours_references_eiou": "ours_references",
             "ours_bma": "ours", "ours_references_bma": "ours_references"}
+# Sessions that start as another method's and may hand over to the GP classifier:
+# method -> the method whose belief it starts with.
+_HYBRID = {"ours_hybrid": "ours", "ours_references_hybrid": "ours_references"}
+# the hybrid's hand-over test runs from this query on, every HYBRID_CHECK_EVERY queries
+# (a computational schedule fixed before any run, not tuned)
+HYBRID_FIRST_CHECK, HYBRID_CHECK_EVERY = 10, 5
 # methods that need the reference users: the references' own and every estimate on their sessions
 _NEED_REFERENCES = {"ours_references", "oracle_references"} | {
-    m for m, base in _DERIVED.items() if base == "ours_references"}
+    m for m, base in {**_DERIVED, **_HYBRID}.items() if base == "ours_references"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -160,7 +178,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="seed of the candidate pool, test users, references and outcomes "
                         "(default: %(default)s)")
     p.add_argument("--settings", default=",".join(SETTINGS), help="comma list (default: all)")
-    p.add_argument("--methods", default=",".join(METHODS), help="comma list (default: all)")
+    p.add_argument("--methods", default=",".join(DEFAULT_METHODS),
+                   help=f"comma list of {', '.join(METHODS)} (default: all but the *_bma and *_hybrid experiments)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 2 users, 10 queries, 512 candidates, 1,000 embeddings")
     p.add_argument("--references", type=Path, default=None, metavar="FILE",
@@ -485,7 +504,9 @@ def run(args) -> int:
     from ..envelopes import expected_iou_estimate, fit_envelope
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
-    from ..model_choice import averaged_occupancy, bank_log_predictive
+    from ..belief import binary_entropy
+    from ..model_choice import DEFAULT_GP, averaged_occupancy, bank_log_predictive, gp_forecasts_better
+    from ..residual import ResidualGP
     from ..residual import DEFAULT_RESIDUAL, corrected_occupancy, vote_at
     from ..references import prior_logits as reference_prior
     from ..results import ResultsRun, UserError, prepare_out_dir
@@ -604,7 +625,7 @@ def run(args) -> int:
     real_bits = pack(np.stack([e.occupancy(16) for e in real_envs])) if real_envs else None
     sobol = SPACE.normalize(SPACE.sample_sobol(max(max_q, 1), seed=args.seed))
     need_grid = bool({"gp_classifier", "ours_residual", "ours_references_residual", "ours_bma",
-                      "ours_references_bma"} & todo_methods)
+                      "ours_references_bma", *_HYBRID} & todo_methods)
     grid_norm = SPACE.normalize(SPACE.grid(16)) if need_grid else None
     n_cells = 16**4
     if refs is not None:
@@ -647,6 +668,53 @@ def run(args) -> int:
         occ, _ = averaged_occupancy(vote, grid_norm, pool.normalized[idx], ys,
                                     float(bank_log_predictive(belief).sum()))
         return occ
+
+    neighbors = {}  # min-distance neighbours of every candidate, computed once
+
+    def hybrid_session(belief, p_success, u, truth_bits, bank_bits):
+        """The belief's session until the GP classifier forecasts its held-out outcomes
+        better, then the GP's queries and estimate (module docstring, ``ours_hybrid``)."""
+        if "nb" not in neighbors:
+            neighbors["nb"] = pool.neighbors(cfg.min_distance)
+        nb = neighbors["nb"]
+        curve, hist, ys, cpu = [], [], [], []
+        eligible = np.ones(pool.size, dtype=bool)
+        zeros_pool, zeros_grid = np.zeros(pool.size), np.zeros(len(grid_norm))
+        gp, switched = None, None
+
+        def estimate():
+            if gp is None:
+                occ = posterior_vote(belief.weights, bank_bits, n_cells) >= 0.5
+            else:
+                occ = gp.latent(grid_norm, zeros_grid) >= 0.0
+            return float(iou_packed(pack(occ)[None], truth_bits)[0])
+        if 0 in counts:
+            curve.append(estimate())
+        for t in range(1, max_q + 1):
+            c0 = time.process_time()
+            if gp is None:
+                j = int(belief.next_query()[0])
+            else:  # the GP's maximum-entropy query (the constraint dropped once all are excluded)
+                elig = eligible if eligible.any() else np.ones(pool.size, dtype=bool)
+                h = binary_entropy(gp.predictive(pool.normalized, zeros_pool))
+                h[~elig] = -np.inf
+                j = int(np.argmax(h))
+            y = int(u[j] < p_success[j])  # common random numbers
+            belief.update(j, y)
+            hist.append(j)
+            ys.append(y)
+            eligible[nb[j]] = False
+            eligible[j] = False
+            x = pool.normalized[hist]
+            if (switched is None and t >= HYBRID_FIRST_CHECK and (t - HYBRID_FIRST_CHECK) % HYBRID_CHECK_EVERY == 0
+                    and gp_forecasts_better(belief, x)):
+                switched = t
+            if switched is not None:
+                gp = ResidualGP(DEFAULT_GP).fit(x, ys, np.zeros(len(ys)))
+            cpu.append(time.process_time() - c0)
+            if t in counts:
+                curve.append(estimate())
+        return curve, hist, ys, cpu, switched
 
     def simulate(belief, p_success, u, truth_bits, bank_bits, chooser, retrieval=None):
         curve, extra = [], {k: [] for k in (retrieval or {})}
@@ -783,6 +851,16 @@ def run(args) -> int:
                     for m2 in [method] + list(extras):
                         if m2 in need and not rr.done(key(setting, m2, ui)):
                             add(m2, error=msg)
+            for method, base_method in _HYBRID.items():
+                if method not in need:
+                    continue
+                try:
+                    b = belief_for(base_method, subject)
+                    bank = reference_pool(subject)[1] if base_method == "ours_references" else bits
+                    curve, hist, ys, cpu, switched = hybrid_session(b, p_success, u, truth_bits, bank)
+                    add(method, curve, history=hist, outcomes=ys, query_cpu_ms=ms(cpu), switched_at=switched)
+                except Exception as e:  # recorded; the benchmark goes on
+                    add(method, error=f"{type(e).__name__}: {e}")
             if "gp_classifier" in need:
                 try:
                     nb = pool.neighbors(cfg.min_distance)
@@ -829,10 +907,12 @@ def _plot(results, settings, path):
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
             # one colour per method; another estimate from a method's sessions (residual,
-            # expected IoU, model averaging) takes its base method's colour and a line style
-            styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1))}
-            variant = styles.get(m[m.rfind("_"):]) if m in _DERIVED else None
-            own = _DERIVED[m] if variant else m
+            # expected IoU, model averaging) or a session that starts as another's (hybrid)
+            # takes its base method's colour and a line style
+            styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1)), "_hybrid": (0, (5, 1))}
+            base_of = {**_DERIVED, **_HYBRID}
+            variant = styles.get(m[m.rfind("_"):]) if m in base_of else None
+            own = base_of[m] if variant else m
             color = plt.cm.tab10(METHODS.index(own) % 10) if own in METHODS else None
             ls = variant or ("--" if m.startswith("oracle") else "-")
             (line,) = ax.plot(x, c, label=m, color=color, ls=ls)
