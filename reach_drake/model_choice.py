@@ -64,6 +64,11 @@ DEFAULT_GP = ResidualConfig(variance=10.0, length=0.35)
 is unused (zero prior mean)."""
 
 
+def _fields_at(belief: Belief, ob) -> np.ndarray:
+    """The bank's field values (N,) at an observation's query."""
+    return belief.pool.FT[ob.index] if ob.index is not None else belief.pool.evaluate(ob.q[None])[:, 0]
+
+
 def bank_log_predictive(belief: Belief) -> np.ndarray:
     """log p(y_t | q_t, D_<t) under the belief's bank for each of its observations (t,).
 
@@ -75,10 +80,25 @@ def bank_log_predictive(belief: Belief) -> np.ndarray:
     l = prior.copy()
     out = np.empty(belief.n_observations)
     for t, ob in enumerate(belief.history):
-        f = belief.pool.FT[ob.index] if ob.index is not None else belief.pool.evaluate(ob.q[None])[:, 0]
-        ll = belief.log_likelihood(f, ob.y)
+        ll = belief.log_likelihood(_fields_at(belief, ob), ob.y)
         out[t] = logsumexp(l + ll) - logsumexp(l)
         l = updated_logits(l, ll, cfg, prior)
+    return out
+
+
+def _gp_log_forecasts(x, y, config: ResidualConfig, train) -> np.ndarray:
+    """log p(y_t | x_t) of the zero-mean Laplace GP classifier fitted to the outcomes
+    ``train(t, n)`` (an index array) for each t."""
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    y = np.asarray(y, dtype=float).reshape(-1)
+    if len(x) != len(y):
+        raise ValueError(f"x and y must have one row per observation; got {len(x)} and {len(y)}")
+    out = np.empty(len(y))
+    for t in range(len(y)):
+        k = train(t, len(y))
+        gp = ResidualGP(config).fit(x[k], y[k], np.zeros(len(k)))
+        p1 = float(gp.predictive(x[t:t + 1], np.zeros(1))[0])
+        out[t] = math.log(max(p1 if y[t] == 1 else 1.0 - p1, 1e-300))
     return out
 
 
@@ -88,17 +108,7 @@ def gp_log_predictive(x: np.ndarray, y: np.ndarray, config: ResidualConfig = DEF
     x (n, 4) normalised configurations in the order observed, y (n,) outcomes in {0, 1}.
     The first forecast is the prior's, 1/2.
     """
-    x = np.atleast_2d(np.asarray(x, dtype=float))
-    y = np.asarray(y, dtype=float).reshape(-1)
-    if len(x) != len(y):
-        raise ValueError(f"x and y must have one row per observation; got {len(x)} and {len(y)}")
-    out = np.empty(len(y))
-    for t in range(len(y)):
-        gp = ResidualGP(config).fit(x[:t], y[:t], np.zeros(t))
-        p1 = float(gp.predictive(x[t:t + 1], np.zeros(1))[0])
-        p = p1 if y[t] == 1 else 1.0 - p1
-        out[t] = math.log(max(p, 1e-300))
-    return out
+    return _gp_log_forecasts(x, y, config, lambda t, n: np.arange(t))
 
 
 def averaged_occupancy(vote, grid_norm, x, y, bank_log_evidence: float,
@@ -145,8 +155,7 @@ def bank_loo_log_predictive(belief: Belief) -> np.ndarray:
     l = belief.logits
     out = np.empty(belief.n_observations)
     for t, ob in enumerate(belief.history):
-        f = belief.pool.FT[ob.index] if ob.index is not None else belief.pool.evaluate(ob.q[None])[:, 0]
-        ll = belief.log_likelihood(f, ob.y)
+        ll = belief.log_likelihood(_fields_at(belief, ob), ob.y)
         lm = l - cfg.eta * ll
         out[t] = logsumexp(lm + ll) - logsumexp(lm)
     return out
@@ -155,17 +164,7 @@ def bank_loo_log_predictive(belief: Belief) -> np.ndarray:
 def gp_loo_log_predictive(x: np.ndarray, y: np.ndarray, config: ResidualConfig = DEFAULT_GP) -> np.ndarray:
     """log p(y_t | x_t, D without t) of the zero-mean Laplace GP classifier (n,), each from
     a fit to the other n - 1 outcomes."""
-    x = np.atleast_2d(np.asarray(x, dtype=float))
-    y = np.asarray(y, dtype=float).reshape(-1)
-    if len(x) != len(y):
-        raise ValueError(f"x and y must have one row per observation; got {len(x)} and {len(y)}")
-    out = np.empty(len(y))
-    for t in range(len(y)):
-        keep = np.arange(len(y)) != t
-        gp = ResidualGP(config).fit(x[keep], y[keep], np.zeros(len(y) - 1))
-        p1 = float(gp.predictive(x[t:t + 1], np.zeros(1))[0])
-        out[t] = math.log(max(p1 if y[t] == 1 else 1.0 - p1, 1e-300))
-    return out
+    return _gp_log_forecasts(x, y, config, lambda t, n: np.flatnonzero(np.arange(n) != t))
 
 
 def gp_forecasts_better(belief: Belief, x: np.ndarray, config: ResidualConfig = DEFAULT_GP) -> bool:

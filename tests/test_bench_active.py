@@ -27,6 +27,17 @@ def _rows(out):
     return {json.loads(l)["key"]: json.loads(l)["row"] for l in lines[1:]}
 
 
+def _with_base(out, suffix, base_of):
+    """(row, its base method's row of the same setting and user) for every method ending
+    in ``suffix``; the two share the session's queries and outcomes."""
+    rows = _rows(out)
+    pairs = [(r, rows[key.replace(r["method"], base_of[r["method"]], 1)])
+             for key, r in rows.items() if r["method"].endswith(suffix)]
+    for r, base in pairs:
+        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+    return pairs
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "quick"
@@ -116,13 +127,8 @@ def test_expected_iou_estimates_ride_on_their_base_methods_sessions(quick):
     """ours_eiou / ours_references_eiou: the same queries and outcomes as ours /
     ours_references, another decision from the same posterior (which may differ even
     before the first query)."""
-    rows = _rows(quick)
     n, differs = 0, 0
-    for key, r in rows.items():
-        if not r["method"].endswith("_eiou"):
-            continue
-        base = rows[key.replace(r["method"], ba._DERIVED[r["method"]], 1)]
-        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+    for r, base in _with_base(quick, "_eiou", ba._DERIVED):
         assert len(r["curve"]) == len(base["curve"]) and all(0.0 <= v <= 1.0 for v in r["curve"])
         n += 1
         differs += any(abs(a - b) > 1e-9 for a, b in zip(r["curve"], base["curve"]))
@@ -133,13 +139,8 @@ def test_model_averaged_estimates_ride_on_their_base_methods_sessions(quick):
     """ours_bma / ours_references_bma: the same queries and outcomes as ours /
     ours_references; before the first outcome the evidences are equal and the estimate
     is the bank's."""
-    rows = _rows(quick)
     n = 0
-    for key, r in rows.items():
-        if not r["method"].endswith("_bma"):
-            continue
-        base = rows[key.replace(r["method"], ba._DERIVED[r["method"]], 1)]
-        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+    for r, base in _with_base(quick, "_bma", ba._DERIVED):
         assert r["curve"][0] == pytest.approx(base["curve"][0])
         assert len(r["curve"]) == len(base["curve"]) and all(0.0 <= v <= 1.0 for v in r["curve"])
         n += 1
@@ -150,13 +151,8 @@ def test_hybrid_sessions_are_their_base_methods_until_they_hand_over(quick):
     """ours_hybrid / ours_references_hybrid ask the base method's queries and give its
     estimate until the hand-over, which is tested first after query HYBRID_FIRST_CHECK
     (the --quick run's last); a session that never hands over is the base's."""
-    rows = _rows(quick)
     n = 0
-    for key, r in rows.items():
-        if r["method"] not in ba._HYBRID:
-            continue
-        base = rows[key.replace(r["method"], ba._HYBRID[r["method"]], 1)]
-        assert r["history"] == base["history"] and r["outcomes"] == base["outcomes"]
+    for r, base in _with_base(quick, "_hybrid", ba._HYBRID):
         assert r["switched_at"] in (None, ba.HYBRID_FIRST_CHECK)
         assert r["curve"][:-1] == base["curve"][:-1]
         if r["switched_at"] is None:
