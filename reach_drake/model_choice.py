@@ -111,6 +111,14 @@ def gp_log_predictive(x: np.ndarray, y: np.ndarray, config: ResidualConfig = DEF
     return _gp_log_forecasts(x, y, config, lambda t, n: np.arange(t))
 
 
+def bank_probability(bank_log_evidence: float, gp_log_evidence: float) -> float:
+    """P(bank | D) from the two log evidences with equal prior odds."""
+    d = float(bank_log_evidence) - float(gp_log_evidence)
+    if math.isnan(d):
+        raise ValueError(f"log evidences must be numbers; got bank {bank_log_evidence!r}, GP {gp_log_evidence!r}")
+    return 1.0 / (1.0 + math.exp(-d)) if d > -700 else 0.0
+
+
 def averaged_occupancy(vote, grid_norm, x, y, bank_log_evidence: float,
                        config: ResidualConfig = DEFAULT_GP, gp_log_evidence: float | None = None):
     """The model-averaged estimate on a grid and the bank's posterior probability.
@@ -124,10 +132,7 @@ def averaged_occupancy(vote, grid_norm, x, y, bank_log_evidence: float,
     y = np.asarray(y, dtype=float).reshape(-1)
     if gp_log_evidence is None:
         gp_log_evidence = float(gp_log_predictive(x, y, config).sum())
-    d = float(bank_log_evidence) - float(gp_log_evidence)
-    if math.isnan(d):
-        raise ValueError(f"log evidences must be numbers; got bank {bank_log_evidence!r}, GP {gp_log_evidence!r}")
-    w_bank = 1.0 / (1.0 + math.exp(-d)) if d > -700 else 0.0
+    w_bank = bank_probability(bank_log_evidence, gp_log_evidence)
     if len(y) == 0:
         p_gp = np.full(len(vote), 0.5)
     else:

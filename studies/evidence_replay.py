@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     from reach_drake.belief import Belief, BeliefConfig, CandidatePool
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.latent import load_model
-    from reach_drake.model_choice import bank_log_predictive, gp_log_predictive
+    from reach_drake.model_choice import bank_log_predictive, bank_probability, gp_log_predictive
     from reach_drake.results import atomic_write_json
     from reach_drake.studies import bench_active as ba
 
@@ -68,11 +68,10 @@ def main(argv=None) -> int:
             lb = bank_log_predictive(belief)
             idx = [ob.index for ob in belief.history]
             lg = gp_log_predictive(pool.normalized[idx], [ob.y for ob in belief.history])
-            d = float(lb.sum() - lg.sum())
             row = {"setting": setting, "user": ui, "name": name, "bank_log_evidence": float(lb.sum()),
                    "gp_log_evidence": float(lg.sum()), "bank_per_query_late": float(lb[half:].mean()),
                    "gp_per_query_late": float(lg[half:].mean()),
-                   "p_bank": 1.0 / (1.0 + math.exp(-d)) if d > -700 else 0.0}
+                   "p_bank": bank_probability(lb.sum(), lg.sum())}
             rows.append(row)
             print(f"{setting:16s} {name:36s} bank {row['bank_log_evidence']:7.2f}  GP {row['gp_log_evidence']:7.2f}"
                   f"  per query {half + 1}-{a.queries}: bank {row['bank_per_query_late']:.3f} GP "

@@ -209,6 +209,11 @@ def iou_packed(bits: np.ndarray, truth_bits: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
 
 
+def iou_of(occ: np.ndarray, truth_bits: np.ndarray) -> float:
+    """IoU of one boolean occupancy (n_cells,) with one packed truth."""
+    return float(iou_packed(pack(occ)[None], truth_bits)[0])
+
+
 def posterior_occupancy(w: np.ndarray, bits: np.ndarray, n_cells: int, mass: float = 0.999) -> np.ndarray:
     """sum_i w_i occ_i >= 0.5 over the top embeddings carrying ``mass`` of the posterior."""
     return posterior_vote(w, bits, n_cells, mass) >= 0.5
@@ -338,7 +343,7 @@ def gp_session(pool_norm: np.ndarray, p_success: np.ndarray, u: np.ndarray, neig
             occ = np.full(len(grid_norm), bool(ys) and ys[0] == 1)
         else:
             occ = model.predict_proba(grid_norm)[:, 1] >= 0.5
-        return float(iou_packed(pack(occ)[None], truth_bits)[0])
+        return iou_of(occ, truth_bits)
 
     max_q = max(counts) if counts else 0
     if 0 in counts:
@@ -500,14 +505,12 @@ def run(args) -> int:
     import torch
     from tqdm.auto import tqdm
 
-    from ..belief import Belief, BeliefConfig, CandidatePool
+    from ..belief import Belief, BeliefConfig, CandidatePool, binary_entropy
     from ..envelopes import expected_iou_estimate, fit_envelope
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
-    from ..belief import binary_entropy
     from ..model_choice import DEFAULT_GP, averaged_occupancy, bank_log_predictive, gp_forecasts_better
-    from ..residual import ResidualGP
-    from ..residual import DEFAULT_RESIDUAL, corrected_occupancy, vote_at
+    from ..residual import DEFAULT_RESIDUAL, ResidualGP, corrected_occupancy, vote_at
     from ..references import prior_logits as reference_prior
     from ..results import ResultsRun, UserError, prepare_out_dir
     from ..space import SPACE
@@ -652,31 +655,37 @@ def run(args) -> int:
                                   np.concatenate([bits, pack(occupancy_grid(ref_params))]))
         return ref_banks[subject]
 
+    def observed(belief):
+        """The session's queried pool indices and outcomes."""
+        return (np.array([ob.index for ob in belief.history], dtype=int),
+                np.array([ob.y for ob in belief.history], dtype=float))
+
     def residual_occupancy(belief, vote):
         """The bank's posterior vote ``vote`` on the grid corrected by the residual GP on
         the session's outcomes."""
-        idx = np.array([ob.index for ob in belief.history], dtype=int)
-        ys = np.array([ob.y for ob in belief.history], dtype=float)
+        idx, ys = observed(belief)
         return corrected_occupancy(vote, grid_norm, pool.normalized[idx],
                                    vote_at(belief.weights, belief.pool.F, idx), ys)
 
     def bma_occupancy(belief, vote):
         """The bank and the GP classifier averaged by their prequential evidence on the
         session's outcomes (:mod:`reach_drake.model_choice`)."""
-        idx = np.array([ob.index for ob in belief.history], dtype=int)
-        ys = np.array([ob.y for ob in belief.history], dtype=float)
+        idx, ys = observed(belief)
         occ, _ = averaged_occupancy(vote, grid_norm, pool.normalized[idx], ys,
                                     float(bank_log_predictive(belief).sum()))
         return occ
 
-    neighbors = {}  # min-distance neighbours of every candidate, computed once
+    # another estimate from a base method's session, by the derived method's suffix:
+    # (belief, the bank's packed occupancies, the posterior vote) -> boolean occupancy
+    derived_estimates = {
+        "_residual": lambda b, bank, vote: residual_occupancy(b, vote),
+        "_eiou": lambda b, bank, vote: expected_iou_estimate(b.weights, bank, n_cells, vote),
+        "_bma": lambda b, bank, vote: bma_occupancy(b, vote)}
 
     def hybrid_session(belief, p_success, u, truth_bits, bank_bits):
         """The belief's session until the GP classifier forecasts its held-out outcomes
         better, then the GP's queries and estimate (module docstring, ``ours_hybrid``)."""
-        if "nb" not in neighbors:
-            neighbors["nb"] = pool.neighbors(cfg.min_distance)
-        nb = neighbors["nb"]
+        nb = pool.neighbors(cfg.min_distance)  # cached by the pool
         curve, hist, ys, cpu = [], [], [], []
         eligible = np.ones(pool.size, dtype=bool)
         zeros_pool, zeros_grid = np.zeros(pool.size), np.zeros(len(grid_norm))
@@ -687,7 +696,7 @@ def run(args) -> int:
                 occ = posterior_vote(belief.weights, bank_bits, n_cells) >= 0.5
             else:
                 occ = gp.latent(grid_norm, zeros_grid) >= 0.0
-            return float(iou_packed(pack(occ)[None], truth_bits)[0])
+            return iou_of(occ, truth_bits)
         if 0 in counts:
             curve.append(estimate())
         for t in range(1, max_q + 1):
@@ -722,7 +731,7 @@ def run(args) -> int:
 
         def record():
             vote = posterior_vote(belief.weights, bank_bits, n_cells)  # once: the residual reads it too
-            curve.append(float(iou_packed(pack(vote >= 0.5)[None], truth_bits)[0]))
+            curve.append(iou_of(vote >= 0.5, truth_bits))
             for name, fn in (retrieval or {}).items():
                 extra[name].append(fn(belief, bank_bits, vote))
         if 0 in counts:
@@ -819,18 +828,11 @@ def run(args) -> int:
                     retrieved.append(real_envs[i].name if i >= 0 else None)
                     return float(iou_packed(real_bits[i][None], truth_bits)[0]) if i >= 0 else 0.0
                 derived[_DERIVED["nearest_real"]]["nearest_real"] = nearest_real
-            for name in ("ours_residual", "ours_references_residual"):
-                if name in need:
-                    derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
-                        pack(residual_occupancy(b, vote))[None], truth_bits)[0])
-            for name in ("ours_eiou", "ours_references_eiou"):
-                if name in need:
-                    derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
-                        pack(expected_iou_estimate(b.weights, bank, n_cells, vote))[None], truth_bits)[0])
-            for name in ("ours_bma", "ours_references_bma"):
-                if name in need:
-                    derived[_DERIVED[name]][name] = lambda b, bank, vote, truth_bits=truth_bits: float(iou_packed(
-                        pack(bma_occupancy(b, vote))[None], truth_bits)[0])
+            for name in need:
+                est = derived_estimates.get(name[name.rfind("_"):]) if name in _DERIVED else None
+                if est is not None:
+                    derived[_DERIVED[name]][name] = lambda b, bank, vote, est=est, truth_bits=truth_bits: iou_of(
+                        est(b, bank, vote), truth_bits)
             for method in [m for m in _ACTIVE_LOOP if m in need or derived[m]]:
                 extras = derived[method]
                 try:
@@ -904,13 +906,13 @@ def _plot(results, settings, path):
 
     fig, axes = plt.subplots(1, len(settings), figsize=(5 * len(settings), 4), squeeze=False)
     x = results["queries"]
+    # one colour per method; another estimate from a method's sessions (residual, expected
+    # IoU, model averaging) or a session that starts as another's (hybrid) takes its base
+    # method's colour and a line style
+    styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1)), "_hybrid": (0, (5, 1))}
+    base_of = {**_DERIVED, **_HYBRID}
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
-            # one colour per method; another estimate from a method's sessions (residual,
-            # expected IoU, model averaging) or a session that starts as another's (hybrid)
-            # takes its base method's colour and a line style
-            styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1)), "_hybrid": (0, (5, 1))}
-            base_of = {**_DERIVED, **_HYBRID}
             variant = styles.get(m[m.rfind("_"):]) if m in base_of else None
             own = base_of[m] if variant else m
             color = plt.cm.tab10(METHODS.index(own) % 10) if own in METHODS else None
