@@ -6,9 +6,11 @@ Replays ``bench active``'s ``ours`` sessions (latent bank only, the same users, 
 common-random-number outcomes) for ``--users`` users of the in-distribution and the real
 setting, and prints for each user the two log evidences of
 ``reach_drake.model_choice`` after ``--queries`` queries, their mean per query over the
-second half of the session, and the bank's posterior probability P(bank | D). A
+second half of the session, the bank's posterior probability P(bank | D), and the two
+mean leave-one-out log scores (``bank_loo``, ``gp_loo``: each outcome forecast from all
+the others, the comparison ``ours_hybrid`` makes before handing over). A
 diagnosis of the ``ours_bma`` result (README, "Letting the outcomes choose between the
-bank and a GP"); nothing is fitted or shipped. About 2 minutes.
+bank and a GP"); nothing is fitted or shipped. About a minute.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ def main(argv=None) -> int:
     from reach_drake.belief import Belief, BeliefConfig, CandidatePool
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.latent import load_model
-    from reach_drake.model_choice import bank_log_predictive, bank_probability, gp_log_predictive
+    from reach_drake.model_choice import (bank_log_predictive, bank_loo_log_predictive, bank_probability,
+                                          gp_log_predictive, gp_loo_log_predictive)
     from reach_drake.results import atomic_write_json
     from reach_drake.studies import bench_active as ba
 
@@ -67,15 +70,19 @@ def main(argv=None) -> int:
                 belief.update(j, int(u[j] < p[j]))
             lb = bank_log_predictive(belief)
             idx = [ob.index for ob in belief.history]
-            lg = gp_log_predictive(pool.normalized[idx], [ob.y for ob in belief.history])
+            ys = [ob.y for ob in belief.history]
+            lg = gp_log_predictive(pool.normalized[idx], ys)
             row = {"setting": setting, "user": ui, "name": name, "bank_log_evidence": float(lb.sum()),
                    "gp_log_evidence": float(lg.sum()), "bank_per_query_late": float(lb[half:].mean()),
                    "gp_per_query_late": float(lg[half:].mean()),
-                   "p_bank": bank_probability(lb.sum(), lg.sum())}
+                   "p_bank": bank_probability(lb.sum(), lg.sum()),
+                   "bank_loo": float(bank_loo_log_predictive(belief).mean()),
+                   "gp_loo": float(gp_loo_log_predictive(pool.normalized[idx], ys).mean())}
             rows.append(row)
             print(f"{setting:16s} {name:36s} bank {row['bank_log_evidence']:7.2f}  GP {row['gp_log_evidence']:7.2f}"
                   f"  per query {half + 1}-{a.queries}: bank {row['bank_per_query_late']:.3f} GP "
-                  f"{row['gp_per_query_late']:.3f}  P(bank | D) {row['p_bank']:.3f}", flush=True)
+                  f"{row['gp_per_query_late']:.3f}  P(bank | D) {row['p_bank']:.3f}  leave-one-out: bank "
+                  f"{row['bank_loo']:.3f} GP {row['gp_loo']:.3f}", flush=True)
     if a.out:
         atomic_write_json(a.out, {"rows": rows, "users": a.users, "queries": a.queries, "seed": a.seed,
                                   "complete": True, "wall_s": time.time() - t0})
