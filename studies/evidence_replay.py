@@ -10,7 +10,8 @@ second half of the session, the bank's posterior probability P(bank | D), and th
 mean leave-one-out log scores (``bank_loo``, ``gp_loo``: each outcome forecast from all
 the others, the comparison ``ours_hybrid`` makes before handing over). A
 diagnosis of the ``ours_bma`` result (README, "Letting the outcomes choose between the
-bank and a GP"); nothing is fitted or shipped. About a minute.
+bank and a GP"); nothing is fitted or shipped. About a minute; ``--out`` is rewritten
+atomically after every user (``"complete": false`` until the last; no resume: rerun it).
 """
 
 from __future__ import annotations
@@ -83,9 +84,9 @@ def main(argv=None) -> int:
                   f"  per query {half + 1}-{a.queries}: bank {row['bank_per_query_late']:.3f} GP "
                   f"{row['gp_per_query_late']:.3f}  P(bank | D) {row['p_bank']:.3f}  leave-one-out: bank "
                   f"{row['bank_loo']:.3f} GP {row['gp_loo']:.3f}", flush=True)
-    if a.out:
-        atomic_write_json(a.out, {"rows": rows, "users": a.users, "queries": a.queries, "seed": a.seed,
-                                  "complete": True, "wall_s": time.time() - t0})
+            if a.out:  # rewritten after every user; "complete" only after the last
+                atomic_write_json(a.out, {"rows": rows, "users": a.users, "queries": a.queries, "seed": a.seed,
+                                          "complete": len(rows) == 2 * a.users, "wall_s": time.time() - t0})
     print(f"log(1/2) x {a.queries} = {a.queries * math.log(0.5):.2f}; {time.time() - t0:.0f} s")
     return 0
 
