@@ -25,7 +25,8 @@ BALD minus entropy per cell with a 95% bootstrap interval over participants
 
     {"cells": {"POOL/OUTCOMES": {"entropy": {"5": m, "10": m, "20": m}, "bald": {...},
                                  "bald_minus_entropy": {"5": [mean, lo, hi], ...},
-                                 "better": n, "worse": n, "sessions": n}}, ...}
+                                 "better": n, "worse": n, "sessions": n}},
+     "cells_diagram_participants": {...the same for participants 0 .. 9...}, ...}
 
     .venv/bin/python studies/bald_gap.py --out OUT [--users 20] [--seeds 3]
         [--queries 20] [--lapse L] [--population in_distribution|ood] [--resume]
@@ -57,6 +58,7 @@ POOLS = ("uniform", "grid", "presentable")
 OUTCOMES = ("likelihood", "membership")
 ACQUISITIONS = ("entropy", "bald")
 COUNTS = (5, 10, 20)
+DIAGRAM_PARTICIPANTS = 10  # population:0 .. 9, the Diagram sessions of the README
 
 
 def session_key(pname: str, outcome: str, acquisition: str, user: int, seed: int) -> str:
@@ -167,6 +169,9 @@ def main(argv=None) -> int:
 
     def write(complete):
         out["cells"] = summarise(run.rows)
+        if a.users > DIAGRAM_PARTICIPANTS:  # the Diagram sessions' participants alone
+            out["cells_diagram_participants"] = summarise(
+                {k: v for k, v in run.rows.items() if int(k.split("/")[3][1:]) < DIAGRAM_PARTICIPANTS})
         out["wall_s"] = time.time() - t0
         run.write(out, complete=complete, total=len(sessions))
 
