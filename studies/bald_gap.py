@@ -12,11 +12,16 @@ script runs both acquisitions on the same participants with each combination of
 
 * pool: ``uniform`` (bench active: 4,096 configurations drawn uniformly, seed 0), ``grid``
   (the Diagram's candidates before the Panda: the 8^4 cell centres) or ``presentable``
-  (the Diagram's default pool, ``diagram_gap.presentable``);
+  (the Diagram's default pool, ``diagram_gap.presentable``; the three are
+  ``diagram_gap.replay_pools``);
 * outcomes: ``likelihood`` (bench active: y = 1 iff u_j < sigmoid(f(q_j) / gamma), one
   uniform per participant, candidate and seed, the same for both acquisitions) or
   ``membership`` (y = 1 iff f(q_j) >= 0: the Diagram's judged reach, whose sensor noise
-  never flips an outcome; deterministic, one session per participant);
+  never flips an outcome; deterministic, one session per participant) or ``shell``
+  (y = 1 iff some configuration within the coordinator's judging tolerance of q_j on every
+  joint, ``CoordinatorConfig.tolerance_deg``, is in the envelope, checked on the 3^4
+  lattice of that box: the shell beyond the boundary that the Diagram judges reached;
+  an approximation of where a reaching arm stops, also deterministic);
 
 and reports the mean IoU after 5, 10 and 20 queries (posterior vote of the members
 carrying 0.999 of the mass on the 16^4 grid, as the Diagram and ``bench active``), and
@@ -29,7 +34,8 @@ BALD minus entropy per cell with a 95% bootstrap interval over participants
      "cells_diagram_participants": {...the same for participants 0 .. 9...}, ...}
 
     .venv/bin/python studies/bald_gap.py --out OUT [--users 20] [--seeds 3]
-        [--queries 20] [--lapse L] [--population in_distribution|ood] [--resume]
+        [--queries 20] [--lapse L] [--population in_distribution|ood]
+        [--pools uniform,grid,presentable] [--outcomes likelihood,membership,shell] [--resume]
 
 Participants are users 0 .. ``--users`` - 1 of the test population that ``calibrate``'s
 ``population:I`` draws (``ParticipantConfig.seed``), so the first ten are the Diagram
@@ -52,10 +58,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from diagram_gap import presentable  # noqa: E402  (the Diagram's pool filter, one definition)
+from diagram_gap import diagram_lapse, replay_pools, replay_session  # noqa: E402  (one definition of each)
 
 POOLS = ("uniform", "grid", "presentable")
-OUTCOMES = ("likelihood", "membership")
+OUTCOMES = ("likelihood", "membership", "shell")
 ACQUISITIONS = ("entropy", "bald")
 COUNTS = (5, 10, 20)
 DIAGRAM_PARTICIPANTS = 10  # population:0 .. 9, the Diagram sessions of the README
@@ -66,11 +72,23 @@ def session_key(pname: str, outcome: str, acquisition: str, user: int, seed: int
     return f"{pname}/{outcome}/{acquisition}/u{user}/s{seed}"
 
 
-def plan(users: int, seeds: int) -> list[tuple[str, str, str, int, int]]:
+def plan(users: int, seeds: int, pools=POOLS, outcomes=OUTCOMES) -> list[tuple[str, str, str, int, int]]:
     """Every session in the order it runs: (pool, acquisition, outcomes, user, seed);
     grouped by pool and acquisition so each belief is built once."""
-    return [(p, a, o, u, s) for p in POOLS for a in ACQUISITIONS for u in range(users)
-            for o in OUTCOMES for s in range(seeds if o == "likelihood" else 1)]
+    return [(p, a, o, u, s) for p in pools for a in ACQUISITIONS for u in range(users)
+            for o in outcomes for s in range(seeds if o == "likelihood" else 1)]
+
+
+def shell_outcomes(params, q: np.ndarray, tolerance_rad: float) -> np.ndarray:
+    """1 where some configuration of the 3^4 lattice of the box of half-width
+    ``tolerance_rad`` around q (M, 4) is in the envelope of ``params`` (f >= 0), else 0."""
+    import itertools
+
+    from reach_drake.field import evaluate
+
+    offs = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=4))) * tolerance_rad
+    f = evaluate(params, (q[:, None, :] + offs[None]).reshape(-1, 4)).reshape(len(q), len(offs))
+    return (f >= 0).any(axis=1).astype(int)
 
 
 def summarise(rows: dict, seed: int = 0) -> dict:
@@ -116,15 +134,18 @@ def main(argv=None) -> int:
                     help="calibrate's population:I (in_distribution) or ood:I participants")
     ap.add_argument("--lapse", type=float, default=None,
                     help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml belief.lapse)")
+    ap.add_argument("--pools", default=",".join(POOLS), help="comma-separated subset of %(default)s")
+    ap.add_argument("--outcomes", default=",".join(OUTCOMES), help="comma-separated subset of %(default)s")
     ap.add_argument("--resume", action="store_true",
                     help="continue the run in --out from its rows.jsonl (same arguments)")
     a = ap.parse_args(argv)
-    if a.lapse is None:
-        from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-
-        a.lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
-    if not 0.0 <= a.lapse < 1.0:
-        ap.error(f"--lapse must be in [0, 1); got {a.lapse}")
+    pools_wanted = [x for x in a.pools.split(",") if x]
+    outcomes_wanted = [x for x in a.outcomes.split(",") if x]
+    bad = sorted(set(pools_wanted) - set(POOLS)) + sorted(set(outcomes_wanted) - set(OUTCOMES))
+    if bad or not pools_wanted or not outcomes_wanted:
+        ap.error(f"--pools must name some of {', '.join(POOLS)} and --outcomes some of "
+                 f"{', '.join(OUTCOMES)}; got {a.pools!r} and {a.outcomes!r}")
+    a.lapse = diagram_lapse(ap, a.lapse)
     if a.users < 2 or a.seeds < 1 or a.queries < max(COUNTS):
         ap.error(f"need --users >= 2, --seeds >= 1 and --queries >= {max(COUNTS)}; "
                  f"got {a.users}, {a.seeds}, {a.queries}")
@@ -139,15 +160,18 @@ def main(argv=None) -> int:
     from reach_drake.population import TEST_POPULATION_SEED, generate, generate_ood
     from reach_drake.results import ResultsRun, UserError
     from reach_drake.scenario import ParticipantConfig
-    from reach_drake.space import SPACE
-    from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
+    from reach_drake.studies.bench_active import pack
 
     threadpool_limits(1)
     t0 = time.time()
     pop_seed = ParticipantConfig().seed
     assert pop_seed == TEST_POPULATION_SEED
+    from reach_drake.systems.coordinator import CoordinatorConfig
+
+    tolerance = float(np.deg2rad(CoordinatorConfig().tolerance_deg))
     config = {"users": a.users, "seeds": a.seeds, "queries": a.queries, "lapse": a.lapse,
-              "population": a.population, "population_seed": pop_seed, "model": "shipped"}
+              "population": a.population, "population_seed": pop_seed, "model": "shipped",
+              "pools": pools_wanted, "outcomes": outcomes_wanted, "shell_tolerance_rad": tolerance}
     try:
         run = ResultsRun(a.out, command="studies/bald_gap.py", config=config,
                          resume="always" if a.resume else "never")
@@ -155,16 +179,13 @@ def main(argv=None) -> int:
         ap.error(str(e))
     if run.resumed:
         print(f"resuming: {run.resumed} sessions already in {run.rows_path}", flush=True)
-    grid = SPACE.grid(8)
-    pools = {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid,
-             "presentable": grid[presentable(grid)]}
+    pools = {k: v for k, v in replay_pools().items() if k in pools_wanted}
     cfg = BeliefConfig(lapse=a.lapse)
     users = (generate if a.population == "in_distribution" else generate_ood)(a.users, seed=pop_seed)
-    n_cells = 16**4
     out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "config": config,
            "belief": vars(cfg), "conditions": list(users.conditions),
            "command": " ".join(["studies/bald_gap.py"] + (argv if argv is not None else sys.argv[1:]))}
-    sessions = plan(a.users, a.seeds)
+    sessions = plan(a.users, a.seeds, list(pools), [o for o in OUTCOMES if o in outcomes_wanted])
     todo = [s for s in sessions if not run.done(session_key(s[0], s[2], s[1], s[3], s[4]))]
 
     def write(complete):
@@ -187,6 +208,7 @@ def main(argv=None) -> int:
             continue
         F = model.field_values(q)
         f_true = [evaluate(users.params[u], q) for u in range(a.users)]
+        shell: dict[int, np.ndarray] = {}  # shell outcomes per participant, computed once per pool
         for acq in ACQUISITIONS:
             batch = [s for s in mine if s[1] == acq]
             if not batch:
@@ -196,16 +218,13 @@ def main(argv=None) -> int:
                 if outcome == "likelihood":
                     draw = np.random.default_rng([seed, u, 0xBA1D]).random(len(q))
                     ys = (draw < expit(f_true[u] / cfg.gamma)).astype(int)
-                else:
+                elif outcome == "membership":
                     ys = (f_true[u] >= 0).astype(int)
-                belief.reset()
-                curve = {}
-                for t in range(1, a.queries + 1):
-                    j = belief.next_query()[0]
-                    belief.update(int(j), int(ys[j]))
-                    if t in COUNTS:
-                        vote = posterior_vote(belief.weights, bits, n_cells)
-                        curve[str(t)] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits[u])[0])
+                else:
+                    if u not in shell:
+                        shell[u] = shell_outcomes(users.params[u], q, tolerance)
+                    ys = shell[u]
+                curve = replay_session(belief, ys, a.queries, bits, truth_bits[u], COUNTS)
                 run.add(session_key(pname, outcome, acq, u, seed), {"curve": curve})
                 bar.update()
             del belief

@@ -66,6 +66,46 @@ def presentable(q: np.ndarray) -> np.ndarray:
     return pool_mask(q, config=PoolConfig(), p_WShoulder=panda_shoulder_position())
 
 
+def replay_pools() -> dict[str, np.ndarray]:
+    """The candidate pools of :data:`POOLS` by name (module docstring)."""
+    from reach_drake.belief import CandidatePool
+    from reach_drake.space import SPACE
+
+    grid = SPACE.grid(8)
+    return {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid, "presentable": grid[presentable(grid)]}
+
+
+def diagram_lapse(ap: argparse.ArgumentParser, lapse: float | None) -> float:
+    """``--lapse`` resolved: None gives the Diagram's (diagrams/calibration.yaml
+    ``belief.lapse``); a value outside [0, 1) is refused through ``ap``."""
+    if lapse is None:
+        from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+
+        lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
+    if not 0.0 <= lapse < 1.0:
+        ap.error(f"--lapse must be in [0, 1); got {lapse}")
+    return float(lapse)
+
+
+def replay_session(belief, ys: np.ndarray, queries: int, bank_bits: np.ndarray, truth_bits: np.ndarray,
+                   counts=COUNTS) -> dict[str, float]:
+    """One session of ``belief`` from a reset: ``queries`` picks, each answered by the
+    pre-drawn outcome ``ys`` (M,) at the picked candidate; the IoU of the posterior vote
+    (members carrying 0.999 of the mass, 16^4 grid) with the packed truth after each of
+    ``counts`` queries, keyed by the count as a string."""
+    from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
+
+    belief.reset()
+    curve = {}
+    for t in range(1, queries + 1):
+        j = belief.next_query()[0]
+        belief.update(int(j), int(ys[j]))
+        if t in counts:
+            vote = posterior_vote(belief.weights, bank_bits, 16**4)
+            curve[str(t)] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits)[0])
+    return curve
+
+
 def session_plan(subjects: list[str], seeds: int, ref_seeds: int) -> dict:
     """Every session of the replay, by (pool, bank), in the order they run: tuples
     (outcomes, arm index, reference seed, outcome seed). ``subjects``: each arm's subject
@@ -131,12 +171,7 @@ def main(argv=None) -> int:
                     help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml "
                          "belief.lapse; 0 reproduces the runs before the Diagram had one)")
     a = ap.parse_args(argv)
-    if a.lapse is None:
-        from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
-
-        a.lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
-    if not 0.0 <= a.lapse < 1.0:
-        ap.error(f"--lapse must be in [0, 1); got {a.lapse}")
+    a.lapse = diagram_lapse(ap, a.lapse)
     if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
         ap.error(f"need --seeds >= 1, --ref-seeds >= 1 and --queries >= {max(COUNTS)}; "
                  f"got {a.seeds}, {a.ref_seeds}, {a.queries}")
@@ -151,8 +186,7 @@ def main(argv=None) -> int:
     from reach_drake.latent import load_model
     from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
     from reach_drake.results import ResultsRun, UserError
-    from reach_drake.space import SPACE
-    from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
+    from reach_drake.studies.bench_active import pack
 
     t0 = time.time()
     recs = load_learning_rom_dir(a.data_dir)
@@ -176,11 +210,8 @@ def main(argv=None) -> int:
         print(f"resuming: {run.resumed} sessions already in {run.rows_path}", flush=True)
     arms = [r.name for r in recs]
     subjects = [r.subject for r in recs]
-    grid = SPACE.grid(8)
-    pools = {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid,
-             "presentable": grid[presentable(grid)]}
+    pools = replay_pools()
     cfg = BeliefConfig(lapse=a.lapse)
-    n_cells = 16**4
     out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": arms,
            "seeds": a.seeds, "ref_seeds": a.ref_seeds, "queries": a.queries, "belief": vars(cfg),
            "command": " ".join(["studies/diagram_gap.py"] + (argv or sys.argv[1:]))}
@@ -238,14 +269,7 @@ def main(argv=None) -> int:
                     ys = (u < expit(f_true / cfg.gamma)).astype(int)
                 else:
                     ys = (env.decision(q) >= 0).astype(int)
-                belief.reset()
-                curve = {}
-                for t in range(1, a.queries + 1):
-                    j = belief.next_query()[0]
-                    belief.update(int(j), int(ys[j]))
-                    if t in COUNTS:
-                        vote = posterior_vote(belief.weights, bank_bits, n_cells)
-                        curve[str(t)] = float(iou_packed(pack(vote >= 0.5)[None], truth_bits[i])[0])
+                curve = replay_session(belief, ys, a.queries, bank_bits, truth_bits[i])
                 run.add(key_of(pname, bank, outcome, i, ref_seed, seed), {"curve": curve})
                 bar.update()
             beliefs.clear()
