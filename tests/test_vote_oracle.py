@@ -1,0 +1,61 @@
+"""studies/vote_oracle.py: a weighted vote of members can beat the best single member (the
+search finds the majority of three overlapping sets, which none of them is), it never
+reports less than the best single member, and the candidate sets hold the members of best
+IoU and of best recall."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+import vote_oracle  # noqa: E402
+
+C = 600
+
+
+def _set(*ranges):
+    o = np.zeros(C, bool)
+    for lo, hi in ranges:
+        o[lo:hi] = True
+    return o
+
+
+def _members():
+    a, b, c = _set((0, 300)), _set((200, 500)), _set((100, 200), (400, 600))
+    truth = _set((100, 300), (400, 500))  # covered by at least two of a, b, c
+    rng = np.random.default_rng(0)
+    noise = rng.random((20, C)) < 0.3  # distractors of low IoU
+    return np.vstack([a, b, c, noise]), truth
+
+
+def test_a_vote_finds_the_majority_no_single_member_is():
+    occ, truth = _members()
+    single = vote_oracle.iou_rows(occ, truth)
+    assert single.max() == pytest.approx(0.5)
+    best, w = vote_oracle.vote_search(occ.astype(np.float32), truth, single, steps=50)
+    assert best == pytest.approx(1.0)
+    assert w[:3].sum() > 0.9 and w.sum() == pytest.approx(1.0, abs=1e-5)
+    v = (w @ occ.astype(np.float32)) >= 0.5
+    assert np.array_equal(v, truth)
+
+
+def test_the_vote_is_never_below_the_best_single_member():
+    occ, truth = _members()
+    occ = occ[[0, 5, 6, 7]]  # one good member and distractors: no vote beats it by much
+    single = vote_oracle.iou_rows(occ, truth)
+    best, _ = vote_oracle.vote_search(occ.astype(np.float32), truth, single, steps=20)
+    assert best >= single.max() - 1e-12
+
+
+def test_candidates_hold_the_best_by_iou_and_by_recall():
+    occ, truth = _members()
+    full = np.ones(C, bool)  # recall 1, IoU 0.5: the best by recall
+    occ = np.vstack([occ, full])
+    bits = np.packbits(occ, axis=1)
+    idx, iou = vote_oracle.candidates(bits, truth, C, k=2, chunk=7)
+    np.testing.assert_allclose(iou, vote_oracle.iou_rows(occ, truth))
+    assert len(occ) - 1 in idx  # the full set, best recall
+    assert set(np.argsort(-iou, kind="stable")[:2]) <= set(idx)
+    assert len(idx) <= 4
