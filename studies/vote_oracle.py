@@ -23,7 +23,12 @@ shipped references of the other subjects (``bench active``'s ``ours_references``
 perturbation seed 0); and ``--generated`` users of the test population (calibrate's
 ``population:I``), latent bank only, for comparison. Writes per truth: the single
 oracle, the vote oracle, how many members carry 1% of the weight or more, and the fill
-ratio of the vote's set. A diagnosis: nothing is fitted to the arms or shipped.
+ratio of the vote's set; and (unless ``--no-posterior``) the *posterior limit*: the IoU of
+the estimate of calibrate's belief for a real participant (lapse 0.05) after 20, 100, 400
+and all 4,096 outcomes of bench active's pool in a random order, and of its most probable
+member at the end -- where more outcomes take the posterior, which concentrates on the
+member of best likelihood rather than of best IoU. A diagnosis: nothing is fitted to the
+arms or shipped.
 """
 
 from __future__ import annotations
@@ -107,9 +112,43 @@ def vote_search(occ: np.ndarray, truth: np.ndarray, start_iou: np.ndarray, steps
     return best, best_w.numpy()
 
 
+POSTERIOR_COUNTS = (20, 100, 400, 4096)
+
+
+def posterior_limit(pool, bits: np.ndarray, truth_bits: np.ndarray, f_pool: np.ndarray, *, seed,
+                    counts=POSTERIOR_COUNTS) -> dict:
+    """Where the belief goes with more outcomes: calibrate's belief for a real participant
+    (``BeliefConfig(lapse=0.05)``) updated with one outcome per pool candidate (bench
+    active's sigmoid draw, u < sigmoid(f / gamma)) in a random order, and its estimate's
+    IoU after each of ``counts`` outcomes (the last: every candidate); the IoU of the
+    member of largest posterior weight at the end, and how many members carry 1% of it.
+    The posterior after all outcomes does not depend on their order."""
+    from scipy.special import expit
+
+    from reach_drake.belief import Belief, BeliefConfig
+    from reach_drake.studies.bench_active import iou_packed, posterior_vote
+
+    cfg = BeliefConfig(lapse=0.05, tree_depth=0)
+    belief = Belief(pool, cfg)
+    rng = np.random.default_rng(seed)
+    ys = (rng.random(pool.size) < expit(f_pool / cfg.gamma)).astype(int)
+    order = rng.permutation(pool.size)
+    iou = {}
+    for k, j in enumerate(order, 1):
+        belief.update(int(j), int(ys[j]))
+        if k in counts or k == pool.size:
+            vote = posterior_vote(belief.weights, bits, 16**4)
+            iou[str(k)] = round(float(iou_packed(np.packbits(vote >= 0.5)[None], truth_bits)[0]), 4)
+    w = belief.weights
+    member = iou_packed(bits[[int(np.argmax(w))]], truth_bits)[0]
+    return {"iou": iou, "map_member_iou": float(member), "members_over_1pct": int((w >= 0.01).sum())}
+
+
 def main(argv=None) -> int:
+    from reach_drake.belief import CandidatePool
+    from reach_drake.body import SignedDistanceEnvelope
     from reach_drake.envelopes import DEFAULT_DATA_DIR, fit_envelope, load_learning_rom_dir
-    from reach_drake.field import occupancy_grid
+    from reach_drake.field import evaluate, evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
     from reach_drake.population import TEST_POPULATION_SEED, fill_ratio, generate
     from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
@@ -124,6 +163,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", default="200,400",
                     help="comma-separated Adam schedules (steps of one annealing), one search each (default: %(default)s)")
     ap.add_argument("--generated", type=int, default=8, help="generated test users (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the pool and the outcome draws (default: %(default)s)")
+    ap.add_argument("--no-posterior", action="store_true",
+                    help="skip the posterior limit (the belief after every pool candidate's outcome)")
     ap.add_argument("--out", type=Path, default=None, help="write the rows to this JSON file (rewritten after each truth)")
     a = ap.parse_args(argv)
     if not a.data_dir.is_dir():
@@ -143,22 +185,29 @@ def main(argv=None) -> int:
     n_cells = 16**4
     q = SPACE.grid(16)
     pack = lambda occ: np.packbits(np.asarray(occ, bool), axis=-1)  # noqa: E731
-    latent_bits = pack(occupancy_grid(load_model(None).decode()))
+    model = load_model(None)
+    latent_bits = pack(occupancy_grid(model.decode()))
+    pool_q = CandidatePool.sample_configs(4096, a.seed)  # bench active's pool
+    latent_F = model.field_values(pool_q)
     recs = load_learning_rom_dir(a.data_dir)
     refs = load_references(None)
-    truths = []  # (label, kind, truth occupancy, bank name, bits)
+    truths = []  # (label, kind, truth occupancy, truth field on the pool, bank name, bits, F)
     for r in recs:
-        truth = fit_envelope(r.q, name=r.name).decision(q) >= 0
+        env = fit_envelope(r.q, name=r.name)
+        truth, f_pool = env.decision(q) >= 0, SignedDistanceEnvelope(env).f(pool_q)
         params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0, exclude_subjects={r.subject})
         ref_bits = np.concatenate([latent_bits, pack(occupancy_grid(params))])
-        truths += [(r.name, "real", truth, "latent", latent_bits), (r.name, "real", truth, "latent+references", ref_bits)]
+        ref_F = np.concatenate([latent_F, evaluate_bank(params, pool_q).astype(latent_F.dtype)])
+        truths += [(r.name, "real", truth, f_pool, "latent", latent_bits, latent_F),
+                   (r.name, "real", truth, f_pool, "latent+references", ref_bits, ref_F)]
     if a.generated:
         pop = generate(a.generated, seed=TEST_POPULATION_SEED)
         for i in range(a.generated):
-            truths.append((f"population:{i}", "generated", occupancy_grid(pop.params[i]), "latent", latent_bits))
+            truths.append((f"population:{i}", "generated", occupancy_grid(pop.params[i]),
+                           evaluate(pop.params[i], pool_q), "latent", latent_bits, latent_F))
     out = {"command": " ".join(["studies/vote_oracle.py"] + (argv if argv is not None else sys.argv[1:])),
            "candidates": ks, "steps": step_list, "rows": []}
-    for label, kind, truth, bank, bits in truths:
+    for t_index, (label, kind, truth, f_pool, bank, bits, F) in enumerate(truths):
         by_k, best = {}, None
         for k in ks:  # one search per candidate-set size and schedule; the vote oracle is the best
             idx, iou = candidates(bits, truth, n_cells, k)
@@ -174,10 +223,15 @@ def main(argv=None) -> int:
                "single_oracle": float(iou.max()), "vote_oracle": float(vote), "vote_by_search": by_k,
                "members_over_1pct": int((w >= 0.01).sum()), "vote_fill": float(fill_ratio(v)) if v.any() else 0.0,
                "candidates": int(n_idx)}
+        if not a.no_posterior:
+            row["posterior_limit"] = posterior_limit(CandidatePool(pool_q, F), bits, pack(truth), f_pool,
+                                                     seed=[a.seed, t_index])
         out["rows"].append(row)
         print(f"{label:32s} {bank:18s} single {row['single_oracle']:.3f} vote {row['vote_oracle']:.3f} "
-              f"({row['members_over_1pct']} members >= 1%; fill truth {row['truth_fill']:.2f} vote {row['vote_fill']:.2f})",
-              flush=True)
+              f"({row['members_over_1pct']} members >= 1%; fill truth {row['truth_fill']:.2f} vote {row['vote_fill']:.2f})"
+              + ("" if a.no_posterior else
+                 f"; posterior after {POSTERIOR_COUNTS} random outcomes {row['posterior_limit']['iou']}, "
+                 f"its MAP member {row['posterior_limit']['map_member_iou']:.3f}"), flush=True)
         out["wall_s"] = time.time() - t0
         if a.out:
             atomic_write_json(a.out, out)
@@ -186,8 +240,13 @@ def main(argv=None) -> int:
         rs = [r for r in out["rows"] if r["kind"] == kind and r["bank"] == bank]
         summary[f"{kind}/{bank}"] = {"single_oracle": float(np.mean([r["single_oracle"] for r in rs])),
                                      "vote_oracle": float(np.mean([r["vote_oracle"] for r in rs])), "n": len(rs)}
-        print(f"mean {kind}/{bank}: single {summary[f'{kind}/{bank}']['single_oracle']:.3f} "
-              f"vote {summary[f'{kind}/{bank}']['vote_oracle']:.3f} ({len(rs)} truths)")
+        if not a.no_posterior:
+            summary[f"{kind}/{bank}"]["posterior_limit"] = {
+                str(c): float(np.mean([r["posterior_limit"]["iou"][str(c)] for r in rs])) for c in POSTERIOR_COUNTS}
+            summary[f"{kind}/{bank}"]["map_member_iou"] = float(np.mean([r["posterior_limit"]["map_member_iou"] for r in rs]))
+        m = summary[f"{kind}/{bank}"]
+        print(f"mean {kind}/{bank}: single {m['single_oracle']:.3f} vote {m['vote_oracle']:.3f} ({len(rs)} truths)"
+              + ("" if a.no_posterior else f"; posterior limit {m['posterior_limit']}, MAP member {m['map_member_iou']:.3f}"))
     out["summary"], out["wall_s"] = summary, time.time() - t0
     if a.out:
         atomic_write_json(a.out, out)

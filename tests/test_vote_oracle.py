@@ -59,3 +59,22 @@ def test_candidates_hold_the_best_by_iou_and_by_recall():
     assert len(occ) - 1 in idx  # the full set, best recall
     assert set(np.argsort(-iou, kind="stable")[:2]) <= set(idx)
     assert len(idx) <= 4
+
+
+def test_the_posterior_limit_finds_the_truth_when_the_bank_holds_it():
+    """With the truth itself in a bank of generated users, every outcome of the pool
+    puts the posterior on it: its estimate and its most probable member have IoU 1."""
+    from reach_drake.belief import CandidatePool
+    from reach_drake.field import evaluate, evaluate_bank, occupancy_grid
+    from reach_drake.population import generate
+
+    pop = generate(6, seed=5)
+    q = CandidatePool.sample_configs(300, seed=0)
+    bits = np.packbits(occupancy_grid(pop.params), axis=-1)
+    truth = 2
+    out = vote_oracle.posterior_limit(CandidatePool(q, evaluate_bank(pop.params, q)), bits, bits[truth],
+                                      evaluate(pop.params[truth], q), seed=0, counts=(20, 300))
+    assert set(out["iou"]) == {"20", "300"}
+    assert out["iou"]["300"] == pytest.approx(1.0)
+    assert out["map_member_iou"] == pytest.approx(1.0)
+    assert out["members_over_1pct"] >= 1
