@@ -365,7 +365,7 @@ def test_bald_references_is_the_references_belief_with_bald_queries(quick):
     assert set(ba.EXPERIMENTS) & set(ba.DEFAULT_METHODS) == set() and "bald_references" in ba.EXPERIMENTS
 
 
-def test_references_of_only_the_users_own_subject_are_a_recorded_failure(tmp_path):
+def test_references_or_recordings_of_only_the_users_own_subject_are_a_recorded_failure(tmp_path, capsys):
     from reach_drake.references import load_references, save_references
 
     data = tmp_path / "data"
@@ -376,10 +376,14 @@ def test_references_of_only_the_users_own_subject_are_a_recorded_failure(tmp_pat
     save_references([r for r in load_references() if r.subject == "Subject0"], refs)
     out = tmp_path / "bench"
     assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(data),
-                 "--settings", "real", "--methods", "ours,ours_references,oracle_references",
+                 "--settings", "real", "--methods", "ours,ours_references,oracle_references,nearest_real",
                  "--references", str(refs)]) == 0
     res = json.loads((out / "results.json").read_text())
     assert len(res["real"]["ours"]) == len(res["queries"])  # the other methods ran
     failed = {(f["method"], f["user"]) for f in res["failures"]}
-    assert {m for m, _ in failed} == {"ours_references", "oracle_references"}
-    assert all("every reference is excluded" in f["error"] for f in res["failures"])
+    assert {m for m, _ in failed} == {"ours_references", "oracle_references", "nearest_real"}
+    assert "nearest_real" not in res["real"]  # no curve of zeros: the folder holds only Subject0
+    for f in res["failures"]:
+        assert ("no real envelope of a subject other than Subject0" if f["method"] == "nearest_real"
+                else "every reference is excluded") in f["error"]
+    assert "rows failed" in capsys.readouterr().out  # and the command says so

@@ -21,7 +21,8 @@ Methods (keys of ``results.json``):
   (maximum likelihood of the outcomes so far; queries of ``ours``);
 * ``nearest_real`` -- retrieval of the most consistent real envelope (learning-rom arms
   in ``--data-dir``; every arm of a real test user's own *subject* is left out, as for
-  ``ours_references``; queries of ``ours``);
+  ``ours_references``; queries of ``ours``; when ``--data-dir`` holds no other subject,
+  the user's row is a recorded failure, not an IoU of 0);
 * ``oracle`` -- the best IoU any single training embedding reaches (constant).
 * ``ours_references`` -- ``ours`` with the bank extended by reference users
   (:func:`reach_drake.references.reference_bank`: compositional fits of real envelopes,
@@ -829,7 +830,12 @@ def run(args) -> int:
             if "nearest_generated" in need:
                 derived[_DERIVED["nearest_generated"]]["nearest_generated"] = lambda b, bank, vote: float(
                     iou_packed(bank[int(np.argmax(b.logits))][None], truth_bits)[0])
-            if "nearest_real" in need and real_envs:
+            if "nearest_real" in need and real_envs and subject is not None and set(env_subjects) == {subject}:
+                # every loaded envelope is the user's own person: nothing to retrieve (a
+                # failed row, not an IoU of 0 that would pull the method's mean down)
+                add("nearest_real", error=f"no real envelope of a subject other than {subject} "
+                                          "in --data-dir (nearest_real leaves out the user's own subject)")
+            elif "nearest_real" in need and real_envs:
                 def nearest_real(b, bank, vote, truth_bits=truth_bits, subject=subject):
                     ll = np.zeros(len(real_envs))
                     for ob in b.history:
@@ -904,6 +910,14 @@ def run(args) -> int:
         print(f"  {setting}:")
         for m, c in results.get(setting, {}).items():
             print(f"    {m:18s} " + " ".join(f"{v:.3f}" for v in c))
+    failures = results.get("failures", [])
+    if failures:  # one line per (setting, method, error), so a failed method is not silent
+        groups: dict[tuple, int] = {}
+        for f in failures:
+            groups[f["setting"], f["method"], f["error"]] = groups.get((f["setting"], f["method"], f["error"]), 0) + 1
+        print(f"{len(failures)} rows failed (results.json \"failures\"; not in the means):")
+        for (setting, method, error), n in groups.items():
+            print(f"  {setting} / {method}: {n} users: {error}")
     print(f"wrote {args.out / 'results.json'}, rows.jsonl, active.csv, active.png")
     return 0
 
