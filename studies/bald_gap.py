@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from diagram_gap import diagram_lapse, replay_pools, replay_session  # noqa: E402  (one definition of each)
+from diagram_gap import diagram_lapse, open_run, replay_pools, replay_session  # noqa: E402  (one definition of each)
 
 POOLS = ("uniform", "grid", "presentable")
 OUTCOMES = ("likelihood", "membership", "shell")
@@ -158,7 +158,6 @@ def main(argv=None) -> int:
     from reach_drake.field import evaluate, occupancy_grid
     from reach_drake.latent import load_model
     from reach_drake.population import TEST_POPULATION_SEED, generate, generate_ood
-    from reach_drake.results import ResultsRun, UserError
     from reach_drake.scenario import ParticipantConfig
     from reach_drake.studies.bench_active import pack
 
@@ -172,13 +171,7 @@ def main(argv=None) -> int:
     config = {"users": a.users, "seeds": a.seeds, "queries": a.queries, "lapse": a.lapse,
               "population": a.population, "population_seed": pop_seed, "model": "shipped",
               "pools": pools_wanted, "outcomes": outcomes_wanted, "shell_tolerance_rad": tolerance}
-    try:
-        run = ResultsRun(a.out, command="studies/bald_gap.py", config=config,
-                         resume="always" if a.resume else "never")
-    except UserError as e:
-        ap.error(str(e))
-    if run.resumed:
-        print(f"resuming: {run.resumed} sessions already in {run.rows_path}", flush=True)
+    run = open_run(ap, a.out, "studies/bald_gap.py", config, a.resume)
     pools = {k: v for k, v in replay_pools().items() if k in pools_wanted}
     cfg = BeliefConfig(lapse=a.lapse)
     users = (generate if a.population == "in_distribution" else generate_ood)(a.users, seed=pop_seed)

@@ -75,6 +75,20 @@ def replay_pools() -> dict[str, np.ndarray]:
     return {"uniform": CandidatePool.sample_configs(4096, 0), "grid": grid, "presentable": grid[presentable(grid)]}
 
 
+def open_run(ap: argparse.ArgumentParser, out: Path, command: str, config: dict, resume: bool):
+    """The run's :class:`~reach_drake.results.ResultsRun` in ``out`` (``resume``: continue
+    its rows; rows of another configuration are refused through ``ap``)."""
+    from reach_drake.results import ResultsRun, UserError
+
+    try:
+        run = ResultsRun(out, command=command, config=config, resume="always" if resume else "never")
+    except UserError as e:
+        ap.error(str(e))
+    if run.resumed:
+        print(f"resuming: {run.resumed} sessions already in {run.rows_path}", flush=True)
+    return run
+
+
 def diagram_lapse(ap: argparse.ArgumentParser, lapse: float | None) -> float:
     """``--lapse`` resolved: None gives the Diagram's (diagrams/calibration.yaml
     ``belief.lapse``); a value outside [0, 1) is refused through ``ap``."""
@@ -185,7 +199,6 @@ def main(argv=None) -> int:
     from reach_drake.field import evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
     from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
-    from reach_drake.results import ResultsRun, UserError
     from reach_drake.studies.bench_active import pack
 
     t0 = time.time()
@@ -201,13 +214,7 @@ def main(argv=None) -> int:
                      f"(there: {', '.join(r.name for r in recs)})")
         recs = [r for r in recs if r.name in wanted]
     config = run_config([r.name for r in recs], a.data_dir, a.seeds, a.ref_seeds, a.queries, a.lapse)
-    try:
-        run = ResultsRun(a.out, command="studies/diagram_gap.py", config=config,
-                         resume="always" if a.resume else "never")
-    except UserError as e:
-        ap.error(str(e))
-    if run.resumed:
-        print(f"resuming: {run.resumed} sessions already in {run.rows_path}", flush=True)
+    run = open_run(ap, a.out, "studies/diagram_gap.py", config, a.resume)
     arms = [r.name for r in recs]
     subjects = [r.subject for r in recs]
     pools = replay_pools()
