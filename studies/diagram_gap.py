@@ -29,7 +29,8 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
                                       "per_arm": {ARM: [iou@20 per seed]}}}, ...}
 
     .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
-        [--queries 20] [--ref-seeds 5] [--lapse L] [--arms NAME,NAME] [--resume]
+        [--queries 20] [--ref-seeds 5] [--lapse L] [--acquisition entropy|bald]
+        [--arms NAME,NAME] [--resume]
 
 The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's
 ``belief.lapse`` (0 gives the runs made before the Diagram had a lapse rate).
@@ -143,11 +144,16 @@ def session_key(pname: str, outcome: str, bank: str, arm: str, ref_seed: int, se
     return f"{pname}/{outcome}/{bank}/{arm}/r{ref_seed}/s{seed}"
 
 
-def run_config(arms: list[str], data_dir, seeds: int, ref_seeds: int, queries: int, lapse: float) -> dict:
+def run_config(arms: list[str], data_dir, seeds: int, ref_seeds: int, queries: int, lapse: float,
+               acquisition: str = "entropy") -> dict:
     """What decides the rows' values (a resume with anything else is refused; the arms'
-    order does not matter)."""
-    return {"arms": sorted(arms), "data_dir": str(data_dir), "seeds": seeds, "ref_seeds": ref_seeds,
-            "queries": queries, "lapse": lapse, "model": "shipped", "references": "shipped"}
+    order does not matter). The acquisition is recorded only when it is not the paper's
+    entropy, so runs made before the option existed still resume."""
+    config = {"arms": sorted(arms), "data_dir": str(data_dir), "seeds": seeds, "ref_seeds": ref_seeds,
+              "queries": queries, "lapse": lapse, "model": "shipped", "references": "shipped"}
+    if acquisition != "entropy":
+        config["acquisition"] = acquisition
+    return config
 
 
 def summarise(rows: dict, arms: list[str]) -> dict:
@@ -184,6 +190,9 @@ def main(argv=None) -> int:
     ap.add_argument("--lapse", type=float, default=None,
                     help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml "
                          "belief.lapse; 0 reproduces the runs before the Diagram had one)")
+    ap.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy",
+                    help="the belief's acquisition in every cell (default: the paper's entropy; "
+                         "calibrate uses BALD while the references are in the bank)")
     a = ap.parse_args(argv)
     a.lapse = diagram_lapse(ap, a.lapse)
     if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
@@ -213,12 +222,13 @@ def main(argv=None) -> int:
             ap.error(f"--arms: no recording {', '.join(unknown)} in {a.data_dir} "
                      f"(there: {', '.join(r.name for r in recs)})")
         recs = [r for r in recs if r.name in wanted]
-    config = run_config([r.name for r in recs], a.data_dir, a.seeds, a.ref_seeds, a.queries, a.lapse)
+    config = run_config([r.name for r in recs], a.data_dir, a.seeds, a.ref_seeds, a.queries, a.lapse,
+                        a.acquisition)
     run = open_run(ap, a.out, "studies/diagram_gap.py", config, a.resume)
     arms = [r.name for r in recs]
     subjects = [r.subject for r in recs]
     pools = replay_pools()
-    cfg = BeliefConfig(lapse=a.lapse)
+    cfg = BeliefConfig(lapse=a.lapse, acquisition=a.acquisition)
     out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": arms,
            "seeds": a.seeds, "ref_seeds": a.ref_seeds, "queries": a.queries, "belief": vars(cfg),
            "command": " ".join(["studies/diagram_gap.py"] + (argv or sys.argv[1:]))}

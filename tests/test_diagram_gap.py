@@ -100,3 +100,12 @@ def test_resume_refuses_the_rows_of_other_arguments(tmp_path, data_dir):
         diagram_gap.main(["--out", str(out), "--data-dir", str(data_dir), "--arms", ARM,
                           "--seeds", "2", "--ref-seeds", "1", "--resume"])
     assert (out / "rows.jsonl").read_text() == before  # nothing lost
+
+
+def test_the_acquisition_enters_the_run_configuration_only_when_it_is_not_entropy():
+    """Runs made before --acquisition existed (entropy) keep their configuration, so they
+    still resume; a BALD run is another configuration."""
+    base = diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05)
+    assert "acquisition" not in base
+    assert diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05, "entropy") == base
+    assert diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05, "bald") == {**base, "acquisition": "bald"}
