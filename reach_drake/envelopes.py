@@ -69,6 +69,14 @@ _NAME_PATTERN = re.compile(
 )
 
 
+def parse_recording_name(stem: str) -> dict[str, str] | None:
+    """The parts of a learning-rom file stem (``subject``, ``condition``, ``side``,
+    ``task``), e.g. ``"ROM_Subject1_healthyL_Active"`` -> ``{"subject": "Subject1", ...}``;
+    None when the stem does not follow ``ROM_<Subject#>_<healthy|impaired><L|R>_<task>``."""
+    m = _NAME_PATTERN.match(stem)
+    return None if m is None else m.groupdict()
+
+
 @dataclass(frozen=True)
 class RomRecording:
     """One learning-rom recording in the package's joint order and units.
@@ -116,7 +124,7 @@ def load_learning_rom(path: str | Path) -> RomRecording:
         raise MissingInputError(f"learning-rom file not found: {path}")
     if path.suffix.lower() != ".mat":
         raise InputFileError(f"{path}: not a .mat file (suffix {path.suffix!r})")
-    m = _NAME_PATTERN.match(path.stem)
+    m = parse_recording_name(path.stem)
     if m is None:
         raise InputFileError(
             f"{path}: file name must look like ROM_Subject1_healthyL_Active.mat "

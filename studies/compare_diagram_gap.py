@@ -6,34 +6,34 @@ against entropy), cell by cell.
 Sessions are paired by their row key (pool, outcomes, bank, arm, reference seed, outcome
 seed; the same arms and outcome draws in both runs). For each ``POOL/OUTCOMES/BANK`` cell
 and query count: the means of A and B, the mean of B - A with a 95% percentile-bootstrap
-interval over sessions (2,000 resamples) and over the arms' *subjects* (clusters; with two
-subjects that is not an interval over people), and how many sessions B does better and
-worse at the last count.
+interval over sessions and over the arms' *subjects* (``bench_active.bootstrap_ci``,
+2,000 resamples; with two subjects the second is not an interval over people), and how
+many sessions B does better and worse at the last count.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 
-def _rows(out: Path) -> dict:
-    lines = (out / "rows.jsonl").read_text().splitlines()
-    return {r["key"]: r["row"] for r in map(json.loads, lines) if "key" in r}
-
-
 def _subject(arm: str) -> str:
-    parts = arm.split("_")
-    return parts[1] if len(parts) > 2 else arm
+    """The arm's subject from its recording name (the arm itself if the name is not one)."""
+    from reach_drake.envelopes import parse_recording_name
+
+    parts = parse_recording_name(arm)
+    return arm if parts is None else parts["subject"]
 
 
-def compare(a: dict, b: dict, *, reps: int = 2000, seed: int = 0) -> dict:
-    """Per cell: {count: {"a", "b", "diff", "ci95_sessions", "ci95_subjects"}, "better", "worse", "sessions"}."""
-    rng = np.random.default_rng(seed)
+def compare(a: dict, b: dict, *, seed: int = 0) -> dict:
+    """Per cell: {count: {"a", "b", "diff", "ci95_sessions", "ci95_subjects"}, "better", "worse", "sessions"}.
+    The intervals are ``bench_active.bootstrap_ci``'s paired ones, with sessions and with
+    the arms' subjects as the resampled clusters."""
+    from reach_drake.studies.bench_active import bootstrap_ci
+
     cells: dict[str, list] = {}
     for key in sorted(set(a) & set(b)):
         pname, outcome, bank, arm = key.split("/")[:4]
@@ -41,21 +41,16 @@ def compare(a: dict, b: dict, *, reps: int = 2000, seed: int = 0) -> dict:
     out = {}
     for cell, rows in cells.items():
         counts = sorted(rows[0][1], key=int)
+        curves = {"ours": {i: [r[1][c] for c in counts] for i, r in enumerate(rows)},
+                  "b": {i: [r[2][c] for c in counts] for i, r in enumerate(rows)}}
+        _, by_session = bootstrap_ci(curves, list(range(len(rows))), seed)
+        _, by_subject = bootstrap_ci(curves, [_subject(arm) for arm, _, _ in rows], seed)
         res = {"sessions": len(rows)}
-        subjects = np.array([_subject(arm) for arm, _, _ in rows])
-        labels = sorted(set(subjects))
-        for c in counts:
+        for k, c in enumerate(counts):
             va = np.array([r[1][c] for r in rows])
             vb = np.array([r[2][c] for r in rows])
-            d = vb - va
-            boot = d[rng.integers(0, len(d), size=(reps, len(d)))].mean(axis=1)
-            sub = []
-            for _ in range(reps):
-                pick = rng.choice(labels, size=len(labels))
-                sub.append(np.concatenate([d[subjects == s] for s in pick]).mean())
-            res[c] = {"a": float(va.mean()), "b": float(vb.mean()), "diff": float(d.mean()),
-                      "ci95_sessions": np.percentile(boot, [2.5, 97.5]).round(4).tolist(),
-                      "ci95_subjects": np.percentile(sub, [2.5, 97.5]).round(4).tolist()}
+            res[c] = {"a": float(va.mean()), "b": float(vb.mean()), "diff": float((vb - va).mean()),
+                      "ci95_sessions": by_session["b"][k], "ci95_subjects": by_subject["b"][k]}
         last = np.array([r[2][counts[-1]] - r[1][counts[-1]] for r in rows])
         res["better"], res["worse"] = int((last > 1e-12).sum()), int((last < -1e-12).sum())
         out[cell] = res
@@ -71,7 +66,9 @@ def main(argv=None) -> int:
     for d in (args.a, args.b):
         if not (d / "rows.jsonl").is_file():
             ap.error(f"{d} holds no rows.jsonl of a diagram_gap.py run")
-    res = compare(_rows(args.a), _rows(args.b))
+    from reach_drake.results import read_rows
+
+    res = compare(read_rows(args.a / "rows.jsonl"), read_rows(args.b / "rows.jsonl"))
     if not res:
         ap.error(f"{args.a} and {args.b} share no session")
     for cell, r in res.items():

@@ -21,7 +21,7 @@ def test_sessions_pair_by_key_and_the_difference_is_b_minus_a():
     b = {"grid/membership/latent/ROM_Subject0_healthyR_Active/r0/s0": _row(0.1, 0.6),
          "grid/membership/latent/ROM_Subject1_healthyL_Active/r0/s0": _row(0.2, 0.3),
          "uniform/likelihood/references/ROM_Subject0_healthyR_Active/r0/s1": _row(0.0, 0.2)}
-    res = cdg.compare(a, b, reps=200)
+    res = cdg.compare(a, b)
     g = res["grid/membership/latent"]
     assert g["sessions"] == 2
     assert g["20"]["a"] == pytest.approx(0.45) and g["20"]["b"] == pytest.approx(0.45)
