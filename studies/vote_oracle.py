@@ -41,16 +41,9 @@ from pathlib import Path
 import numpy as np
 
 
-def iou_rows(occ: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """IoU of each boolean row of occ (B, C) with truth (C,)."""
-    inter = occ @ truth.astype(np.float32) if occ.dtype == np.float32 else (occ & truth).sum(1)
-    union = occ.sum(1) + truth.sum() - inter
-    return np.asarray(inter / np.maximum(union, 1), dtype=float)
-
-
-def candidates(bits: np.ndarray, truth: np.ndarray, n_cells: int, k: int, chunk: int = 1024):
-    """Indices of the k members of best IoU and the k of best recall (ties: smaller first),
-    and every member's IoU. ``bits``: packed occupancy rows (B, n_cells / 8)."""
+def member_stats(bits: np.ndarray, truth: np.ndarray, n_cells: int, chunk: int = 1024):
+    """Every member's (IoU, recall, size) with the truth (n_cells,) bool; ``bits``: packed
+    occupancy rows (B, n_cells / 8), unpacked ``chunk`` rows at a time."""
     t = truth.astype(np.float32)
     n_t = float(t.sum())
     inter, size = np.empty(len(bits)), np.empty(len(bits))
@@ -58,11 +51,14 @@ def candidates(bits: np.ndarray, truth: np.ndarray, n_cells: int, k: int, chunk:
         o = np.unpackbits(bits[s:s + chunk], axis=1, count=n_cells).astype(np.float32)
         inter[s:s + chunk] = o @ t
         size[s:s + chunk] = o.sum(1)
-    iou = inter / np.maximum(size + n_t - inter, 1)
-    recall = inter / max(n_t, 1)
-    by_iou = np.argsort(-iou, kind="stable")[:k]
-    by_recall = np.lexsort((size, -recall))[:k]
-    return np.union1d(by_iou, by_recall), iou
+    return inter / np.maximum(size + n_t - inter, 1), inter / max(n_t, 1), size
+
+
+def candidates(stats, k: int) -> np.ndarray:
+    """Indices of the k members of best IoU and the k of best recall (ties: smaller first),
+    from :func:`member_stats`."""
+    iou, recall, size = stats
+    return np.union1d(np.argsort(-iou, kind="stable")[:k], np.lexsort((size, -recall))[:k])
 
 
 def vote_search(occ: np.ndarray, truth: np.ndarray, start_iou: np.ndarray, steps: int,
@@ -126,7 +122,7 @@ def posterior_limit(pool, bits: np.ndarray, truth_bits: np.ndarray, f_pool: np.n
     from scipy.special import expit
 
     from reach_drake.belief import Belief, BeliefConfig
-    from reach_drake.studies.bench_active import iou_packed, posterior_vote
+    from reach_drake.studies.bench_active import iou_packed, pack, posterior_vote
 
     cfg = BeliefConfig(lapse=0.05, tree_depth=0)
     belief = Belief(pool, cfg)
@@ -138,7 +134,7 @@ def posterior_limit(pool, bits: np.ndarray, truth_bits: np.ndarray, f_pool: np.n
         belief.update(int(j), int(ys[j]))
         if k in counts or k == pool.size:
             vote = posterior_vote(belief.weights, bits, 16**4)
-            iou[str(k)] = round(float(iou_packed(np.packbits(vote >= 0.5)[None], truth_bits)[0]), 4)
+            iou[str(k)] = round(float(iou_packed(pack(vote >= 0.5)[None], truth_bits)[0]), 4)
     w = belief.weights
     member = iou_packed(bits[[int(np.argmax(w))]], truth_bits)[0]
     return {"iou": iou, "map_member_iou": float(member), "members_over_1pct": int((w >= 0.01).sum())}
@@ -154,6 +150,7 @@ def main(argv=None) -> int:
     from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
     from reach_drake.results import atomic_write_json
     from reach_drake.space import SPACE
+    from reach_drake.studies.bench_active import pack
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_dir", nargs="?", type=Path, default=DEFAULT_DATA_DIR)
@@ -184,7 +181,6 @@ def main(argv=None) -> int:
     t0 = time.time()
     n_cells = 16**4
     q = SPACE.grid(16)
-    pack = lambda occ: np.packbits(np.asarray(occ, bool), axis=-1)  # noqa: E731
     model = load_model(None)
     latent_bits = pack(occupancy_grid(model.decode()))
     pool_q = CandidatePool.sample_configs(4096, a.seed)  # bench active's pool
@@ -208,9 +204,11 @@ def main(argv=None) -> int:
     out = {"command": " ".join(["studies/vote_oracle.py"] + (argv if argv is not None else sys.argv[1:])),
            "candidates": ks, "steps": step_list, "rows": []}
     for t_index, (label, kind, truth, f_pool, bank, bits, F) in enumerate(truths):
+        stats = member_stats(bits, truth, n_cells)
+        iou = stats[0]
         by_k, best = {}, None
         for k in ks:  # one search per candidate-set size and schedule; the vote oracle is the best
-            idx, iou = candidates(bits, truth, n_cells, k)
+            idx = candidates(stats, k)
             occ = np.unpackbits(bits[idx], axis=1, count=n_cells).astype(np.float32)
             for steps in step_list:
                 vote, w = vote_search(occ, truth, iou[idx], steps)

@@ -12,6 +12,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 import vote_oracle  # noqa: E402
 
+from reach_drake.studies.bench_active import iou_packed, pack  # noqa: E402
+
 C = 600
 
 
@@ -32,7 +34,7 @@ def _members():
 
 def test_a_vote_finds_the_majority_no_single_member_is():
     occ, truth = _members()
-    single = vote_oracle.iou_rows(occ, truth)
+    single = iou_packed(pack(occ), pack(truth))
     assert single.max() == pytest.approx(0.5)
     best, w = vote_oracle.vote_search(occ.astype(np.float32), truth, single, steps=50)
     assert best == pytest.approx(1.0)
@@ -44,7 +46,7 @@ def test_a_vote_finds_the_majority_no_single_member_is():
 def test_the_vote_is_never_below_the_best_single_member():
     occ, truth = _members()
     occ = occ[[0, 5, 6, 7]]  # one good member and distractors: no vote beats it by much
-    single = vote_oracle.iou_rows(occ, truth)
+    single = iou_packed(pack(occ), pack(truth))
     best, _ = vote_oracle.vote_search(occ.astype(np.float32), truth, single, steps=20)
     assert best >= single.max() - 1e-12
 
@@ -53,9 +55,9 @@ def test_candidates_hold_the_best_by_iou_and_by_recall():
     occ, truth = _members()
     full = np.ones(C, bool)  # recall 1, IoU 0.5: the best by recall
     occ = np.vstack([occ, full])
-    bits = np.packbits(occ, axis=1)
-    idx, iou = vote_oracle.candidates(bits, truth, C, k=2, chunk=7)
-    np.testing.assert_allclose(iou, vote_oracle.iou_rows(occ, truth))
+    stats = vote_oracle.member_stats(pack(occ), truth, C, chunk=7)
+    idx, iou = vote_oracle.candidates(stats, k=2), stats[0]
+    np.testing.assert_allclose(iou, iou_packed(pack(occ), pack(truth)))
     assert len(occ) - 1 in idx  # the full set, best recall
     assert set(np.argsort(-iou, kind="stable")[:2]) <= set(idx)
     assert len(idx) <= 4
@@ -70,7 +72,7 @@ def test_the_posterior_limit_finds_the_truth_when_the_bank_holds_it():
 
     pop = generate(6, seed=5)
     q = CandidatePool.sample_configs(300, seed=0)
-    bits = np.packbits(occupancy_grid(pop.params), axis=-1)
+    bits = pack(occupancy_grid(pop.params))
     truth = 2
     out = vote_oracle.posterior_limit(CandidatePool(q, evaluate_bank(pop.params, q)), bits, bits[truth],
                                       evaluate(pop.params[truth], q), seed=0, counts=(20, 300))
