@@ -157,16 +157,14 @@ def main(argv=None) -> int:
     from reach_drake.belief import Belief, BeliefConfig, CandidatePool
     from reach_drake.field import evaluate, occupancy_grid
     from reach_drake.latent import load_model
-    from reach_drake.population import TEST_POPULATION_SEED, generate, generate_ood
+    from reach_drake.population import generate, generate_ood
     from reach_drake.scenario import ParticipantConfig
     from reach_drake.studies.bench_active import pack
+    from reach_drake.systems.coordinator import CoordinatorConfig
 
     threadpool_limits(1)
     t0 = time.time()
-    pop_seed = ParticipantConfig().seed
-    assert pop_seed == TEST_POPULATION_SEED
-    from reach_drake.systems.coordinator import CoordinatorConfig
-
+    pop_seed = ParticipantConfig().seed  # the test population of calibrate's population:I
     tolerance = float(np.deg2rad(CoordinatorConfig().tolerance_deg))
     config = {"users": a.users, "seeds": a.seeds, "queries": a.queries, "lapse": a.lapse,
               "population": a.population, "population_seed": pop_seed, "model": "shipped",

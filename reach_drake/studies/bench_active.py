@@ -108,6 +108,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+from collections import Counter
 import time
 from dataclasses import replace
 
@@ -830,7 +831,7 @@ def run(args) -> int:
             if "nearest_generated" in need:
                 derived[_DERIVED["nearest_generated"]]["nearest_generated"] = lambda b, bank, vote: float(
                     iou_packed(bank[int(np.argmax(b.logits))][None], truth_bits)[0])
-            if "nearest_real" in need and real_envs and subject is not None and set(env_subjects) == {subject}:
+            if "nearest_real" in need and real_envs and set(env_subjects) == {subject}:
                 # every loaded envelope is the user's own person: nothing to retrieve (a
                 # failed row, not an IoU of 0 that would pull the method's mean down)
                 add("nearest_real", error=f"no real envelope of a subject other than {subject} "
@@ -912,9 +913,7 @@ def run(args) -> int:
             print(f"    {m:18s} " + " ".join(f"{v:.3f}" for v in c))
     failures = results.get("failures", [])
     if failures:  # one line per (setting, method, error), so a failed method is not silent
-        groups: dict[tuple, int] = {}
-        for f in failures:
-            groups[f["setting"], f["method"], f["error"]] = groups.get((f["setting"], f["method"], f["error"]), 0) + 1
+        groups = Counter((f["setting"], f["method"], f["error"]) for f in failures)
         print(f"{len(failures)} rows failed (results.json \"failures\"; not in the means):")
         for (setting, method, error), n in groups.items():
             print(f"  {setting} / {method}: {n} users: {error}")
