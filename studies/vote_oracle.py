@@ -1,7 +1,7 @@
 """Is the best single bank member the ceiling of the belief's estimate? The vote oracle.
 
     .venv/bin/python studies/vote_oracle.py [DATA_DIR] [--candidates 64,128,256,512] [--steps 200,400]
-        [--generated 8] [--out OUT.json]
+        [--generated 8] [--out OUT.json [--resume]]
 
 The belief's estimate is the 1/2 level set of a weighted vote of its members' envelopes
 (``bench_active.posterior_occupancy``). The README's "oracle" is the best IoU of any
@@ -163,8 +163,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the pool and the outcome draws (default: %(default)s)")
     ap.add_argument("--no-posterior", action="store_true",
                     help="skip the posterior limit (the belief after every pool candidate's outcome)")
-    ap.add_argument("--out", type=Path, default=None, help="write the rows to this JSON file (rewritten after each truth)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="write the rows to this JSON file (rewritten atomically after each truth, "
+                         '"complete": false until the last)')
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the truths already in --out (a run of the same arguments) and do the rest")
     a = ap.parse_args(argv)
+    if a.resume and a.out is None:
+        ap.error("--resume needs --out (the file of the run to continue)")
     if not a.data_dir.is_dir():
         ap.error(f"{a.data_dir} is not a folder of learning-rom .mat files")
     try:
@@ -175,6 +181,19 @@ def main(argv=None) -> int:
     if not ks or min(ks) < 2 or not step_list or min(step_list) < 10 or a.generated < 0:
         ap.error(f"need --candidates of sizes >= 2, --steps >= 10 and --generated >= 0; "
                  f"got {a.candidates!r}, {a.steps!r}, {a.generated}")
+    config = {"data_dir": str(a.data_dir), "candidates": ks, "steps": step_list, "generated": a.generated,
+              "seed": a.seed, "posterior": not a.no_posterior}
+    out = {"command": " ".join(["studies/vote_oracle.py"] + (argv if argv is not None else sys.argv[1:])),
+           "config": config, "candidates": ks, "steps": step_list, "rows": [], "complete": False}
+    if a.resume and a.out.is_file():
+        import json
+
+        previous = json.loads(a.out.read_text())
+        if previous.get("config") != config:
+            ap.error(f"--resume: {a.out} holds a run of other arguments ({previous.get('config')}); "
+                     "use another --out or drop --resume")
+        out["rows"] = previous["rows"]
+        print(f"resuming: {len(out['rows'])} truths already in {a.out}", flush=True)
     import torch
 
     torch.set_num_threads(1)
@@ -201,9 +220,10 @@ def main(argv=None) -> int:
         for i in range(a.generated):
             truths.append((f"population:{i}", "generated", occupancy_grid(pop.params[i]),
                            evaluate(pop.params[i], pool_q), "latent", latent_bits, latent_F))
-    out = {"command": " ".join(["studies/vote_oracle.py"] + (argv if argv is not None else sys.argv[1:])),
-           "candidates": ks, "steps": step_list, "rows": []}
+    done = {(r["truth"], r["bank"]) for r in out["rows"]}
     for t_index, (label, kind, truth, f_pool, bank, bits, F) in enumerate(truths):
+        if (label, bank) in done:
+            continue
         stats = member_stats(bits, truth, n_cells)
         iou = stats[0]
         by_k, best = {}, None
@@ -245,7 +265,7 @@ def main(argv=None) -> int:
         m = summary[f"{kind}/{bank}"]
         print(f"mean {kind}/{bank}: single {m['single_oracle']:.3f} vote {m['vote_oracle']:.3f} ({len(rs)} truths)"
               + ("" if a.no_posterior else f"; posterior limit {m['posterior_limit']}, MAP member {m['map_member_iou']:.3f}"))
-    out["summary"], out["wall_s"] = summary, time.time() - t0
+    out["summary"], out["wall_s"], out["complete"] = summary, time.time() - t0, True
     if a.out:
         atomic_write_json(a.out, out)
         print(f"wrote {a.out} ({out['wall_s']:.0f} s)")

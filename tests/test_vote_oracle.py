@@ -80,3 +80,33 @@ def test_the_posterior_limit_finds_the_truth_when_the_bank_holds_it():
     assert out["iou"]["300"] == pytest.approx(1.0)
     assert out["map_member_iou"] == pytest.approx(1.0)
     assert out["members_over_1pct"] >= 1
+
+
+def test_resume_refuses_a_file_of_other_arguments_before_any_work(tmp_path, data_dir):
+    out = tmp_path / "vo.json"
+    out.write_text('{"config": {"candidates": [3]}, "rows": []}')
+    with pytest.raises(SystemExit) as e:
+        vote_oracle.main([str(data_dir), "--out", str(out), "--resume", "--candidates", "4"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit):
+        vote_oracle.main([str(data_dir), "--resume"])  # nothing to continue
+
+
+@pytest.mark.slow  # decodes the shipped bank twice: ~2 min (`pytest -m slow tests/test_vote_oracle.py`)
+def test_a_killed_run_is_marked_partial_and_resumes_to_the_same_rows(tmp_path, data_dir):
+    import json
+
+    one = tmp_path / "data"
+    one.mkdir()
+    (one / "ROM_Subject1_healthyL_Active.mat").symlink_to(data_dir / "ROM_Subject1_healthyL_Active.mat")
+    out = tmp_path / "vo.json"
+    args = [str(one), "--out", str(out), "--candidates", "4", "--steps", "10", "--generated", "1", "--no-posterior"]
+    assert vote_oracle.main(args) == 0
+    full = json.loads(out.read_text())
+    assert full["complete"] and len(full["rows"]) == 3
+    partial = dict(full, rows=full["rows"][:1], complete=False)  # as a run killed after one truth
+    partial.pop("summary")
+    out.write_text(json.dumps(partial))
+    assert vote_oracle.main(args + ["--resume"]) == 0
+    again = json.loads(out.read_text())
+    assert again["complete"] and again["rows"] == full["rows"] and again["summary"] == full["summary"]
