@@ -90,6 +90,11 @@ class RomRecording:
         task: e.g. ``"Active"``.
         q: (M, 4) joint angles [rad] in :data:`~reach_drake.space.JOINT_NAMES` order.
         n_dropped_nan: frames dropped because a used angle was NaN or infinite.
+        fingerprint: :func:`recording_fingerprint` of the file's matrix: the same for
+            the same recorded frames under any file name or folder, so a reference fitted
+            from this recording is recognised as this person's even when another
+            dataset reuses the name ``SubjectN`` (see
+            :func:`reach_drake.references.own_subjects`).
     """
 
     name: str
@@ -99,6 +104,20 @@ class RomRecording:
     task: str
     q: np.ndarray = field(repr=False)
     n_dropped_nan: int = 0
+    fingerprint: str = ""
+
+
+def recording_fingerprint(raw: np.ndarray) -> str:
+    """A short hash (16 hex digits of SHA-256) of a recording's matrix as stored in its
+    file (every column, in degrees, NaNs included, as float64): independent of the file
+    name, of the MATLAB file's other contents and of how this package converts the
+    angles, so it stays valid when the loader changes."""
+    import hashlib
+
+    a = np.ascontiguousarray(raw, dtype=np.float64)
+    h = hashlib.sha256(str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()[:16]
 
 
 def load_learning_rom(path: str | Path) -> RomRecording:
@@ -156,7 +175,20 @@ def load_learning_rom(path: str | Path) -> RomRecording:
         task=m["task"],
         q=q,
         n_dropped_nan=int((~finite).sum()),
+        fingerprint=recording_fingerprint(raw),
     )
+
+
+def folder_fingerprints(folder: str | Path) -> list[str]:
+    """:func:`recording_fingerprint` of every readable recording in ``folder`` (files that
+    are not readable recordings are skipped: this only asks which data the folder holds)."""
+    out = []
+    for f in sorted(Path(folder).glob("*.mat")):
+        try:
+            out.append(load_learning_rom(f).fingerprint)
+        except InputFileError:
+            continue
+    return out
 
 
 def _pick_matrix(content: dict, path: Path) -> np.ndarray:

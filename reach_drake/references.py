@@ -68,12 +68,16 @@ class Reference:
         subject: the person, e.g. ``"Subject1"`` (used to leave a person's own arms out).
         params: the fitted field (single, the default 5-per-pair structure).
         fit_iou: IoU of the fit with the recording's SVM envelope on the 16^4 grid.
+        fingerprint: the source recording's
+            :func:`~reach_drake.envelopes.recording_fingerprint` ("" when unknown: files
+            written before it was recorded); see :func:`own_subjects`.
     """
 
     name: str
     subject: str
     params: FieldParams
     fit_iou: float
+    fingerprint: str = ""
 
 
 _ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "amplitudes")
@@ -101,11 +105,11 @@ def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = T
         if log is not None and log.done(rec.name):
             row = log.get(rec.name)
             out.append(Reference(rec.name, rec.subject, _params_from_row(row["params"]),
-                                 float(row["fit_iou"])))
+                                 float(row["fit_iou"]), rec.fingerprint))
             continue
         env = fit_envelope(rec.q, seed=seed, name=rec.name)
         fr = fit_occupancy(env.occupancy(16), 5, 3, seed=seed, settings=settings)
-        out.append(Reference(rec.name, rec.subject, fr.params, float(fr.iou)))
+        out.append(Reference(rec.name, rec.subject, fr.params, float(fr.iou), rec.fingerprint))
         if log is not None:
             log.add(rec.name, {"subject": rec.subject, "fit_iou": float(fr.iou),
                                "params": _params_row(fr.params)})
@@ -139,7 +143,7 @@ def save_references(refs: list[Reference], path) -> Path:
     stacked = FieldParams.stack([r.params for r in refs])
     meta = {"version": REFERENCES_VERSION, "alpha": stacked.alpha,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
-            "fit_iou": [r.fit_iou for r in refs]}
+            "fit_iou": [r.fit_iou for r in refs], "fingerprints": [r.fingerprint for r in refs]}
     buf = io.BytesIO()
     np.savez(buf, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
              **{k: getattr(stacked, k) for k in _ARRAYS})
@@ -175,10 +179,49 @@ def load_references(path=None) -> list[Reference]:
                              f"{REFERENCES_VERSION!r}")
     try:
         batch = FieldParams(signs=signs, pairs=pairs, alpha=meta["alpha"], **arrays)
-        return [Reference(n, s, batch[i], float(iou))
-                for i, (n, s, iou) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"]))]
+        prints = meta.get("fingerprints", [""] * len(meta["names"]))  # absent in older files
+        if len(prints) != len(meta["names"]) or not all(isinstance(f, str) for f in prints):
+            raise ValueError(f"{len(prints)} fingerprints for {len(meta['names'])} references")
+        return [Reference(n, s, batch[i], float(iou), fp)
+                for i, (n, s, iou, fp) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"], prints))]
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise InputFileError(f"{path}: bad references file ({type(e).__name__}: {e})") from None
+
+
+def own_subjects(refs: list[Reference], subject: str | None, fingerprints=(),
+                 folder_fingerprints=()) -> set[str]:
+    """The subjects of ``refs`` that are the participant's own person, to leave out of
+    their bank (leave-one-subject-out).
+
+    ``subject``: the participant's recording's ``SubjectN`` (None for a generated user:
+    nothing is left out); ``fingerprints``: the fingerprints of the participant's
+    recordings; ``folder_fingerprints``: those of every recording in the folder the
+    participant's data came from.
+
+    A reference is the participant's person when it was fitted from one of the
+    participant's own recordings (same fingerprint), or when it carries the participant's
+    ``SubjectN`` and the participant's folder is the references' dataset: one of its
+    recordings is one a reference was fitted from. Another lab's data that reuses the
+    names ``Subject0``, ``Subject1``... for other people therefore keeps every shipped
+    reference, while the shared learning-rom folder (or the whole learning-rom release)
+    leaves a person's other arms out as before. References without a fingerprint
+    (files written before it was recorded) fall back to the name alone.
+    """
+    if subject is None:
+        return set()
+    mine = set(fingerprints)
+    out = {r.subject for r in refs if r.fingerprint and r.fingerprint in mine}
+    known = {r.fingerprint for r in refs if r.fingerprint}
+    if any(not r.fingerprint for r in refs) or known & (mine | set(folder_fingerprints)):
+        out.add(subject)
+    return out
+
+
+def own_subjects_in_folder(refs: list[Reference], recordings, subject: str | None) -> set[str]:
+    """:func:`own_subjects` for ``subject``, one of the people of a folder whose
+    recordings (:class:`~reach_drake.envelopes.RomRecording`) are ``recordings``."""
+    return own_subjects(refs, subject, [r.fingerprint for r in recordings if r.subject == subject],
+                        [r.fingerprint for r in recordings])
 
 
 def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,

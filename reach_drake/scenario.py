@@ -177,8 +177,10 @@ class ReferenceSettings:
     per_reference: int = 500
     # Seed of the perturbations.
     seed: int = 0
-    # Subjects whose references are left out; a "real" participant's own subject is
-    # always left out too.
+    # Subjects whose references are left out; a "real" participant's own person is
+    # always left out too (references.own_subjects: the reference fitted from the
+    # participant's recording, and their other arms when the participant's folder is the
+    # references' dataset).
     exclude_subjects: list[str] = field(default_factory=list)
     # The acquisition ("entropy" or "bald") while the bank holds the references; null =
     # belief.acquisition. BALD: measured better with the references (bench active,
@@ -186,6 +188,21 @@ class ReferenceSettings:
     # it lowered the Diagram's generated participants, who keep belief.acquisition (README,
     # "BALD with the references").
     acquisition: str | None = "bald"
+
+
+def participant_own_subjects(file, about: dict) -> set[str]:
+    """The subjects of the references file ``file`` (None: shipped) that are the real
+    participant ``about`` describes (:func:`reach_drake.references.own_subjects`, with
+    the fingerprints of the participant's recording and of its folder); empty for a
+    generated participant."""
+    if about.get("source") != "real" or "subject" not in about:
+        return set()
+    from .envelopes import folder_fingerprints
+    from .references import load_references, own_subjects
+
+    own = [about["fingerprint"]] if about.get("fingerprint") else []
+    folder = folder_fingerprints(Path(about["file"]).parent) if about.get("file") else []
+    return own_subjects(load_references(file), about["subject"], own, folder)
 
 
 def refs_in_bank(scenario) -> bool:
@@ -503,7 +520,7 @@ def make_participant(config: ParticipantConfig) -> tuple[ParticipantProfile, dic
                                      name=_system_name(recording.name))
         about = {"source": "real", "envelope": recording.name, "file": str(path),
                  "subject": recording.subject, "condition": recording.condition,
-                 "side": recording.side}
+                 "side": recording.side, "fingerprint": recording.fingerprint}
     else:
         raise ValueError(f"participant.source must be one of {PARTICIPANT_SOURCES}; got {config.source!r}")
     about.update(strength_scale=config.strength_scale, band_tension=config.band_tension)
@@ -663,7 +680,7 @@ def add_calibration(builder: DiagramBuilder, *, scenario: Scenario, plant, panda
     if with_refs:
         from .references import with_references
 
-        exclude = set(refs.exclude_subjects) | ({about["subject"]} if "subject" in about else set())
+        exclude = set(refs.exclude_subjects) | participant_own_subjects(refs.file, about)
         model = with_references(model, file=refs.file, per_reference=refs.per_reference,
                                 seed=refs.seed, exclude_subjects=sorted(exclude))
     plant_context = plant.CreateDefaultContext()

@@ -207,7 +207,8 @@ def main(argv=None) -> int:
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.field import evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
-    from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
+    from reach_drake.references import (DEFAULT_PER_REFERENCE, load_references, own_subjects_in_folder,
+                                        reference_bank)
     from reach_drake.studies.bench_active import pack
 
     t0 = time.time()
@@ -249,7 +250,8 @@ def main(argv=None) -> int:
         ref_sets = {}
         for s in sorted({subjects[i] for (_, b), v in todo.items() if b == "references" for _, i, _, _ in v}):
             for r in range(a.ref_seeds):
-                params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=r, exclude_subjects={s})
+                params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=r,
+                                           exclude_subjects=own_subjects_in_folder(refs, recs, s))
                 ref_sets[s, r] = (params, pack(occupancy_grid(params)))
 
     def write(complete):

@@ -45,7 +45,7 @@ def main(argv=None) -> int:
 
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.field import occupancy_grid
-    from reach_drake.references import load_references, reference_bank
+    from reach_drake.references import load_references, own_subjects_in_folder, reference_bank
     from reach_drake.results import atomic_write_json
     from reach_drake.studies.bench_active import iou_packed, pack
 
@@ -74,7 +74,8 @@ def main(argv=None) -> int:
         per_arm = {r.name: {} for r in recs}
         for subject in sorted({r.subject for r in recs}):
             for col, n in (("500", DEFAULT_PER_REFERENCE), ("all", a.members)):
-                params, _ = reference_bank(refs, n, seed=a.seed, exclude_subjects={subject},
+                params, _ = reference_bank(refs, n, seed=a.seed,
+                                           exclude_subjects=own_subjects_in_folder(refs, recs, subject),
                                            shift_deg=shift, stretch_sigma=stretch)
                 bits = pack(occupancy_grid(params, 16))
                 for r in recs:

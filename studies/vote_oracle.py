@@ -147,7 +147,8 @@ def main(argv=None) -> int:
     from reach_drake.field import evaluate, evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
     from reach_drake.population import TEST_POPULATION_SEED, fill_ratio, generate
-    from reach_drake.references import DEFAULT_PER_REFERENCE, load_references, reference_bank
+    from reach_drake.references import (DEFAULT_PER_REFERENCE, load_references, own_subjects_in_folder,
+                                        reference_bank)
     from reach_drake.results import atomic_write_json
     from reach_drake.space import SPACE
     from reach_drake.studies.bench_active import pack
@@ -210,7 +211,8 @@ def main(argv=None) -> int:
     for r in recs:
         env = fit_envelope(r.q, name=r.name)
         truth, f_pool = env.decision(q) >= 0, SignedDistanceEnvelope(env).f(pool_q)
-        params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0, exclude_subjects={r.subject})
+        params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0,
+                                   exclude_subjects=own_subjects_in_folder(refs, recs, r.subject))
         ref_bits = np.concatenate([latent_bits, pack(occupancy_grid(params))])
         ref_F = np.concatenate([latent_F, evaluate_bank(params, pool_q).astype(latent_F.dtype)])
         truths += [(r.name, "real", truth, f_pool, "latent", latent_bits, latent_F),

@@ -365,6 +365,28 @@ def test_bald_references_is_the_references_belief_with_bald_queries(quick):
     assert set(ba.EXPERIMENTS) & set(ba.DEFAULT_METHODS) == set() and "bald_references" in ba.EXPERIMENTS
 
 
+def test_references_leave_out_the_users_person_not_everyone_called_so(quick, tmp_path):
+    """On the shared folder a user's own subject's references are left out; on another
+    lab's folder that reuses the name Subject0 for someone else, every reference stays."""
+    import scipy.io
+
+    refs = json.loads((quick / "results.json").read_text())["settings"]["references"]
+    assert refs["left_out"] == {"Subject0": ["Subject0"], "Subject1": ["Subject1"]}
+    assert all(sub not in n for sub, names in refs["banks"].items() if sub.startswith("Subject")
+               for n in names)
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    raw = scipy.io.loadmat(DATA / "ROM_Subject1_healthyL_Active.mat")["ROM_Subject1_healthyL_Active"]
+    scipy.io.savemat(lab / "ROM_Subject0_healthyR_Active.mat", {"x": raw[1::2]})
+    out = tmp_path / "bench"
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(lab), "--settings", "real",
+                 "--methods", "oracle_references", "--per-reference", "2"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["settings"]["references"]["left_out"] == {"Subject0": []}
+    assert len(res["settings"]["references"]["banks"]["Subject0"]) == 4
+    assert "failures" not in res and len(res["real"]["oracle_references"]) == len(res["queries"])
+
+
 def test_references_or_recordings_of_only_the_users_own_subject_are_a_recorded_failure(tmp_path, capsys):
     from reach_drake.references import load_references, save_references
 

@@ -8,6 +8,8 @@ from reach_drake.field import FieldParams, default_structure, evaluate, occupanc
 from reach_drake.references import (
     Reference,
     load_references,
+    own_subjects,
+    own_subjects_in_folder,
     perturb,
     prior_logits,
     reference_bank,
@@ -103,6 +105,10 @@ def test_save_load_round_trip(tmp_path):
     assert [r.name for r in back] == [r.name for r in refs]
     assert [r.subject for r in back] == ["A", "A", "B"]
     np.testing.assert_array_equal(back[2].params.centers, refs[2].params.centers)
+    assert [r.fingerprint for r in back] == ["", "", ""]
+    marked = [Reference(r.name, r.subject, r.params, r.fit_iou, f"fp{i}") for i, r in enumerate(refs)]
+    save_references(marked, path)
+    assert [r.fingerprint for r in load_references(path)] == ["fp0", "fp1", "fp2"]
     with pytest.raises(FileNotFoundError, match="not found"):
         load_references(tmp_path / "missing.npz")
     np.savez(tmp_path / "bad.npz", x=np.zeros(3))
@@ -141,3 +147,52 @@ def test_prior_logits_give_the_references_their_share():
     for bad in (0.0, 1.0, -0.2, 1.5):
         with pytest.raises(ValueError, match=repr(bad)):
             prior_logits(1000, 40, bad)
+
+
+def test_own_subjects_by_recording_and_by_name_within_the_references_dataset():
+    """Leave-one-subject-out recognises the person by data, not by name alone."""
+    refs = [Reference("A_healthy", "Subject0", _field(0), 0.95, "a1"),
+            Reference("A_impaired", "Subject0", _field(1), 0.9, "a2"),
+            Reference("B_healthy", "Subject1", _field(2), 0.97, "b1")]
+    # the participant's recording is one the references were fitted from: that person's
+    # arms go, whatever the participant's file is called now
+    assert own_subjects(refs, "Subject0", ["a1"], ["a1", "b1"]) == {"Subject0"}
+    assert own_subjects(refs, "Renamed7", ["a1"], ["a1"]) == {"Subject0", "Renamed7"}
+    # another recording of Subject0 in the references' dataset (the folder holds one of
+    # their recordings): left out by name
+    assert own_subjects(refs, "Subject0", ["new"], ["new", "b1"]) == {"Subject0"}
+    # another lab's Subject0 (none of its folder's recordings is a reference's): kept
+    assert own_subjects(refs, "Subject0", ["x"], ["x", "y"]) == set()
+    assert own_subjects(refs, None, ["a1"], ["a1"]) == set()  # a generated user
+    # references without fingerprints (older files) fall back to the name
+    old = [Reference(r.name, r.subject, r.params, r.fit_iou) for r in refs]
+    assert own_subjects(old, "Subject0", ["x"], ["x"]) == {"Subject0"}
+
+
+def test_shipped_references_know_their_recordings(data_dir, tmp_path):
+    """The shipped references carry the shared recordings' fingerprints (so the shared
+    arms never see their own fits), and a renamed copy is still recognised while another
+    lab's recording under a shared subject's name is not."""
+    import scipy.io
+
+    from reach_drake.envelopes import folder_fingerprints, load_learning_rom, load_learning_rom_dir
+
+    recs = load_learning_rom_dir(data_dir)
+    refs = load_references()
+    assert {r.name: r.fingerprint for r in refs} == {r.name: r.fingerprint for r in recs}
+    assert len({r.fingerprint for r in recs}) == 4
+    for r in recs:  # the shared folder: a person's other arm is left out as before
+        assert own_subjects_in_folder(refs, recs, r.subject) == {r.subject}
+    src = data_dir / "ROM_Subject0_healthyR_Active.mat"
+    raw = scipy.io.loadmat(src)["ROM_Subject0_healthyR_Active"]
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    scipy.io.savemat(lab / "ROM_Subject0_healthyR_Active.mat", {"ROM_Subject0_healthyR_Active": raw + 1.0})
+    scipy.io.savemat(lab / "ROM_Subject3_impairedL_Active.mat", {"ROM_Subject3_impairedL_Active": raw})
+    (lab / "ROM_Subject9_healthyR_Active.mat").write_text("not a recording")  # skipped
+    other = load_learning_rom(lab / "ROM_Subject0_healthyR_Active.mat")
+    copy = load_learning_rom(lab / "ROM_Subject3_impairedL_Active.mat")
+    assert copy.fingerprint == recs[0].fingerprint != other.fingerprint
+    assert folder_fingerprints(lab) == [other.fingerprint, copy.fingerprint]
+    assert own_subjects(refs, "Subject0", [other.fingerprint], [other.fingerprint]) == set()
+    assert own_subjects(refs, "Subject3", [copy.fingerprint], [copy.fingerprint]) == {"Subject0", "Subject3"}

@@ -286,6 +286,36 @@ def test_references_join_the_bank_without_the_participants_own_subject(tiny_mode
         build_diagram(everyone, model=tiny_model)
 
 
+@pytest.mark.skipif(not REAL_DATA.is_dir(), reason="learning-rom data not present")
+def test_another_labs_subject0_keeps_the_shipped_subject0s_references(tiny_model, tmp_path):
+    """A participant is matched to the references by their recordings, not by the name
+    SubjectN alone: another lab's folder that reuses "Subject0" for someone else keeps
+    all four shipped arms, while a copy of a shared recording under a new name still
+    leaves its person out."""
+    import scipy.io
+
+    from reach_drake.scenario import participant_own_subjects
+
+    raw = scipy.io.loadmat(REAL_DATA / "ROM_Subject0_impairedR_Active.mat")["ROM_Subject0_impairedR_Active"]
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    scipy.io.savemat(lab / "ROM_Subject0_impairedR_Active.mat", {"x": raw[::2] + 2.0})
+    text = "session: {num_queries: 2}\npool: {grid_n: 5}\nreferences: {per_reference: 3}\n"
+    built = build_diagram(load_scenario(data=text + (
+        f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{lab}'}}")),
+        model=tiny_model)
+    assert built.model.num_embeddings == 30 + 4 * 3
+    # a renamed copy of a shared recording makes the folder the references' dataset, so
+    # its Subject0 is then taken for the shared Subject0 as well
+    scipy.io.savemat(lab / "ROM_Subject5_impairedR_Active.mat", {"x": raw})
+    for envelope, want in (("ROM_Subject0_impairedR_Active", {"Subject0"}), ("ROM_Subject5_impairedR_Active",
+                                                                             {"Subject0", "Subject5"})):
+        config = dataclasses.replace(Scenario().participant, source="real", data_dir=str(lab), envelope=envelope)
+        assert participant_own_subjects(None, make_participant(config)[1]) == want
+    config = dataclasses.replace(config, data_dir=str(REAL_DATA), envelope="ROM_Subject1_healthyL_Active")
+    assert participant_own_subjects(None, make_participant(config)[1]) == {"Subject1"}
+
+
 def test_references_acquisition_applies_only_when_the_bank_holds_the_references(tiny_model):
     text = ("session: {num_queries: 2}\npool: {grid_n: 5}\nbelief: {acquisition: entropy, lapse: 0.05}\n"
             "references: {per_reference: 3, acquisition: bald}\n")

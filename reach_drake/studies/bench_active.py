@@ -27,7 +27,10 @@ Methods (keys of ``results.json``):
 * ``ours_references`` -- ``ours`` with the bank extended by reference users
   (:func:`reach_drake.references.reference_bank`: compositional fits of real envelopes,
   ``--references``, and ``--per-reference`` members of each), prior uniform over all
-  members. A real test user's own subject is left out of the references, so on the real
+  members. A real test user's own person is left out of the references
+  (:func:`reach_drake.references.own_subjects`: the reference fitted from the user's
+  recording, and that subject's other arms when ``--data-dir`` is the references'
+  dataset; another lab's ``Subject0`` keeps the shipped Subject0's arms), so on the real
   setting this measures how far other people's envelopes carry.
 * ``oracle_references`` -- the best IoU any single member of that extended bank reaches.
 * ``bald_references`` -- ``ours_references`` with BALD acquisition, the acquisition
@@ -643,25 +646,36 @@ def run(args) -> int:
                       "ours_references_bma", *_HYBRID} & todo_methods)
     grid_norm = SPACE.normalize(SPACE.grid(16)) if need_grid else None
     n_cells = 16**4
+
+    def left_out(subject):
+        """The reference subjects that are ``subject``'s person (references.own_subjects:
+        by the recordings' fingerprints, and by name within the references' dataset)."""
+        from ..references import own_subjects_in_folder
+
+        return own_subjects_in_folder(refs, recs, subject)
+
     if refs is not None:
         results["settings"]["references"] = {
             "file": str(args.references or "shipped"), "per_reference": per_ref,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
-            "leave_subject_out": True, "prior_share": args.reference_share, "banks": {}}  # test subject -> references used
+            "leave_subject_out": True, "prior_share": args.reference_share,
+            "banks": {}, "left_out": {}}  # test subject -> references used / reference subjects left out
         for s in settings:  # which references each test subject's bank holds (cheap: names only)
             subs = sorted({real_subject[e.name] for e in real_envs}) if s in REAL_SETTINGS else [None]
             for sub in subs:
-                names = sorted({r.name for r in refs if r.subject != sub})
+                names = sorted({r.name for r in refs if r.subject not in left_out(sub)})
                 if names:
                     results["settings"]["references"]["banks"][sub or "generated users"] = names
+                if sub is not None:
+                    results["settings"]["references"]["left_out"][sub] = sorted(left_out(sub))
 
     def reference_pool(subject):
-        """The latent bank plus the references of everyone but ``subject``."""
+        """The latent bank plus the references of everyone but ``subject``'s person."""
         from ..references import reference_bank
 
         if subject not in ref_banks:
             ref_params, names = reference_bank(refs, per_ref, seed=args.seed,
-                                               exclude_subjects={subject} if subject else ())
+                                               exclude_subjects=left_out(subject))
             F_ref = evaluate_bank(ref_params, pool_q).astype(F.dtype)
             ref_banks[subject] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
                                   np.concatenate([bits, pack(occupancy_grid(ref_params))]))
