@@ -387,6 +387,38 @@ def test_references_leave_out_the_users_person_not_everyone_called_so(quick, tmp
     assert "failures" not in res and len(res["real"]["oracle_references"]) == len(res["queries"])
 
 
+def test_calibrate_is_what_calibrate_runs(quick, tmp_path):
+    """The calibrate method: the default scenario's belief (lapse 0.05) -- for a real user
+    BALD over the bank with the references, i.e. bald_references --lapse 0.05, query for
+    query; for a generated user the latent bank with entropy queries."""
+    from reach_drake.belief import BeliefConfig
+
+    real, with_refs = ba.calibrate_setup(BeliefConfig(gamma=0.2, lapse=0.0), True)
+    assert with_refs and real.acquisition == "bald" and real.lapse == 0.05 and real.gamma == 0.05
+    gen, with_refs = ba.calibrate_setup(BeliefConfig(), False)
+    assert not with_refs and gen.acquisition == "entropy" and gen.lapse == 0.05
+    assert "calibrate" in ba.DEFAULT_METHODS
+    rows = _rows(quick)
+    for k, r in rows.items():
+        if r["method"] != "calibrate":
+            continue
+        # before the first query: the same bank and prior as ours_references / ours
+        base = "ours_references" if r["subject"] else "ours"
+        assert r["curve"][0] == rows[k.replace("calibrate", base, 1)]["curve"][0]
+    out = tmp_path / "bench"
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA), "--settings", "real",
+                 "--methods", "calibrate,bald_references", "--lapse", "0.05"]) == 0
+    rows2 = _rows(out)
+    pairs = [(r, rows2[k.replace("calibrate", "bald_references", 1)]) for k, r in rows2.items()
+             if r["method"] == "calibrate"]
+    assert len(pairs) == 2
+    for r, twin in pairs:
+        assert r["history"] == twin["history"] and r["curve"] == twin["curve"]
+    lapse0 = [(r, rows[k.replace("calibrate", "bald_references", 1)]) for k, r in rows.items()
+              if r["method"] == "calibrate" and r["subject"]]  # the quick fixture's lapse is 0
+    assert lapse0 and any(r["history"] != b["history"] for r, b in lapse0)  # so the lapse matters
+
+
 def test_references_or_recordings_of_only_the_users_own_subject_are_a_recorded_failure(tmp_path, capsys):
     from reach_drake.references import load_references, save_references
 

@@ -37,6 +37,16 @@ Methods (keys of ``results.json``):
   ``calibrate`` uses while the references are in the bank (with ``--lapse 0.05``, its
   configuration for a real participant); not in the default run (README "BALD with the
   references").
+* ``calibrate`` -- the method ``reach-drake calibrate`` runs, with the default scenario's
+  settings (:func:`calibrate_setup`, read from :class:`reach_drake.scenario.Scenario`, so
+  it follows the defaults when they change): its belief settings (lapse 0.05 included,
+  whatever ``--gamma`` / ``--eta`` / ``--delta`` / ``--lapse`` say), and for a real user
+  the bank with the references (as ``ours_references``: ``--references``,
+  ``--per-reference``, ``--reference-share``) and the references' acquisition (BALD);
+  for a generated user the latent bank and ``belief.acquisition`` (entropy). On the real
+  setting this is ``bald_references --lapse 0.05``. What the issue's targets for "the
+  default method" are measured on; only the pool is bench active's (uniform over Q, not
+  the Panda's presentable one).
 * ``gp_classifier`` -- the generic tool a researcher would reach for instead (issue 15):
   scikit-learn's ``GaussianProcessClassifier`` (Laplace approximation, logistic link) on
   normalised joint angles, kernel ``C * RBF`` with both hyper-parameters fixed
@@ -113,7 +123,7 @@ import argparse
 import csv
 from collections import Counter
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 from . import add_belief_arguments, belief_config
 from pathlib import Path
@@ -131,14 +141,15 @@ QUICK_COUNTS = [0, 5, 10]
 METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated", "nearest_real", "oracle",
            "ours_references", "oracle_references", "gp_classifier", "ours_residual", "ours_references_residual",
            "ours_eiou", "ours_references_eiou", "ours_bma", "ours_references_bma", "ours_hybrid",
-           "ours_references_hybrid", "bald_references"]
+           "ours_references_hybrid", "bald_references", "calibrate"]
 # methods outside the default run, which --methods still runs: the two model-choice pairs
 # (measured, not adopted: README "Letting the outcomes choose between the bank and a GP")
 # and BALD over the bank with references (README "BALD with the references": what
 # calibrate asks for a real participant; with --lapse 0.05 its configuration), added after
 # the committed active.json, which the default run reproduces
 EXPERIMENTS = [m for m in METHODS if m.endswith(("_bma", "_hybrid"))] + ["bald_references"]
-# what a run without --methods computes; the committed studies/results/active.json is this set
+# what a run without --methods computes; the committed studies/results/active.json is this
+# set but calibrate (added later; its rows: studies/results/active_calibrate.json)
 DEFAULT_METHODS = [m for m in METHODS if m not in EXPERIMENTS]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
@@ -153,7 +164,8 @@ GP_INITIAL = (1.0, 0.3)  # (variance, length scale) where each fit starts
 # predicted nothing reachable (IoU 0.00 at 20 and 40 queries on the same users). None: fit them.
 GP_FIXED = (10.0, 0.35)
 BOOTSTRAP = 2000
-_ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references", "bald_references")
+_ACTIVE_LOOP = ("ours", "bald", "space_filling", "raw_parameter", "ours_references", "bald_references",
+                "calibrate")
 # methods whose belief is over the latent bank extended by the reference users
 _REFERENCE_BELIEFS = ("ours_references", "bald_references")
 # Estimates that ride on another method's session (same queries and outcomes, another
@@ -169,8 +181,25 @@ _HYBRID = {"ours_hybrid": "ours", "ours_references_hybrid": "ours_references"}
 # (a computational schedule fixed before any run, not tuned)
 HYBRID_FIRST_CHECK, HYBRID_CHECK_EVERY = 10, 5
 # methods that need the reference users: the references' own and every estimate on their sessions
-_NEED_REFERENCES = {*_REFERENCE_BELIEFS, "oracle_references"} | {
+_NEED_REFERENCES = {*_REFERENCE_BELIEFS, "oracle_references", "calibrate"} | {
     m for m, base in {**_DERIVED, **_HYBRID}.items() if base == "ours_references"}
+
+
+def calibrate_setup(cfg, real: bool):
+    """(belief configuration, whether the bank holds the references) of ``calibrate`` for a
+    real or a generated participant under the default scenario: ``cfg`` (bench active's
+    configuration: threads, engine tuning) with the scenario's belief settings, and the
+    references' acquisition when the references are in the bank (``add_calibration``'s
+    rule)."""
+    from ..scenario import Scenario, refs_in_bank
+
+    sc = Scenario()
+    sc = replace(sc, participant=replace(sc.participant, source="real" if real else sc.participant.source))
+    with_refs = refs_in_bank(sc) if real else bool(sc.references.enabled)
+    out = replace(cfg, **asdict(sc.belief))
+    if with_refs and sc.references.acquisition is not None:
+        out = replace(out, acquisition=sc.references.acquisition)
+    return out, with_refs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -779,14 +808,21 @@ def run(args) -> int:
     beliefs = {}  # one per bank and configuration, reset per user: the tables and the
     # fast engine's policy tree (a few seconds at N = 10,000) are built once
 
-    def belief_for(method, subject=None):
+    def with_refs(method, real):
+        return method in _REFERENCE_BELIEFS or (method == "calibrate" and calibrate_setup(cfg, real)[1])
+
+    def belief_for(method, subject=None, real=False):
         k = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
-        if method in _REFERENCE_BELIEFS:
+        if method == "calibrate":
+            k = (method, subject, real)
+        elif method in _REFERENCE_BELIEFS:
             k = (method, subject)
         if k not in beliefs:
             mcfg = replace(cfg, acquisition="bald") if method in ("bald", "bald_references") else cfg
+            if method == "calibrate":
+                mcfg = calibrate_setup(cfg, real)[0]
             prior = None
-            if method in _REFERENCE_BELIEFS:
+            if with_refs(method, real):
                 rpool = reference_pool(subject)[0]
                 prior = reference_prior(pool.n_fields, rpool.n_fields - pool.n_fields, args.reference_share)
                 beliefs[k] = (Belief(rpool, mcfg, prior), prior)
@@ -867,10 +903,11 @@ def run(args) -> int:
             for method in [m for m in _ACTIVE_LOOP if m in need or derived[m]]:
                 extras = derived[method]
                 try:
-                    b = belief_for(method, subject)
+                    real = setting in REAL_SETTINGS
+                    b = belief_for(method, subject, real)
                     chooser = space_filling if method == "space_filling" else active
                     bank = raw_bits if method == "raw_parameter" else bits
-                    if method in _REFERENCE_BELIEFS:
+                    if with_refs(method, real):
                         bank = reference_pool(subject)[1]
                     curve, extra, hist, ys, cpu = simulate(b, p_success, u, truth_bits, bank, chooser, extras)
                     if method in need:
