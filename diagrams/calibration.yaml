@@ -65,7 +65,12 @@ references:
                             # reach_drake/data/references.npz
   per_reference: 500
   seed: 0
-  exclude_subjects: []      # a real participant's own subject is always left out
+  exclude_subjects: []      # a real participant's own person is always left out
+  # SD [deg] of each copy's whole-boundary level shift (the pattern reaching uniformly
+  # further or less far); null = references.DEFAULT_LEVEL_DEG (12, from the spread of
+  # adults' shoulder limits, Gill et al. 2020; 0 = the bank before it; README
+  # "A level shift of the references").
+  level_deg: null
   # Acquisition while the references are in the bank (null: belief.acquisition). BALD
   # beat the gated entropy with the references in bench active (generated users in and
   # out of distribution, paired CIs above 0; real arms +0.04) and in the Diagram on real

@@ -47,6 +47,17 @@ from .space import SPACE, JointSpace
 REFERENCES_VERSION = "1.0"
 DEFAULT_REFERENCES = Path(__file__).parent / "data" / "references.npz"
 DEFAULT_PER_REFERENCE = 500
+DEFAULT_LEVEL_DEG = 12.0
+"""Default spread (SD) of the references' whole-boundary level shift (:func:`perturb`
+``level_deg``) [deg]: a reference's copies are the recorded person's pattern reaching
+uniformly further or less far, as people's limits differ. The value is the SD of a
+uniform spread over the decline of mean active shoulder flexion across the adult age
+span, about 40 deg (Gill et al., BMC Musculoskelet Disord 21:676, 2020, n = 2,404: -43
+deg in men, -40.6 in women from the youngest to the oldest group; abduction -39.5 /
+-36.9): 40 / sqrt(12) = 11.5, rounded to 12. Chosen before any benchmark of it ran, but
+after a diagnosis on the shared arms showed that shifting the references' boundary
+helps their oracle (README, "A level shift of the references"); 0 gives the earlier
+bank."""
 REFERENCE_DISTANCE_WEIGHT = 0.1
 """``FitSettings.distance_weight`` of the reference fits [1/rad^2]. The belief scores a
 member by sigmoid(f / gamma), so f must be distance-like: fitted for their zero level set
@@ -225,7 +236,7 @@ def own_subjects_in_folder(refs: list[Reference], recordings, subject: str | Non
 
 
 def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
-            shift_deg: float = 6.0, stretch_sigma: float = 0.1,
+            shift_deg: float = 6.0, stretch_sigma: float = 0.1, level_deg: float = 0.0,
             space: JointSpace = SPACE) -> FieldParams:
     """``n`` copies of one field under random per-joint shifts and stretches (a batch).
 
@@ -236,16 +247,29 @@ def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
     covariance B S B^T, B = diag(s_i, s_j), re-expressed as rotation and scales);
     amplitudes and weights are kept, so cancelling primitives stay cancelling (jittering
     the parameters one by one instead breaks most fits of real envelopes into pieces).
+    ``level_deg`` > 0 also moves each copy's boundary as a whole, by b ~ N(0,
+    ``level_deg``) outward (b < 0: inward): the base field's box sides move by b (lower)
+    and b / w_j (upper), which adds b to every soft distance of Eq. (4) and so to the
+    field, and a distance-like field's zero level set (a reference's, see
+    :data:`REFERENCE_DISTANCE_WEIGHT`) grows or shrinks by about b everywhere: the same
+    pattern in a person who reaches uniformly further or less far. Exact away from the
+    edges of Q. Drawn after the other draws, so ``level_deg = 0`` gives the same copies
+    as before it existed.
     Box sides are then kept inside Q with a span of at least 0.05 rad.
     """
     if params.batch_shape:
         raise ValueError("perturb takes a single field, not a batch")
+    if not level_deg >= 0:
+        raise ValueError(f"level_deg must be >= 0; got {level_deg!r}")
     n = int(n)
     c = (params.lower + params.upper) / 2
     d = rng.normal(0.0, np.deg2rad(shift_deg), (n, 4))
     st = np.exp(rng.normal(0.0, stretch_sigma, (n, 4)))
     lo = c + st * (params.lower - c) + d
     hi = c + st * (params.upper - c) + d
+    if level_deg > 0:
+        b = rng.normal(0.0, np.deg2rad(level_deg), (n, 1))
+        lo, hi = lo - b, hi + b / params.weights
     lo = np.clip(lo, space.lower, space.upper - 0.05)
     hi = np.clip(hi, lo + 0.05, space.upper)
     i, j = params.pairs[:, 0], params.pairs[:, 1]
@@ -281,6 +305,7 @@ def _concat(batches: list[FieldParams]) -> FieldParams:
 def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFERENCE, *,
                    seed: int = 0, exclude_subjects=(), min_volume: float = 0.002,
                    shift_deg: float = 6.0, stretch_sigma: float = 0.1,
+                   level_deg: float = DEFAULT_LEVEL_DEG,
                    space: JointSpace = SPACE) -> tuple[FieldParams, list[str]]:
     """``per_reference`` members per reference whose subject is not in
     ``exclude_subjects`` -- the fit itself and ``per_reference - 1`` non-empty, one-piece
@@ -290,8 +315,8 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
     the occupied cells (a sub-cell shift of a thin real envelope leaves a few stray cells
     that a strict one-island rule would reject). Deterministic from ``seed``; a
     reference's perturbations do not depend on which other references are excluded.
-    Raises ``ValueError`` if every reference is excluded. ``shift_deg`` and
-    ``stretch_sigma`` are :func:`perturb`'s spread (the defaults are the shipped one).
+    Raises ``ValueError`` if every reference is excluded. ``shift_deg``,
+    ``stretch_sigma`` and ``level_deg`` are :func:`perturb`'s spread (the defaults are the shipped one).
     """
     from .envelopes import largest_island_fraction
 
@@ -307,7 +332,7 @@ def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFER
         got = [FieldParams.stack([ref.params])]  # the fit itself, then its neighbours
         for _ in range(MAX_DRAW_ROUNDS):  # redraw empty or fragmented perturbations
             cand = perturb(ref.params, per_reference, rng, shift_deg=shift_deg,
-                           stretch_sigma=stretch_sigma, space=space)
+                           stretch_sigma=stretch_sigma, level_deg=level_deg, space=space)
             occ = occupancy_grid(cand, 16, space=space)
             whole = np.array([largest_island_fraction(o) for o in occ])
             ok = (occ.mean(axis=1) >= min_volume) & (whole >= 0.99)
@@ -456,14 +481,19 @@ class ReferenceBank:
 
 
 def with_references(model, *, file=None, per_reference: int = DEFAULT_PER_REFERENCE, seed: int = 0,
-                    exclude_subjects=()) -> ReferenceBank:
+                    exclude_subjects=(), level_deg: float | None = None) -> ReferenceBank:
     """``model``'s bank extended by the references of ``file`` (default: shipped) whose
-    subject is not excluded; see :func:`reference_bank`."""
+    subject is not excluded; see :func:`reference_bank` (``level_deg`` None: its
+    default, :data:`DEFAULT_LEVEL_DEG`)."""
     import hashlib
 
+    level = DEFAULT_LEVEL_DEG if level_deg is None else float(level_deg)
     path = Path(file) if file is not None else DEFAULT_REFERENCES
     refs = load_references(path)
-    extra, names = reference_bank(refs, per_reference, seed=seed, exclude_subjects=exclude_subjects)
+    extra, names = reference_bank(refs, per_reference, seed=seed, exclude_subjects=exclude_subjects,
+                                  level_deg=level)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     key = f"refs_{digest}_{per_reference}_{seed}_" + "-".join(sorted(exclude_subjects))
+    if level:  # the bank's members depend on it (the key names cached occupancies)
+        key += f"_level{level:g}"
     return ReferenceBank(model, extra, names, key)

@@ -177,6 +177,9 @@ class ReferenceSettings:
     per_reference: int = 500
     # Seed of the perturbations.
     seed: int = 0
+    # SD [deg] of each perturbed copy's whole-boundary level shift (references.perturb
+    # level_deg); null = references.DEFAULT_LEVEL_DEG (12; 0 = the bank before it).
+    level_deg: float | None = None
     # Subjects whose references are left out; a "real" participant's own person is
     # always left out too (references.own_subjects: the reference fitted from the
     # participant's recording, and their other arms when the participant's folder is the
@@ -314,6 +317,9 @@ class Scenario:
             raise ValueError(f"belief: {e}") from None
         _check(self.references.per_reference >= 1, "references.per_reference", "must be >= 1",
                self.references.per_reference)
+        lv = self.references.level_deg
+        _check(lv is None or (np.isfinite(lv) and lv >= 0), "references.level_deg",
+               "must be null or >= 0", lv)
         _check(self.references.acquisition in (None, "entropy", "bald"), "references.acquisition",
                "must be null, entropy or bald", self.references.acquisition)
         _check(self.pool.grid_n >= 2, "pool.grid_n", "must be >= 2", self.pool.grid_n)
@@ -682,7 +688,7 @@ def add_calibration(builder: DiagramBuilder, *, scenario: Scenario, plant, panda
 
         exclude = set(refs.exclude_subjects) | participant_own_subjects(refs.file, about)
         model = with_references(model, file=refs.file, per_reference=refs.per_reference,
-                                seed=refs.seed, exclude_subjects=sorted(exclude))
+                                seed=refs.seed, exclude_subjects=sorted(exclude), level_deg=refs.level_deg)
     plant_context = plant.CreateDefaultContext()
     p_WShoulder = plant.GetFrameByName("panda_link2", panda).CalcPoseInWorld(plant_context).translation()
     pool, pool_p_W = make_pool(model, config=scenario.pool, p_WShoulder=p_WShoulder,

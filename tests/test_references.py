@@ -196,3 +196,24 @@ def test_shipped_references_know_their_recordings(data_dir, tmp_path):
     assert folder_fingerprints(lab) == [other.fingerprint, copy.fingerprint]
     assert own_subjects(refs, "Subject0", [other.fingerprint], [other.fingerprint]) == set()
     assert own_subjects(refs, "Subject3", [copy.fingerprint], [copy.fingerprint]) == {"Subject0", "Subject3"}
+
+
+def test_level_shift_moves_the_whole_boundary_by_b():
+    """perturb's level_deg adds one constant b ~ N(0, level_deg) per copy to the field
+    (the box sides move by b and b / w_j), on top of the same shift and stretch; with
+    level_deg = 0 the copies are the earlier ones."""
+    field = _field(3)
+    q = SPACE.lower + np.random.default_rng(1).random((300, 4)) * SPACE.span
+    plain = perturb(field, 64, np.random.default_rng(7), shift_deg=1.0, stretch_sigma=0.02)
+    same = perturb(field, 64, np.random.default_rng(7), shift_deg=1.0, stretch_sigma=0.02, level_deg=0.0)
+    np.testing.assert_array_equal(plain.lower, same.lower)
+    moved = perturb(field, 64, np.random.default_rng(7), shift_deg=1.0, stretch_sigma=0.02, level_deg=10.0)
+    diff = evaluate(moved, q) - evaluate(plain, q)  # (64, 300)
+    inside = np.all(moved.lower > SPACE.lower, axis=1) & np.all(moved.upper < SPACE.upper, axis=1)
+    assert inside.sum() >= 50  # most copies' boxes stay inside Q (no clipping)
+    b = diff[inside, 0]
+    np.testing.assert_allclose(diff[inside], b[:, None] * np.ones(q.shape[0]), atol=1e-9)
+    assert 0.5 * np.deg2rad(10.0) < b.std() < 1.5 * np.deg2rad(10.0) and (b > 0).any() and (b < 0).any()
+    np.testing.assert_array_equal(moved.centers, plain.centers)  # the pattern itself is not moved
+    with pytest.raises(ValueError, match="level_deg"):
+        perturb(field, 2, np.random.default_rng(0), level_deg=-1.0)

@@ -234,6 +234,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference-share", type=float, default=None, metavar="P",
                    help="prior probability of the reference members in ours_references, "
                         "in (0, 1) (default: every member equally likely)")
+    p.add_argument("--reference-level", type=float, default=None, metavar="DEG",
+                   help="spread of the references' whole-boundary level shift (references.perturb "
+                        "level_deg) [deg] (default: references.DEFAULT_LEVEL_DEG)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
     add_belief_arguments(p, ("gamma", "eta", "delta", "lapse"), notes={
@@ -509,6 +512,13 @@ def summarize(rows: dict, settings, methods, n_users: int, seed: int) -> dict:
     return out
 
 
+def _reference_level(args) -> float:
+    from ..references import DEFAULT_LEVEL_DEG
+
+    level = getattr(args, "reference_level", None)
+    return float(DEFAULT_LEVEL_DEG if level is None else level)
+
+
 def _default_per_reference() -> int:
     from ..references import DEFAULT_PER_REFERENCE
 
@@ -575,6 +585,9 @@ def run(args) -> int:
         counts = [c for c in QUICK_COUNTS if c <= max_q]
     outcome_gamma = BeliefConfig().gamma  # the simulated person's outcome noise, fixed
 
+    level = _reference_level(args)  # the references' level-shift spread [deg]
+    if not level >= 0:
+        raise UserError(f"--reference-level must be >= 0 degrees; got {level}")
     refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
     if _NEED_REFERENCES & set(methods):
         from ..references import DEFAULT_PER_REFERENCE, load_references
@@ -605,6 +618,8 @@ def run(args) -> int:
                              per_ref or args.per_reference or (50 if args.quick else _default_per_reference())]}
     if getattr(args, "reference_share", None) is not None:  # absent: the hash of earlier runs
         config["reference_share"] = args.reference_share
+    if level:  # absent when 0: the hash of runs before the level shift existed
+        config["reference_level_deg"] = level
     rr = ResultsRun(args.out, command="bench active", config=config, resume=bool(args.resume))
     if rr.resumed:
         print(f"resuming: {rr.resumed} rows already in {rr.rows_path}", flush=True)
@@ -687,7 +702,7 @@ def run(args) -> int:
         results["settings"]["references"] = {
             "file": str(args.references or "shipped"), "per_reference": per_ref,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
-            "leave_subject_out": True, "prior_share": args.reference_share,
+            "leave_subject_out": True, "prior_share": args.reference_share, "level_deg": level,
             "banks": {}, "left_out": {}}  # test subject -> references used / reference subjects left out
         for s in settings:  # which references each test subject's bank holds (cheap: names only)
             subs = sorted({real_subject[e.name] for e in real_envs}) if s in REAL_SETTINGS else [None]
@@ -704,7 +719,7 @@ def run(args) -> int:
 
         if subject not in ref_banks:
             ref_params, names = reference_bank(refs, per_ref, seed=args.seed,
-                                               exclude_subjects=left_out(subject))
+                                               exclude_subjects=left_out(subject), level_deg=level)
             F_ref = evaluate_bank(ref_params, pool_q).astype(F.dtype)
             ref_banks[subject] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
                                   np.concatenate([bits, pack(occupancy_grid(ref_params))]))
