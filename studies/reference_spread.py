@@ -9,7 +9,8 @@ references), the best IoU any single member reaches with each real arm -- the ba
 oracle -- for the shipped spread and three wider ones, fixed before the run, with banks
 of ``reach_drake.references.DEFAULT_PER_REFERENCE`` and of ``--members`` members per
 reference (``reference_bank`` itself: the fit and its non-empty, one-piece
-perturbations). A diagnosis; nothing is fitted or shipped. ``--out`` is rewritten
+perturbations; no whole-boundary level shift, ``level_deg = 0``, the bank when this
+ran; ``studies/level_shift_oracle.py`` measures that one). A diagnosis; nothing is fitted or shipped. ``--out`` is rewritten
 atomically after each spread (``"complete": false`` until the last); ``--resume`` keeps
 the spreads a killed run of the same data, members and seed already wrote.
 """
@@ -76,7 +77,8 @@ def main(argv=None) -> int:
             for col, n in (("500", DEFAULT_PER_REFERENCE), ("all", a.members)):
                 params, _ = reference_bank(refs, n, seed=a.seed,
                                            exclude_subjects=own_subjects_in_folder(refs, recs, subject),
-                                           shift_deg=shift, stretch_sigma=stretch)
+                                           shift_deg=shift, stretch_sigma=stretch,
+                                           level_deg=0.0)  # shift and stretch only (as committed)
                 bits = pack(occupancy_grid(params, 16))
                 for r in recs:
                     if r.subject == subject:

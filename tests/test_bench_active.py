@@ -299,6 +299,11 @@ def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path, cap
                      "--reference-share", share]) == 2
         err = capsys.readouterr()
         assert f"--reference-share must be in (0, 1); got {float(share)}" in err.err and "decoded" not in err.out
+    capsys.readouterr()
+    assert main(["bench", "active", "--quick", "--out", str(tmp_path / "o_level"), "--data-dir", str(DATA),
+                 "--reference-level", "-3"]) == 2
+    err = capsys.readouterr()
+    assert "--reference-level must be >= 0 degrees; got -3.0" in err.err and "decoded" not in err.out
     # as a user runs it: no traceback, exit 2, one line naming the file
     for argv, needle in ((["--data-dir", str(text)], cases["text"][1]),
                          (["--out", str(tmp_path / "afile")], str(tmp_path / "afile")),
