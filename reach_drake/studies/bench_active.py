@@ -146,7 +146,8 @@ METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated"
 # (measured, not adopted: README "Letting the outcomes choose between the bank and a GP")
 # and BALD over the bank with references (README "BALD with the references": what
 # calibrate asks for a real participant; with --lapse 0.05 its configuration), added after
-# the committed active.json, which the default run reproduces
+# the committed active.json, which the default run with --reference-level 0 reproduces (it
+# predates the references' level shift) but for the calibrate method
 EXPERIMENTS = [m for m in METHODS if m.endswith(("_bma", "_hybrid"))] + ["bald_references"]
 # what a run without --methods computes; the committed studies/results/active.json is this
 # set but calibrate (added later; its rows: studies/results/active_calibrate.json)
