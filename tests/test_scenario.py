@@ -316,6 +316,24 @@ def test_another_labs_subject0_keeps_the_shipped_subject0s_references(tiny_model
     assert participant_own_subjects(None, make_participant(config)[1]) == {"Subject1"}
 
 
+def test_references_level_shift_reaches_the_diagrams_bank(tiny_model):
+    """references.level_deg (null: references.DEFAULT_LEVEL_DEG) sets the reference
+    copies' whole-boundary level shift in the Diagram's bank; the fits themselves stay."""
+    from reach_drake.references import DEFAULT_LEVEL_DEG
+
+    assert DEFAULT_LEVEL_DEG > 0
+    text = ("session: {num_queries: 2}\npool: {grid_n: 5}\n"
+            f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{REAL_DATA}'}}\n")
+    banks = {lv: build_diagram(load_scenario(data=text + f"references: {{per_reference: 4, level_deg: {lv}}}"),
+                               model=tiny_model).model for lv in ("null", "0", str(DEFAULT_LEVEL_DEG))}
+    lower = {lv: b.decode().lower[30:] for lv, b in banks.items()}
+    np.testing.assert_array_equal(lower["null"], lower[str(DEFAULT_LEVEL_DEG)])
+    assert not np.array_equal(lower["0"], lower["null"])
+    np.testing.assert_array_equal(lower["0"][[0, 4]], lower["null"][[0, 4]])  # each reference's own fit
+    with pytest.raises(ValueError, match="references.level_deg must be null or >= 0; got -2"):
+        load_scenario(data="references: {level_deg: -2}").validate()
+
+
 def test_references_acquisition_applies_only_when_the_bank_holds_the_references(tiny_model):
     text = ("session: {num_queries: 2}\npool: {grid_n: 5}\nbelief: {acquisition: entropy, lapse: 0.05}\n"
             "references: {per_reference: 3, acquisition: bald}\n")
