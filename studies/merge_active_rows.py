@@ -6,7 +6,7 @@ a key present in two sources must carry the same curve and outcomes (rows depend
 their key), and the union is written to ``DEST/rows.jsonl`` under the first source's
 header. ``DEST/results.json`` is then rebuilt from the rows (means, paired CIs, costs) with
 ``"complete"`` true only when every (setting, method, user) of the default protocol is
-present, and ``active.png`` is drawn. ``reach-drake bench active --resume --out DEST``
+present (the default run's methods and every experiment with rows), and ``active.png`` is drawn. ``reach-drake bench active --resume --out DEST``
 afterwards computes whatever is missing.
 
     python studies/merge_active_rows.py DEST SRC [SRC ...]
@@ -51,7 +51,10 @@ def main(dest, *sources):
     lines = [json.dumps(header)] + [json.dumps({"key": k, "row": r}) for k, r in rows.items()]
     (dest / "rows.jsonl").write_text("\n".join(lines) + "\n")
     rr = ResultsRun(dest, command="bench active", config=cfg, resume="always")
-    settings, methods = ba.SETTINGS, ba.METHODS
+    # the default run's methods, and any experiment that has rows (--methods ran it)
+    present = {r["method"] for r in rr.rows.values() if r}
+    settings = ba.SETTINGS
+    methods = [m for m in ba.METHODS if m in ba.DEFAULT_METHODS or m in present]
     res = {"queries": cfg["counts"], "settings": {"config": cfg, "merged_from": [str(s) for s in sources]}}
     res.update(ba.summarize(rr.rows, settings, methods, cfg["users"], cfg["seed"]))
     n_real = cfg["users"] if cfg.get("quick") else ba.real_user_count(cfg["users"], len(cfg.get("data") or []))

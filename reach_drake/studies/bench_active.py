@@ -149,8 +149,9 @@ METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated"
 # the committed active.json, which the default run with --reference-level 0 reproduces (it
 # predates the references' level shift) but for the calibrate method
 EXPERIMENTS = [m for m in METHODS if m.endswith(("_bma", "_hybrid"))] + ["bald_references"]
-# what a run without --methods computes; the committed studies/results/active.json is this
-# set but calibrate (added later; its rows: studies/results/active_calibrate.json)
+# what a run without --methods computes; the committed studies/results/active_level.json is
+# this set (and bald_references) at the default reference level; active.json predates
+# calibrate and the level shift
 DEFAULT_METHODS = [m for m in METHODS if m not in EXPERIMENTS]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
