@@ -23,8 +23,16 @@ README, "Reference users").
 Perturbation (:func:`perturb`; constants generic, not fitted to any subject): a random
 shift of every joint by N(0, 6 deg) (the generator's ``bound_noise_deg``) and stretch by
 a log-normal factor (sigma 0.1) about the box centre, applied to the whole field, so the
-fitted coupling pattern keeps its shape. As with generated users, perturbations whose
-16^4 envelope is empty (< 0.2% of the grid) or in several pieces are redrawn.
+fitted coupling pattern keeps its shape, and a whole-boundary level shift b ~ N(0, 12
+deg) (:data:`DEFAULT_LEVEL_DEG`: the same pattern reaching uniformly further or less far;
+the reference fields are distance-like, so b moves the boundary by about b). As with
+generated users, perturbations whose 16^4 envelope is empty (< 0.2% of the grid) or in
+several pieces are redrawn.
+
+Who is the user's own person (:func:`own_subjects`): the references record their
+recordings' fingerprints, so a reference fitted from the user's recording is left out
+whatever the file is called, and a person's other arms are left out by ``SubjectN`` only
+within the references' own dataset.
 
 The shipped file ``reach_drake/data/references.npz`` holds the fits of the four arms in
 ``../shared/data/learning_rom`` (Keyvanian et al., IEEE Humanoids 2023; public repository
