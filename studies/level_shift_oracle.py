@@ -52,13 +52,16 @@ def main(argv=None) -> int:
         truth = pack(fit_envelope(r.q, name=r.name).occupancy(16)[None])[0]
         left_out = own_subjects_in_folder(refs, recs, r.subject)
         row = {"fixed": {}, "random": {}}
-        params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0, exclude_subjects=left_out, level_deg=0.0)
-        f = evaluate_grid(params, 16)
-        for b in SHIFTS:
-            row["fixed"][f"{b:g}"] = float(iou_packed(pack(f + b >= 0), truth).max())
-        for lv in levels:
+        for lv in levels:  # 0 first: its fields also give the fixed shifts
             params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0, exclude_subjects=left_out, level_deg=lv)
-            row["random"][f"{lv:g}"] = float(iou_packed(pack(occupancy_grid(params, 16)), truth).max())
+            if lv == 0.0:
+                f = evaluate_grid(params, 16)
+                for b in SHIFTS:
+                    row["fixed"][f"{b:g}"] = float(iou_packed(pack(f + b >= 0), truth).max())
+                del f
+                row["random"]["0"] = row["fixed"]["0"]  # the same bank, unshifted
+            else:
+                row["random"][f"{lv:g}"] = float(iou_packed(pack(occupancy_grid(params, 16)), truth).max())
         out["arms"][r.name] = row
         print(f"{r.name}: fixed " + " ".join(f"{k}:{v:.3f}" for k, v in row["fixed"].items())
               + " | random " + " ".join(f"{k} deg:{v:.3f}" for k, v in row["random"].items()), flush=True)

@@ -196,8 +196,9 @@ def calibrate_setup(cfg, real: bool):
     from ..scenario import Scenario, refs_in_bank
 
     sc = Scenario()
-    sc = replace(sc, participant=replace(sc.participant, source="real" if real else sc.participant.source))
-    with_refs = refs_in_bank(sc) if real else bool(sc.references.enabled)
+    if real:
+        sc = replace(sc, participant=replace(sc.participant, source="real"))
+    with_refs = refs_in_bank(sc)
     out = replace(cfg, **asdict(sc.belief))
     if with_refs and sc.references.acquisition is not None:
         out = replace(out, acquisition=sc.references.acquisition)
@@ -709,11 +710,12 @@ def run(args) -> int:
         for s in settings:  # which references each test subject's bank holds (cheap: names only)
             subs = sorted({real_subject[e.name] for e in real_envs}) if s in REAL_SETTINGS else [None]
             for sub in subs:
-                names = sorted({r.name for r in refs if r.subject not in left_out(sub)})
+                gone = left_out(sub)
+                names = sorted({r.name for r in refs if r.subject not in gone})
                 if names:
                     results["settings"]["references"]["banks"][sub or "generated users"] = names
                 if sub is not None:
-                    results["settings"]["references"]["left_out"][sub] = sorted(left_out(sub))
+                    results["settings"]["references"]["left_out"][sub] = sorted(gone)
 
     def reference_pool(subject):
         """The latent bank plus the references of everyone but ``subject``'s person."""
@@ -825,8 +827,10 @@ def run(args) -> int:
     beliefs = {}  # one per bank and configuration, reset per user: the tables and the
     # fast engine's policy tree (a few seconds at N = 10,000) are built once
 
+    calibrate_as = {real: calibrate_setup(cfg, real) for real in (False, True)}  # real -> (config, refs?)
+
     def with_refs(method, real):
-        return method in _REFERENCE_BELIEFS or (method == "calibrate" and calibrate_setup(cfg, real)[1])
+        return method in _REFERENCE_BELIEFS or (method == "calibrate" and calibrate_as[real][1])
 
     def belief_for(method, subject=None, real=False):
         k = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
@@ -837,7 +841,7 @@ def run(args) -> int:
         if k not in beliefs:
             mcfg = replace(cfg, acquisition="bald") if method in ("bald", "bald_references") else cfg
             if method == "calibrate":
-                mcfg = calibrate_setup(cfg, real)[0]
+                mcfg = calibrate_as[real][0]
             prior = None
             if with_refs(method, real):
                 rpool = reference_pool(subject)[0]
