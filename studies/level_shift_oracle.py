@@ -12,8 +12,8 @@ reference bank reaches with each real arm (the bank's oracle; the shipped spread
 * ``random``: banks drawn with ``level_deg`` = 0 (the bank before it) and
   ``references.DEFAULT_LEVEL_DEG`` (each copy its own b ~ N(0, level_deg)).
 
-About two minutes; a diagnosis, nothing is fitted or shipped. ``--out`` is written once,
-at the end (``"complete": true``).
+About 2.5 minutes; a diagnosis, nothing is fitted or shipped. ``--out`` is rewritten
+atomically after each arm, with ``"complete": false`` until the last (no resume: rerun it).
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ def main(argv=None) -> int:
     refs = load_references(None)
     levels = sorted({0.0, float(DEFAULT_LEVEL_DEG)})
     out = {"shifts_rad": list(SHIFTS), "levels_deg": levels, "per_reference": DEFAULT_PER_REFERENCE,
-           "arms": {}, "command": " ".join(["studies/level_shift_oracle.py"] + (argv or sys.argv[1:]))}
+           "arms": {}, "command": " ".join(["studies/level_shift_oracle.py"] + (argv or sys.argv[1:])),
+           "complete": False}
     for r in recs:
         truth = pack(fit_envelope(r.q, name=r.name).occupancy(16)[None])[0]
         left_out = own_subjects_in_folder(refs, recs, r.subject)
@@ -63,6 +64,8 @@ def main(argv=None) -> int:
             else:
                 row["random"][f"{lv:g}"] = float(iou_packed(pack(occupancy_grid(params, 16)), truth).max())
         out["arms"][r.name] = row
+        if a.out is not None:
+            atomic_write_json(a.out, out)
         print(f"{r.name}: fixed " + " ".join(f"{k}:{v:.3f}" for k, v in row["fixed"].items())
               + " | random " + " ".join(f"{k} deg:{v:.3f}" for k, v in row["random"].items()), flush=True)
     arms = out["arms"].values()
