@@ -265,18 +265,34 @@ def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
     as before it existed.
     Box sides are then kept inside Q with a span of at least 0.05 rad.
     """
-    if params.batch_shape:
-        raise ValueError("perturb takes a single field, not a batch")
     if not level_deg >= 0:
         raise ValueError(f"level_deg must be >= 0; got {level_deg!r}")
     n = int(n)
-    c = (params.lower + params.upper) / 2
     d = rng.normal(0.0, np.deg2rad(shift_deg), (n, 4))
     st = np.exp(rng.normal(0.0, stretch_sigma, (n, 4)))
+    b = rng.normal(0.0, np.deg2rad(level_deg), (n, 1)) if level_deg > 0 else None
+    return perturb_with(params, d, st, b, space=space)
+
+
+def perturb_with(params: FieldParams, shifts, stretches, levels=None, *,
+                 space: JointSpace = SPACE) -> FieldParams:
+    """:func:`perturb`'s map with given draws: copy k of the single field ``params`` under
+    per-joint shifts ``shifts[k]`` [rad] and stretch factors ``stretches[k]`` (both (n, 4))
+    and, unless ``levels`` is None, the level shift ``levels[k]`` [rad] ((n, 1)).
+    :func:`perturb` is this map at random draws."""
+    if params.batch_shape:
+        raise ValueError("perturb takes a single field, not a batch")
+    d = np.atleast_2d(np.asarray(shifts, dtype=float))
+    st = np.atleast_2d(np.asarray(stretches, dtype=float))
+    n = d.shape[0]
+    if d.shape != (n, 4) or st.shape != (n, 4) or not np.all(st > 0):
+        raise ValueError(f"shifts and stretches must be (n, 4), stretches > 0; got shapes "
+                         f"{d.shape}, {st.shape}")
+    c = (params.lower + params.upper) / 2
     lo = c + st * (params.lower - c) + d
     hi = c + st * (params.upper - c) + d
-    if level_deg > 0:
-        b = rng.normal(0.0, np.deg2rad(level_deg), (n, 1))
+    if levels is not None:
+        b = np.asarray(levels, dtype=float).reshape(n, 1)
         lo, hi = lo - b, hi + b / params.weights
     lo = np.clip(lo, space.lower, space.upper - 0.05)
     hi = np.clip(hi, lo + 0.05, space.upper)

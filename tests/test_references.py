@@ -11,6 +11,7 @@ from reach_drake.references import (
     own_subjects,
     own_subjects_in_folder,
     perturb,
+    perturb_with,
     prior_logits,
     reference_bank,
     save_references,
@@ -65,6 +66,29 @@ def test_perturb_maps_the_whole_field():
     np.testing.assert_allclose(prims(wide[k], qk), prims(p, q), atol=1e-9)
     with pytest.raises(ValueError, match="single field"):
         perturb(wide, 2, np.random.default_rng(0))
+
+
+def test_perturb_with_is_perturbs_map_at_given_draws():
+    p = _field()
+    rng = np.random.default_rng(5)
+    d, st, b = rng.normal(0, 0.1, (3, 4)), np.exp(rng.normal(0, 0.1, (3, 4))), rng.normal(0, 0.2, (3, 1))
+    got = perturb_with(p, d, st, b)
+
+    class Draws:  # hands perturb the draws above, in its order (shifts, log-stretches, levels)
+        def __init__(self):
+            self.z = [d, np.log(st), b]
+
+        def normal(self, mean, sd, shape):
+            return self.z.pop(0).reshape(shape)
+    want = perturb(p, 3, Draws(), level_deg=1.0)
+    for k in ("lower", "upper", "centers", "scales", "rotations"):
+        np.testing.assert_allclose(getattr(got, k), getattr(want, k), rtol=0, atol=1e-12)
+    # no level: the same copies as a level of 0
+    np.testing.assert_array_equal(perturb_with(p, d, st).lower, perturb_with(p, d, st, np.zeros((3, 1))).lower)
+    with pytest.raises(ValueError, match=r"\(n, 4\)"):
+        perturb_with(p, d[:, :3], st)
+    with pytest.raises(ValueError, match="stretches > 0"):
+        perturb_with(p, d, -st)
 
 
 def test_reference_bank_leaves_subjects_out_and_keeps_one_piece():
