@@ -179,15 +179,29 @@ def load_learning_rom(path: str | Path) -> RomRecording:
     )
 
 
+# (resolved path, size, mtime in ns) -> fingerprint, or None for a file that is not a
+# readable recording: a study's sessions ask about the same folder once per participant
+_FOLDER_PRINTS: dict[tuple[str, int, int], str | None] = {}
+
+
 def folder_fingerprints(folder: str | Path) -> list[str]:
     """:func:`recording_fingerprint` of every readable recording in ``folder`` (files that
-    are not readable recordings are skipped: this only asks which data the folder holds)."""
+    are not readable recordings are skipped: this only asks which data the folder holds).
+    Each file is read once per process while its size and modification time stay the same."""
     out = []
     for f in sorted(Path(folder).glob("*.mat")):
         try:
-            out.append(load_learning_rom(f).fingerprint)
-        except InputFileError:
+            st = f.stat()
+        except OSError:
             continue
+        k = (str(f.resolve()), st.st_size, st.st_mtime_ns)
+        if k not in _FOLDER_PRINTS:
+            try:
+                _FOLDER_PRINTS[k] = load_learning_rom(f).fingerprint
+            except InputFileError:
+                _FOLDER_PRINTS[k] = None
+        if _FOLDER_PRINTS[k] is not None:
+            out.append(_FOLDER_PRINTS[k])
     return out
 
 

@@ -1,5 +1,7 @@
 """Tests of reach_drake.references: real-envelope fits as the belief's reference users."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -218,6 +220,14 @@ def test_shipped_references_know_their_recordings(data_dir, tmp_path):
     copy = load_learning_rom(lab / "ROM_Subject3_impairedL_Active.mat")
     assert copy.fingerprint == recs[0].fingerprint != other.fingerprint
     assert folder_fingerprints(lab) == [other.fingerprint, copy.fingerprint]
+    # a file rewritten in place is read again (the cache is keyed by size and mtime)
+    path = lab / "ROM_Subject0_healthyR_Active.mat"
+    scipy.io.savemat(path, {"ROM_Subject0_healthyR_Active": raw + 2.0})
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    rewritten = load_learning_rom(path).fingerprint
+    assert rewritten != other.fingerprint
+    assert folder_fingerprints(lab) == [rewritten, copy.fingerprint]
     assert own_subjects(refs, "Subject0", [other.fingerprint], [other.fingerprint]) == set()
     assert own_subjects(refs, "Subject3", [copy.fingerprint], [copy.fingerprint]) == {"Subject0", "Subject3"}
 
