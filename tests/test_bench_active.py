@@ -446,3 +446,18 @@ def test_references_or_recordings_of_only_the_users_own_subject_are_a_recorded_f
         assert ("no real envelope of a subject other than Subject0" if f["method"] == "nearest_real"
                 else "every reference is excluded") in f["error"]
     assert "rows failed" in capsys.readouterr().out  # and the command says so
+
+
+def test_plot_styles_tell_every_method_apart():
+    """active.png: no two methods share a colour and a line style (tab10 alone repeated
+    its colours past ten methods: gp_classifier and calibrate were drawn alike), and an
+    estimate on another method's sessions keeps that method's colour."""
+    from reach_drake.studies.bench_active import METHODS, plot_styles
+
+    st = plot_styles()
+    assert set(st) == set(METHODS)
+    pairs = [(tuple(c), str(ls)) for c, ls in st.values()]
+    assert len(set(pairs)) == len(METHODS)
+    assert st["ours_references_residual"][0] == st["ours_references"][0]
+    assert st["ours_references_residual"][1] != st["ours_references"][1]
+    assert st["calibrate"][0] != st["gp_classifier"][0]

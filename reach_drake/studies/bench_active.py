@@ -993,6 +993,27 @@ def run(args) -> int:
     return 0
 
 
+def plot_styles() -> dict:
+    """method -> (colour, line style) of ``active.png``: one colour per method with a
+    colour of its own (tab10, then Dark2: there are more than ten), dashed for an oracle;
+    another estimate from a method's sessions (residual, expected IoU, model averaging) or
+    a session that starts as another's (hybrid) takes its base method's colour and a line
+    style of its kind."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1)), "_hybrid": (0, (5, 1))}
+    base_of = {**_DERIVED, **_HYBRID}
+    variant = {m: styles.get(m[m.rfind("_"):]) if m in base_of else None for m in METHODS}
+    palette = [plt.cm.tab10(i) for i in range(10)] + [plt.cm.Dark2(i) for i in range(8)]
+    own = [m for m in METHODS if variant[m] is None]
+    color = {m: palette[i % len(palette)] for i, m in enumerate(own)}
+    return {m: (color[base_of[m]], variant[m]) if variant[m] else
+            (color[m], "--" if m.startswith("oracle") else "-") for m in METHODS}
+
+
 def _plot(results, settings, path):
     import matplotlib
 
@@ -1001,17 +1022,10 @@ def _plot(results, settings, path):
 
     fig, axes = plt.subplots(1, len(settings), figsize=(5 * len(settings), 4), squeeze=False)
     x = results["queries"]
-    # one colour per method; another estimate from a method's sessions (residual, expected
-    # IoU, model averaging) or a session that starts as another's (hybrid) takes its base
-    # method's colour and a line style
-    styles = {"_residual": ":", "_eiou": "-.", "_bma": (0, (3, 1, 1, 1, 1, 1)), "_hybrid": (0, (5, 1))}
-    base_of = {**_DERIVED, **_HYBRID}
+    colors = plot_styles()
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
-            variant = styles.get(m[m.rfind("_"):]) if m in base_of else None
-            own = base_of[m] if variant else m
-            color = plt.cm.tab10(METHODS.index(own) % 10) if own in METHODS else None
-            ls = variant or ("--" if m.startswith("oracle") else "-")
+            color, ls = colors.get(m, (None, "-"))
             (line,) = ax.plot(x, c, label=m, color=color, ls=ls)
             ci = results.get("ci95", {}).get(setting, {}).get(m)
             if ci is not None and not m.startswith("oracle"):
@@ -1026,7 +1040,8 @@ def _plot(results, settings, path):
     for ax in axes[0]:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
-    axes[0][-1].legend(handles.values(), handles.keys(), fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    # beside the panels, not over the last one's curves
+    fig.legend(handles.values(), handles.keys(), fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
