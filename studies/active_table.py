@@ -1,6 +1,6 @@
 """Print the README's Fig. 5 table from a ``reach-drake bench active`` results.json.
 
-    .venv/bin/python studies/active_table.py out/active/results.json [--at 0,10,20,50,100] [--paired-at 20]
+    .venv/bin/python studies/active_table.py out/active/results.json [--at 0,10,20,50,100] [--paired-at 20] [--methods A,B]
 
 One row per setting and method: mean IoU [95% CI] at each query count (an oracle, the
 best bank member, only at 0: it asks nothing), users done, and the paired 95% CI of
@@ -16,7 +16,9 @@ def main(argv=None) -> int:
     ap.add_argument("results")
     ap.add_argument("--at", default="0,10,20,50,100", help="query counts (default: %(default)s)")
     ap.add_argument("--paired-at", type=int, default=20, help="default: %(default)s")
+    ap.add_argument("--methods", default="", help="comma list: only these methods' rows (default: every method)")
     a = ap.parse_args(argv)
+    only = {m for m in a.methods.split(",") if m}
     d = json.load(open(a.results))
     qs = d["queries"]
     at = [int(x) for x in a.at.split(",") if int(x) in qs]
@@ -26,6 +28,8 @@ def main(argv=None) -> int:
     settings = [k for k in ("in_distribution", "out_of_distribution", "real", "real_misspecified") if k in d]
     for setting in settings:
         for method, curve in d.get(setting, {}).items():
+            if only and method not in only:
+                continue
             ci = d.get("ci95", {}).get(setting, {}).get(method)
             n = d.get("users_done", {}).get(setting, {}).get(method, "?")
             cells = []
