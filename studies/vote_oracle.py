@@ -208,13 +208,16 @@ def main(argv=None) -> int:
     recs = load_learning_rom_dir(a.data_dir)
     refs = load_references(None)
     truths = []  # (label, kind, truth occupancy, truth field on the pool, bank name, bits, F)
+    ref_banks = {}  # left-out subjects -> (bits, F): one bank per subject, not per arm
     for r in recs:
         env = fit_envelope(r.q, name=r.name)
         truth, f_pool = env.decision(q) >= 0, SignedDistanceEnvelope(env).f(pool_q)
-        params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0,
-                                   exclude_subjects=own_subjects_in_folder(refs, recs, r.subject))
-        ref_bits = np.concatenate([latent_bits, pack(occupancy_grid(params))])
-        ref_F = np.concatenate([latent_F, evaluate_bank(params, pool_q).astype(latent_F.dtype)])
+        gone = frozenset(own_subjects_in_folder(refs, recs, r.subject))
+        if gone not in ref_banks:
+            params, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=0, exclude_subjects=gone)
+            ref_banks[gone] = (np.concatenate([latent_bits, pack(occupancy_grid(params))]),
+                               np.concatenate([latent_F, evaluate_bank(params, pool_q).astype(latent_F.dtype)]))
+        ref_bits, ref_F = ref_banks[gone]
         truths += [(r.name, "real", truth, f_pool, "latent", latent_bits, latent_F),
                    (r.name, "real", truth, f_pool, "latent+references", ref_bits, ref_F)]
     if a.generated:
