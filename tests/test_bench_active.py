@@ -461,3 +461,34 @@ def test_plot_styles_tell_every_method_apart():
     assert st["ours_references_residual"][0] == st["ours_references"][0]
     assert st["ours_references_residual"][1] != st["ours_references"][1]
     assert st["calibrate"][0] != st["gp_classifier"][0]
+
+
+def test_people_who_keep_every_reference_share_one_reference_bank(tmp_path, monkeypatch):
+    """A folder of other people (none of them a reference's) builds the reference bank
+    once, not once per person: at full size a bank takes 0.3 GB and each belief on it
+    0.7 (entropy) to 1.2 GB (BALD with the lapse), so one bank per person would need
+    more than 24 GB for a dozen people."""
+    import scipy.io
+
+    import reach_drake.references as references
+
+    built = []
+    real_bank = references.reference_bank
+
+    def counting(*a, **k):
+        built.append(sorted(k.get("exclude_subjects", ())))
+        return real_bank(*a, **k)
+    monkeypatch.setattr(references, "reference_bank", counting)
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    for name, src in (("ROM_Subject2_healthyR_Active", "ROM_Subject0_healthyR_Active"),
+                      ("ROM_Subject3_impairedR_Active", "ROM_Subject1_impairedR_Active")):
+        raw = scipy.io.loadmat(DATA / f"{src}.mat")[src]
+        scipy.io.savemat(lab / f"{name}.mat", {name: raw[::2] + 0.5})  # another person's data
+    out = tmp_path / "bench"
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(lab), "--settings", "real",
+                 "--methods", "ours_references,calibrate", "--per-reference", "2"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["settings"]["references"]["left_out"] == {"Subject2": [], "Subject3": []}
+    assert built == [[]]  # one bank for both people
+    assert "failures" not in res and len(res["real"]["calibrate"]) == len(res["queries"])

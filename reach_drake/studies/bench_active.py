@@ -591,7 +591,9 @@ def run(args) -> int:
     level = _reference_level(args)  # the references' level-shift spread [deg]
     if not level >= 0:
         raise UserError(f"--reference-level must be >= 0 degrees; got {level}")
-    refs, per_ref, ref_banks = None, None, {}  # ref_banks: excluded subject -> (pool, bits)
+    # ref_banks: the reference subjects left out -> (pool, bits); one per distinct set, so
+    # the many people of a folder whose references are all kept share one bank and belief
+    refs, per_ref, ref_banks = None, None, {}
     if _NEED_REFERENCES & set(methods):
         from ..references import DEFAULT_PER_REFERENCE, load_references
         try:
@@ -694,12 +696,20 @@ def run(args) -> int:
     grid_norm = SPACE.normalize(SPACE.grid(16)) if need_grid else None
     n_cells = 16**4
 
+    gone_of = {}
+
     def left_out(subject):
         """The reference subjects that are ``subject``'s person (references.own_subjects:
         by the recordings' fingerprints, and by name within the references' dataset)."""
         from ..references import own_subjects_in_folder
 
-        return own_subjects_in_folder(refs, recs, subject)
+        if subject not in gone_of:
+            gone_of[subject] = own_subjects_in_folder(refs, recs, subject)
+        return gone_of[subject]
+
+    def bank_key(subject):
+        """What ``subject``'s reference bank depends on: the references' subjects it leaves out."""
+        return frozenset(left_out(subject) & {r.subject for r in refs})
 
     if refs is not None:
         results["settings"]["references"] = {
@@ -721,13 +731,14 @@ def run(args) -> int:
         """The latent bank plus the references of everyone but ``subject``'s person."""
         from ..references import reference_bank
 
-        if subject not in ref_banks:
+        k = bank_key(subject)
+        if k not in ref_banks:
             ref_params, names = reference_bank(refs, per_ref, seed=args.seed,
-                                               exclude_subjects=left_out(subject), level_deg=level)
+                                               exclude_subjects=sorted(k), level_deg=level)
             F_ref = evaluate_bank(ref_params, pool_q).astype(F.dtype)
-            ref_banks[subject] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
-                                  np.concatenate([bits, pack(occupancy_grid(ref_params))]))
-        return ref_banks[subject]
+            ref_banks[k] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
+                            np.concatenate([bits, pack(occupancy_grid(ref_params))]))
+        return ref_banks[k]
 
     def observed(belief):
         """The session's queried pool indices and outcomes."""
@@ -834,10 +845,10 @@ def run(args) -> int:
 
     def belief_for(method, subject=None, real=False):
         k = {"bald": "bald", "raw_parameter": "raw"}.get(method, "latent")
-        if method == "calibrate":
-            k = (method, subject, real)
+        if method == "calibrate":  # beliefs on the same bank are shared (reset per user)
+            k = (method, bank_key(subject) if with_refs(method, real) else None, real)
         elif method in _REFERENCE_BELIEFS:
-            k = (method, subject)
+            k = (method, bank_key(subject))
         if k not in beliefs:
             mcfg = replace(cfg, acquisition="bald") if method in ("bald", "bald_references") else cfg
             if method == "calibrate":
