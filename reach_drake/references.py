@@ -517,7 +517,10 @@ def with_references(model, *, file=None, per_reference: int = DEFAULT_PER_REFERE
     extra, names = reference_bank(refs, per_reference, seed=seed, exclude_subjects=exclude_subjects,
                                   level_deg=level)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
-    key = f"refs_{digest}_{per_reference}_{seed}_" + "-".join(sorted(exclude_subjects))
+    # names only the subjects the bank lacks (a participant's own name that no reference
+    # carries changes nothing), so two participants with the same bank get the same key
+    gone = sorted(set(exclude_subjects) & {r.subject for r in refs})
+    key = f"refs_{digest}_{per_reference}_{seed}_" + "-".join(gone)
     if level:  # the bank's members depend on it (the key names cached occupancies)
         key += f"_level{level:g}"
     return ReferenceBank(model, extra, names, key)

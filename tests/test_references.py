@@ -251,3 +251,19 @@ def test_level_shift_moves_the_whole_boundary_by_b():
     np.testing.assert_array_equal(moved.centers, plain.centers)  # the pattern itself is not moved
     with pytest.raises(ValueError, match="level_deg"):
         perturb(field, 2, np.random.default_rng(0), level_deg=-1.0)
+
+
+def test_with_references_key_names_only_the_subjects_the_bank_lacks():
+    """Two participants whose banks are equal get the same key: excluding a name that no
+    reference carries (the participant's own SubjectN in another dataset) changes nothing."""
+    from reach_drake.latent import load_model
+    from reach_drake.references import with_references
+
+    model = load_model(None)
+    plain = with_references(model, per_reference=2)
+    other = with_references(model, per_reference=2, exclude_subjects=["Subject7"])
+    assert other.key == plain.key and other.num_embeddings == plain.num_embeddings
+    np.testing.assert_array_equal(other.decode().lower, plain.decode().lower)
+    s0 = with_references(model, per_reference=2, exclude_subjects=["Subject0", "Subject7"])
+    assert s0.key != plain.key and s0.key.endswith("Subject0_level12")
+    assert s0.num_embeddings == plain.num_embeddings - 4  # Subject0's two arms, 2 members each
