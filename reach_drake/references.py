@@ -292,7 +292,10 @@ def perturb_with(params: FieldParams, shifts, stretches, levels=None, *,
     lo = c + st * (params.lower - c) + d
     hi = c + st * (params.upper - c) + d
     if levels is not None:
-        b = np.asarray(levels, dtype=float).reshape(n, 1)
+        b = np.asarray(levels, dtype=float)
+        if b.size != n:
+            raise ValueError(f"levels must hold one level per copy ({n}); got shape {b.shape}")
+        b = b.reshape(n, 1)
         lo, hi = lo - b, hi + b / params.weights
     lo = np.clip(lo, space.lower, space.upper - 0.05)
     hi = np.clip(hi, lo + 0.05, space.upper)

@@ -22,7 +22,7 @@ of the same session:
   outcomes plus log N(z; 0, I) (Powell's method from z = 0); the best of them.
 
 Nothing here is tuned: the objective is the belief's own likelihood, the prior the bank's
-own spread, the search settings fixed before the first run. About 6 minutes on one core
+own spread, the search settings fixed before the first run. About 7 minutes on one core
 (most of it the Powell searches). ``--out`` is rewritten atomically after each user, with
 ``"complete": false`` until the last (no resume: rerun it).
 """
@@ -30,6 +30,7 @@ own spread, the search settings fixed before the first run. About 6 minutes on o
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import time
 from dataclasses import replace
@@ -77,7 +78,9 @@ def main(argv=None) -> int:
     envs = [fit_envelope(r.q, name=r.name) for r in recs]
     subject_of = {r.name: r.subject for r in recs}
     users = ba._users(a.setting, len(envs) * a.seeds, seed, envs, subject_of)
-    spread = np.deg2rad([6.0] * 4), 0.1, np.deg2rad(DEFAULT_LEVEL_DEG)  # references.perturb's
+    bank_defaults = inspect.signature(reference_bank).parameters  # the shipped bank's spread
+    spread = (np.deg2rad([bank_defaults["shift_deg"].default] * 4), bank_defaults["stretch_sigma"].default,
+              np.deg2rad(DEFAULT_LEVEL_DEG))
 
     def member(z, base):
         d, s, b = spread

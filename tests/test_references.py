@@ -91,6 +91,8 @@ def test_perturb_with_is_perturbs_map_at_given_draws():
         perturb_with(p, d[:, :3], st)
     with pytest.raises(ValueError, match="stretches > 0"):
         perturb_with(p, d, -st)
+    with pytest.raises(ValueError, match="one level per copy"):
+        perturb_with(p, d, st, b[:2])
 
 
 def test_reference_bank_leaves_subjects_out_and_keeps_one_piece():
