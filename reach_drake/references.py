@@ -517,8 +517,6 @@ def with_references(model, *, file=None, per_reference: int = DEFAULT_PER_REFERE
     level = DEFAULT_LEVEL_DEG if level_deg is None else float(level_deg)
     path = Path(file) if file is not None else DEFAULT_REFERENCES
     refs = load_references(path)
-    extra, names = reference_bank(refs, per_reference, seed=seed, exclude_subjects=exclude_subjects,
-                                  level_deg=level)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     # names only the subjects the bank lacks (a participant's own name that no reference
     # carries changes nothing), so two participants with the same bank get the same key
@@ -526,4 +524,15 @@ def with_references(model, *, file=None, per_reference: int = DEFAULT_PER_REFERE
     key = f"refs_{digest}_{per_reference}_{seed}_" + "-".join(gone)
     if level:  # the bank's members depend on it (the key names cached occupancies)
         key += f"_level{level:g}"
+    if key not in _BANKS:  # deterministic from the key: drawn once per process
+        if len(_BANKS) >= 4:
+            _BANKS.pop(next(iter(_BANKS)))
+        _BANKS[key] = reference_bank(refs, per_reference, seed=seed, exclude_subjects=gone, level_deg=level)
+    extra, names = _BANKS[key]
     return ReferenceBank(model, extra, names, key)
+
+
+# with_references' reference members by bank key (the file's content hash and every
+# argument of the draw), so a study's sessions of the same bank draw it once: drawing the
+# shipped references takes ~10 s (the one-piece check of every perturbation)
+_BANKS: dict[str, tuple[FieldParams, list[str]]] = {}

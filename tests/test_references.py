@@ -269,3 +269,29 @@ def test_with_references_key_names_only_the_subjects_the_bank_lacks():
     s0 = with_references(model, per_reference=2, exclude_subjects=["Subject0", "Subject7"])
     assert s0.key != plain.key and s0.key.endswith("Subject0_level12")
     assert s0.num_embeddings == plain.num_embeddings - 4  # Subject0's two arms, 2 members each
+
+
+def test_with_references_draws_each_bank_once_per_process(monkeypatch):
+    """A study's sessions with the same bank reuse its draw (about 10 s for the shipped
+    references); another bank is drawn anew, and the cache is bounded."""
+    import reach_drake.references as references
+    from reach_drake.latent import load_model
+
+    calls = []
+    real = references.reference_bank
+
+    def counting(*a, **k):
+        calls.append(k.get("exclude_subjects"))
+        return real(*a, **k)
+    monkeypatch.setattr(references, "reference_bank", counting)
+    monkeypatch.setattr(references, "_BANKS", {})
+    model = load_model(None)
+    first = references.with_references(model, per_reference=3)
+    again = references.with_references(model, per_reference=3, exclude_subjects=["Subject7"])  # the same bank
+    assert len(calls) == 1 and again.key == first.key
+    np.testing.assert_array_equal(again.decode().centers, first.decode().centers)
+    references.with_references(model, per_reference=3, exclude_subjects=["Subject1"])
+    assert calls == [[], ["Subject1"]]
+    for n in (4, 5, 6, 7):
+        references.with_references(model, per_reference=n)
+    assert len(references._BANKS) == 4
