@@ -55,6 +55,11 @@ from .space import SPACE, JointSpace
 REFERENCES_VERSION = "1.0"
 DEFAULT_REFERENCES = Path(__file__).parent / "data" / "references.npz"
 DEFAULT_PER_REFERENCE = 500
+DEFAULT_SHIFT_DEG = 6.0
+"""Default SD of a perturbed copy's per-joint shift [deg] (:func:`perturb`; the
+generator's ``bound_noise_deg``)."""
+DEFAULT_STRETCH_SIGMA = 0.1
+"""Default SD of the log of a perturbed copy's per-joint stretch (:func:`perturb`)."""
 DEFAULT_LEVEL_DEG = 12.0
 """Default spread (SD) of the references' whole-boundary level shift (:func:`perturb`
 ``level_deg``) [deg]: a reference's copies are the recorded person's pattern reaching
@@ -236,6 +241,14 @@ def own_subjects(refs: list[Reference], subject: str | None, fingerprints=(),
     return out
 
 
+def subjects_left_out(refs: list[Reference], subjects) -> list[str]:
+    """The subjects of ``refs`` among ``subjects`` (sorted): what excluding ``subjects``
+    takes out of a bank of ``refs``. A name no reference carries (e.g. a participant's own
+    ``SubjectN`` in another dataset) takes out nothing, so two exclusions with the same
+    result name the same bank."""
+    return sorted(set(subjects) & {r.subject for r in refs})
+
+
 def own_subjects_in_folder(refs: list[Reference], recordings, subject: str | None) -> set[str]:
     """:func:`own_subjects` for ``subject``, one of the people of a folder whose
     recordings (:class:`~reach_drake.envelopes.RomRecording`) are ``recordings``."""
@@ -244,7 +257,8 @@ def own_subjects_in_folder(refs: list[Reference], recordings, subject: str | Non
 
 
 def perturb(params: FieldParams, n: int, rng: np.random.Generator, *,
-            shift_deg: float = 6.0, stretch_sigma: float = 0.1, level_deg: float = 0.0,
+            shift_deg: float = DEFAULT_SHIFT_DEG, stretch_sigma: float = DEFAULT_STRETCH_SIGMA,
+            level_deg: float = 0.0,
             space: JointSpace = SPACE) -> FieldParams:
     """``n`` copies of one field under random per-joint shifts and stretches (a batch).
 
@@ -331,7 +345,7 @@ def _concat(batches: list[FieldParams]) -> FieldParams:
 
 def reference_bank(refs: list[Reference], per_reference: int = DEFAULT_PER_REFERENCE, *,
                    seed: int = 0, exclude_subjects=(), min_volume: float = 0.002,
-                   shift_deg: float = 6.0, stretch_sigma: float = 0.1,
+                   shift_deg: float = DEFAULT_SHIFT_DEG, stretch_sigma: float = DEFAULT_STRETCH_SIGMA,
                    level_deg: float = DEFAULT_LEVEL_DEG,
                    space: JointSpace = SPACE) -> tuple[FieldParams, list[str]]:
     """``per_reference`` members per reference whose subject is not in
@@ -518,9 +532,7 @@ def with_references(model, *, file=None, per_reference: int = DEFAULT_PER_REFERE
     path = Path(file) if file is not None else DEFAULT_REFERENCES
     refs = load_references(path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
-    # names only the subjects the bank lacks (a participant's own name that no reference
-    # carries changes nothing), so two participants with the same bank get the same key
-    gone = sorted(set(exclude_subjects) & {r.subject for r in refs})
+    gone = subjects_left_out(refs, exclude_subjects)  # equal banks, equal keys
     key = f"refs_{digest}_{per_reference}_{seed}_" + "-".join(gone)
     if level:  # the bank's members depend on it (the key names cached occupancies)
         key += f"_level{level:g}"

@@ -30,7 +30,6 @@ own spread, the search settings fixed before the first run. About 7 minutes on o
 from __future__ import annotations
 
 import argparse
-import inspect
 import sys
 import time
 from dataclasses import replace
@@ -59,8 +58,9 @@ def main(argv=None) -> int:
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.field import FieldParams, evaluate, evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
-    from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, load_references,
-                                        own_subjects_in_folder, perturb_with, prior_logits, reference_bank)
+    from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, DEFAULT_SHIFT_DEG,
+                                        DEFAULT_STRETCH_SIGMA, load_references, own_subjects_in_folder,
+                                        perturb_with, prior_logits, reference_bank)
     from reach_drake.results import atomic_write_json
     from reach_drake.studies import bench_active as ba
 
@@ -78,9 +78,7 @@ def main(argv=None) -> int:
     envs = [fit_envelope(r.q, name=r.name) for r in recs]
     subject_of = {r.name: r.subject for r in recs}
     users = ba._users(a.setting, len(envs) * a.seeds, seed, envs, subject_of)
-    bank_defaults = inspect.signature(reference_bank).parameters  # the shipped bank's spread
-    spread = (np.deg2rad([bank_defaults["shift_deg"].default] * 4), bank_defaults["stretch_sigma"].default,
-              np.deg2rad(DEFAULT_LEVEL_DEG))
+    spread = np.deg2rad([DEFAULT_SHIFT_DEG] * 4), DEFAULT_STRETCH_SIGMA, np.deg2rad(DEFAULT_LEVEL_DEG)  # the bank's
 
     def member(z, base):
         d, s, b = spread

@@ -709,7 +709,9 @@ def run(args) -> int:
 
     def bank_key(subject):
         """What ``subject``'s reference bank depends on: the references' subjects it leaves out."""
-        return frozenset(left_out(subject) & {r.subject for r in refs})
+        from ..references import subjects_left_out
+
+        return tuple(subjects_left_out(refs, left_out(subject)))
 
     if refs is not None:
         results["settings"]["references"] = {
@@ -734,7 +736,7 @@ def run(args) -> int:
         k = bank_key(subject)
         if k not in ref_banks:
             ref_params, names = reference_bank(refs, per_ref, seed=args.seed,
-                                               exclude_subjects=sorted(k), level_deg=level)
+                                               exclude_subjects=k, level_deg=level)
             F_ref = evaluate_bank(ref_params, pool_q).astype(F.dtype)
             ref_banks[k] = (CandidatePool(pool_q, np.concatenate([F, F_ref])),
                             np.concatenate([bits, pack(occupancy_grid(ref_params))]))
