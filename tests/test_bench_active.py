@@ -465,9 +465,9 @@ def test_plot_styles_tell_every_method_apart():
 
 def test_people_who_keep_every_reference_share_one_reference_bank(tmp_path, monkeypatch):
     """A folder of other people (none of them a reference's) builds the reference bank
-    once, not once per person: at full size a bank takes 0.3 GB and each belief on it
-    0.7 (entropy) to 1.2 GB (BALD with the lapse), so one bank per person would need
-    more than 24 GB for a dozen people."""
+    once, not once per person: at full size (studies/bank_costs.py) a bank takes about
+    0.2 GiB and each belief on it 0.7 (entropy) to 1.2 GiB (BALD), so one bank per person
+    held about 2 GiB per person, a 24 GiB machine's memory for a dozen people."""
     import scipy.io
 
     import reach_drake.references as references
