@@ -53,6 +53,10 @@ belief:
   # reaches some just outside. 0.05 (Wichmann & Hill 2001's range, not tuned) raised
   # the final IoU on real arms from 0.230 to 0.319, generated 0.663 -> 0.675 (README).
   lapse: 0.05
+  # Which outcomes a lapse produces (BeliefConfig.lapse_mode): coin (successes and
+  # failures, lapse / 2 each) or miss (failures only: the person may miss a target
+  # they can reach, never reach one beyond their range of motion).
+  lapse_mode: coin
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
@@ -77,6 +81,12 @@ references:
   # arms (0.398 -> 0.430); with the latent bank alone it lowered the Diagram's generated
   # participants (0.700 -> 0.678), so they keep entropy (README "BALD with the references").
   acquisition: bald
+  # Lapse mode while the references are in the bank (null: belief.lapse_mode). miss
+  # (a lapse only makes a reachable target fail) raised the default method on the real
+  # arms in bench active (20 queries +0.011 [+0.007, +0.014], 100 queries +0.067) and in
+  # the Diagram (0.482 -> 0.504); generated participants keep coin until measured
+  # (README "A miss-only lapse").
+  lapse_mode: miss
 
 pool:
   grid_n: 8                 # candidates: cell centres of the 8^4 grid ...

@@ -88,6 +88,7 @@ _FLUSH = 1e-19
 _TIE = 1e-12  # acquisition scores this close to the best [nats] tie; the lowest index wins
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
+_LAPSE_MODES = ("coin", "miss")
 
 
 # --------------------------------------------------------------------- elementwise math
@@ -111,12 +112,25 @@ def binary_entropy(p) -> np.ndarray:
     return entr(p) + entr(1.0 - p)
 
 
-def lapsed(p, lapse: float):
-    """The success probability with a lapse rate: lapse / 2 + (1 - lapse) p (p unchanged at
-    lapse 0). Increasing in p and fixed at 1/2, so it maps an interval of p to one."""
+def lapsed(p, lapse: float, mode: str = "coin"):
+    """The success probability with a lapse rate (p unchanged at lapse 0).
+
+    ``mode`` ``"coin"``: lapse / 2 + (1 - lapse) p, a coin flip with probability ``lapse``
+    (increasing in p and fixed at 1/2). ``"miss"``: (1 - lapse) p, a reachable target
+    missed with probability ``lapse`` and an unreachable one never reached beyond the
+    sigmoid's shell. Both are increasing in p, so they map an interval of p to one."""
     if not lapse:
         return p
-    return lapse / 2 + (1.0 - lapse) * np.asarray(p, dtype=float)
+    guess = lapse / 2 if mode == "coin" else 0.0
+    return guess + (1.0 - lapse) * np.asarray(p, dtype=float)
+
+
+def lapse_peak(lapse: float, mode: str = "coin") -> float:
+    """The lapse-free p at which the lapsed outcome is a fair coin (its entropy's peak):
+    1/2 for ``"coin"``, 1 / (2 (1 - lapse)) for ``"miss"``."""
+    if not lapse or mode == "coin":
+        return 0.5
+    return min(0.5 / (1.0 - lapse), 1.0)
 
 
 def _entropy_interval(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -257,6 +271,18 @@ class BeliefConfig:
             H[p_bar_eps] - E_i H[p_i_eps] (p_eps = epsilon / 2 + (1 - epsilon) p): the
             members' outcome entropies no longer vanish far from their boundaries, so
             BALD's picks do change.
+        lapse_mode: which outcomes a lapse produces. ``"coin"`` (default, above): both,
+            epsilon / 2 each. ``"miss"``: only failures, p(y = 1 | q, z) = (1 - epsilon)
+            sigmoid(f(q) / gamma): a person may miss a target they can reach (a stall, a
+            slip, fatigue) but cannot reach one beyond their range of motion, so an
+            observed success outside a member's envelope costs it the full sigmoid
+            penalty (growing with the distance) and an observed failure inside at most
+            log(1 / epsilon) nats. In Wichmann & Hill's psychometric function
+            gamma_g + (1 - gamma_g - lambda) F this is guess rate 0 and lapse rate
+            epsilon (``"coin"``: both epsilon / 2). The entropy acquisition stays on the
+            lapse-free p_bar (Eq. 12: the boundary's uncertainty, where p_bar = 1/2);
+            BALD scores the lapsed outcome, whose fair-coin point is then
+            p_bar = 1 / (2 (1 - epsilon)) (:func:`lapse_peak`).
         blas_threads: BLAS threads while an engine works (restored afterwards); None
             leaves the process setting. 1 by default: most of the fast engine's products
             are small and latency-bound, and a second thread on a shared 2-core machine
@@ -277,6 +303,7 @@ class BeliefConfig:
     blas_threads: int | None = 1
     forgetting: float = 1.0
     lapse: float = 0.0
+    lapse_mode: str = "coin"
 
     def __post_init__(self):
         if not (np.isfinite(self.gamma) and self.gamma > 0):
@@ -302,6 +329,8 @@ class BeliefConfig:
             raise ValueError(f"forgetting must be in (0, 1]; got {self.forgetting!r}")
         if not (np.isfinite(self.lapse) and 0 <= self.lapse < 1):
             raise ValueError(f"lapse must be in [0, 1); got {self.lapse!r}")
+        if self.lapse_mode not in _LAPSE_MODES:
+            raise ValueError(f"lapse_mode must be one of {_LAPSE_MODES}; got {self.lapse_mode!r}")
         if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads
                                               or self.blas_threads < 1):
             raise ValueError(f"blas_threads must be a positive integer or None; "
@@ -448,11 +477,11 @@ def _active_rows(w: np.ndarray, z: float, rel: float = 1e-15) -> np.ndarray:
 
 def _exact_columns(FT: np.ndarray, cols: np.ndarray, w: np.ndarray, z: float, gamma: float,
                    *, rows: np.ndarray | None = None, bald: bool = False, var: bool = False,
-                   lapse: float = 0.0, chunk: int = 256) -> dict[str, np.ndarray]:
+                   lapse: float = 0.0, lapse_mode: str = "coin", chunk: int = 256) -> dict[str, np.ndarray]:
     """p_bar, f_bar (and E_i H[p_i], Var f) at pool columns ``cols`` from the definition.
 
     p_bar is the lapse-free predictive; E_i H[p_i] is of each member's outcome probability
-    with the lapse rate ``lapse`` (:func:`lapsed`)."""
+    with the lapse rate ``lapse`` of kind ``lapse_mode`` (:func:`lapsed`)."""
     out = {"p": np.empty(len(cols)), "f": np.empty(len(cols))}
     if bald:
         out["e"] = np.empty(len(cols))
@@ -467,7 +496,7 @@ def _exact_columns(FT: np.ndarray, cols: np.ndarray, w: np.ndarray, z: float, ga
         fb = (f @ wr) / z
         out["f"][s:s + chunk] = fb
         if bald:
-            out["e"][s:s + chunk] = (binary_entropy(lapsed(sig, lapse)) @ wr) / z
+            out["e"][s:s + chunk] = (binary_entropy(lapsed(sig, lapse, lapse_mode)) @ wr) / z
         if var:
             out["var"][s:s + chunk] = np.maximum(((f - fb[:, None]) ** 2) @ wr / z, 0.0)
     return out
@@ -487,7 +516,7 @@ def _score(p, e, cfg: BeliefConfig) -> np.ndarray:
     BALD's mutual information of the outcome, lapse included. The entropy leaves the lapse
     out: it maps p_bar affinely about 1/2, so the order is the same."""
     if cfg.acquisition == "bald":
-        return binary_entropy(lapsed(p, cfg.lapse)) - e
+        return binary_entropy(lapsed(p, cfg.lapse, cfg.lapse_mode)) - e
     return binary_entropy(p)
 
 
@@ -513,7 +542,7 @@ class _DenseEngine:
         for s in range(0, pool.size, 256):
             self.ST64[s:s + 256] = expit(_scaled(self.FT64[s:s + 256], cfg.gamma))
             if self.HT64 is not None:
-                self.HT64[s:s + 256] = binary_entropy(lapsed(self.ST64[s:s + 256], cfg.lapse))
+                self.HT64[s:s + 256] = binary_entropy(lapsed(self.ST64[s:s + 256], cfg.lapse, cfg.lapse_mode))
         self._stats = None
 
     def sync(self, l: np.ndarray, monotone: bool = False) -> None:
@@ -626,7 +655,7 @@ class _FastEngine:
         for s in range(0, m, step):
             self.colmax[s:s + step] = np.abs(self.FT[s:s + step]).max(axis=1)
             sig = expit(_scaled(self.FT[s:s + step], cfg.gamma))
-            h = binary_entropy(lapsed(sig, cfg.lapse)) if self.bald else None
+            h = binary_entropy(lapsed(sig, cfg.lapse, cfg.lapse_mode)) if self.bald else None
             sig[sig < _FLUSH] = 0.0
             self.ST[s:s + step] = sig
             self.S[:, s:s + step] = sig.T
@@ -635,9 +664,11 @@ class _FastEngine:
                 h[h < _FLUSH] = 0.0
                 self.HT[s:s + step] = h
                 self.H[:, s:s + step] = h.T
-        # the smallest outcome entropy a member can have: 0, or H(lapse / 2) with a lapse
-        # (below every float32 table entry)
-        self.h_floor = float(binary_entropy(cfg.lapse / 2)) * (1 - 4 * _U32) if self.bald else 0.0
+        # the smallest outcome entropy a member can have: 0, or H(lapse / 2) with a coin
+        # lapse (below every float32 table entry); a miss lapse leaves p = 0 at 0
+        coin = cfg.lapse_mode == "coin"
+        self.h_floor = float(binary_entropy(cfg.lapse / 2)) * (1 - 4 * _U32) if self.bald and coin else 0.0
+        self.p_peak = lapse_peak(cfg.lapse, cfg.lapse_mode)  # where the lapsed outcome is a coin
         self.m_slack = 0.0
         self.rows: np.ndarray | None = None  # kept rows in table order; None = all rows
         self._cap = int(0.6 * n)  # compact table capacity (rows); more kept rows use S itself
@@ -877,7 +908,7 @@ class _FastEngine:
             np.abs(k, out=k)
         else:
             lo, hi, elo = self._bulk_bounds()
-            k = elo - binary_entropy(lapsed(np.clip(0.5, lo, hi), self.cfg.lapse))
+            k = elo - binary_entropy(lapsed(np.clip(self.p_peak, lo, hi), self.cfg.lapse, self.cfg.lapse_mode))
         k[~eligible] = np.inf
         return k
 
@@ -894,8 +925,9 @@ class _FastEngine:
             lo = np.maximum(np.maximum(a, -b), 0.0)
             hi = np.maximum(-a, b)  # = max(|a|, |b|) as a <= b
             return lo, hi
-        eps = self.cfg.lapse  # lapsed() is increasing: it maps the interval of p_bar
-        hlo, hhi = _entropy_interval(lapsed(np.clip(plo, 0.0, 1.0), eps), lapsed(np.clip(phi, 0.0, 1.0), eps))
+        eps, mode = self.cfg.lapse, self.cfg.lapse_mode  # lapsed() is increasing: it maps the interval of p_bar
+        hlo, hhi = _entropy_interval(lapsed(np.clip(plo, 0.0, 1.0), eps, mode),
+                                     lapsed(np.clip(phi, 0.0, 1.0), eps, mode))
         return elo - hhi, ehi - hlo
 
     def _verify32(self, cols: np.ndarray):
@@ -1082,7 +1114,7 @@ class _FastEngine:
         if ties.size > 1:  # equal to float32 precision: decide from the float64 definition
             ties = np.sort(ties)
             ex = _exact_columns(self.FT, ties, self.w, self.z, cfg.gamma, bald=self.bald,
-                                rows=self.vrows, lapse=cfg.lapse)
+                                rows=self.vrows, lapse=cfg.lapse, lapse_mode=cfg.lapse_mode)
             score = _score(ex["p"], ex.get("e"), cfg)
             n_ties, i = int(ties.size), _first_best(score)
             ties, p = ties[[i]], ex["p"][[i]]
@@ -1247,13 +1279,19 @@ class Belief:
     def log_likelihood(self, f, y) -> np.ndarray:
         """log p(y | q, z_i) of Eq. (13) for field values f (N,) at q: log sigmoid(+-f / gamma),
         with a lapse rate epsilon (``BeliefConfig.lapse``) log(epsilon / 2 + (1 - epsilon)
-        sigmoid(+-f / gamma))."""
+        sigmoid(+-f / gamma)); with ``lapse_mode="miss"`` log((1 - epsilon) sigmoid(f / gamma))
+        for a success and log(epsilon + (1 - epsilon) sigmoid(-f / gamma)) for a failure."""
         y = _check_outcome(y)
         z = _scaled(f, self.config.gamma if y == 1 else -self.config.gamma)
         ll = log_sigmoid(z, overwrite=True)
         eps = self.config.lapse
         if eps > 0:
-            ll = np.logaddexp(ll + math.log1p(-eps), math.log(eps / 2), out=ll)
+            if self.config.lapse_mode == "coin":
+                ll = np.logaddexp(ll + math.log1p(-eps), math.log(eps / 2), out=ll)
+            elif y == 1:
+                ll = np.add(ll, math.log1p(-eps), out=ll)
+            else:
+                ll = np.logaddexp(ll + math.log1p(-eps), math.log(eps), out=ll)
         return ll
 
     @property
@@ -1453,7 +1491,7 @@ class Belief:
         rows = _active_rows(w, z)
         return _exact_columns(self.pool.FT, np.arange(self.pool.size), w, z, self.config.gamma,
                               rows=None if rows.size == w.size else rows, bald=bald, var=var,
-                              lapse=self.config.lapse)
+                              lapse=self.config.lapse, lapse_mode=self.config.lapse_mode)
 
     def engine_state(self):
         """The selection engine's carried-over work (the fast engine's compact-table rows,

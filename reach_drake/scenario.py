@@ -154,6 +154,10 @@ class BeliefSettings:
     # 0.05 in the Diagram: simulated reaching misses some targets inside the envelope
     # (measured in the README, "A lapse rate in the likelihood").
     lapse: float = 0.05
+    # Which outcomes a lapse produces (BeliefConfig.lapse_mode): "coin" (successes and
+    # failures, lapse / 2 each) or "miss" (failures only: a target the person can reach
+    # may be missed, one beyond their range of motion is never reached).
+    lapse_mode: str = "coin"
 
     def to_config(self) -> BeliefConfig:
         return BeliefConfig(**dataclasses.asdict(self))
@@ -191,6 +195,12 @@ class ReferenceSettings:
     # it lowered the Diagram's generated participants, who keep belief.acquisition (README,
     # "BALD with the references").
     acquisition: str | None = "bald"
+    # The lapse mode while the references are in the bank (null = belief.lapse_mode).
+    # "miss" (failures only) raised bench active's default method on the real arms
+    # (paired, both outcome models, and the Diagram's real arms 0.482 -> 0.504); not yet
+    # measured on generated participants in the Diagram, who keep belief.lapse_mode
+    # (README "A miss-only lapse").
+    lapse_mode: str | None = "miss"
 
 
 def participant_own_subjects(file, about: dict) -> set[str]:
@@ -322,6 +332,8 @@ class Scenario:
                "must be null or >= 0", lv)
         _check(self.references.acquisition in (None, "entropy", "bald"), "references.acquisition",
                "must be null, entropy or bald", self.references.acquisition)
+        _check(self.references.lapse_mode in (None, "coin", "miss"), "references.lapse_mode",
+               "must be null, coin or miss", self.references.lapse_mode)
         _check(self.pool.grid_n >= 2, "pool.grid_n", "must be >= 2", self.pool.grid_n)
         _check(np.isfinite(self.pool.max_reach) and self.pool.max_reach > 0, "pool.max_reach",
                "must be > 0", self.pool.max_reach)
@@ -697,6 +709,8 @@ def add_calibration(builder: DiagramBuilder, *, scenario: Scenario, plant, panda
     belief_config = scenario.belief.to_config()
     if with_refs and refs.acquisition is not None:
         belief_config = dataclasses.replace(belief_config, acquisition=refs.acquisition)
+    if with_refs and refs.lapse_mode is not None:
+        belief_config = dataclasses.replace(belief_config, lapse_mode=refs.lapse_mode)
     half = 0.5 * session.period
     belief = builder.AddNamedSystem("belief", BeliefSystem(
         pool=pool, config=belief_config, period=session.period, offset=half, profiler=profiler))

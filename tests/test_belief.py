@@ -433,11 +433,60 @@ def test_bald_with_a_lapse_rate_scores_the_mutual_information_of_the_lapsed_outc
     assert np.abs(plain.acquisition_scores()[ok] - want[ok]).max() > 1e-3
 
 
+def test_a_miss_lapse_caps_failures_but_not_successes_outside_the_envelope():
+    """lapse_mode="miss": p(y = 1) = (1 - eps) sigmoid(f / gamma) by hand; a member 2 rad
+    inside that fails loses at most log(1 / eps) nats, one 2 rad outside that succeeds
+    loses the full sigmoid penalty (the coin lapse capped both at log(2 / eps))."""
+    from scipy.special import expit
+
+    f = np.array([-2.0, -0.05, 0.0, 0.05, 2.0])
+    pool = pool_of(np.stack([f, -f, f[::-1]]).T, seed=3)
+    eps = 0.05
+    miss = Belief(pool, BeliefConfig(tree_depth=0, lapse=eps, lapse_mode="miss"))
+    coin = Belief(pool, BeliefConfig(tree_depth=0, lapse=eps))
+    s = expit(f / 0.05)
+    np.testing.assert_allclose(miss.log_likelihood(f, 1), np.log((1 - eps) * s), rtol=1e-12)
+    np.testing.assert_allclose(miss.log_likelihood(f, 0), np.log(eps + (1 - eps) * (1 - s)), rtol=1e-12)
+    assert miss.log_likelihood(f, 0)[-1] >= np.log(eps) - 1e-12  # a failure 2 rad inside
+    assert miss.log_likelihood(f, 1)[0] < -30 < coin.log_likelihood(f, 1)[0]  # a success 2 rad outside
+    # the posterior after a success far outside one member and inside the others
+    miss.update(0, 1)
+    coin.update(0, 1)
+    assert miss.weights[0] < 1e-6 < coin.weights[0]
+    with pytest.raises(ValueError, match="lapse_mode"):
+        BeliefConfig(lapse=eps, lapse_mode="guess")
+
+
+def test_bald_with_a_miss_lapse_scores_the_mutual_information_of_the_lapsed_outcome():
+    """H[p_bar_eps] - sum_i w_i H[p_i_eps] with p_eps = (1 - eps) p, by hand; the bulk
+    keys peak where the lapsed outcome is a coin, p_bar = 1 / (2 (1 - eps))."""
+    from scipy.special import expit
+
+    from reach_drake.belief import binary_entropy, lapse_peak, lapsed
+
+    assert lapse_peak(0.05, "miss") == pytest.approx(0.5 / 0.95) and lapse_peak(0.05, "coin") == 0.5
+    assert lapsed(lapse_peak(0.05, "miss"), 0.05, "miss") == pytest.approx(0.5)
+    rng = np.random.default_rng(5)
+    pool = pool_of(rng.normal(0.0, 0.3, (6, 40)), seed=7)
+    eps = 0.05
+    b = Belief(pool, BeliefConfig(tree_depth=0, lapse=eps, lapse_mode="miss", acquisition="bald",
+                                  delta=None, min_distance=0.0))
+    for j, y in ((3, 1), (11, 0)):
+        b.update(j, y)
+    w = b.weights
+    sig = (1 - eps) * expit(pool.F.astype(float) / 0.05)
+    want = binary_entropy(w @ sig) - w @ binary_entropy(sig)
+    got = b.acquisition_scores()
+    ok = np.isfinite(got)
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1e-10, atol=1e-12)
+
+
 @pytest.mark.parametrize("acquisition", ["entropy", "bald"])
-def test_fast_engine_picks_what_the_dense_engine_picks_with_a_lapse_rate(acquisition):
+@pytest.mark.parametrize("mode", ["coin", "miss"])
+def test_fast_engine_picks_what_the_dense_engine_picks_with_a_lapse_rate(acquisition, mode):
     rng = np.random.default_rng(8)
     pool = pool_of(rng.normal(-0.1, 0.4, (500, 300)), seed=4)
-    fast, dense = both(pool, lapse=0.05, tree_depth=3, acquisition=acquisition)
+    fast, dense = both(pool, lapse=0.05, lapse_mode=mode, tree_depth=3, acquisition=acquisition)
     pruned = 0
     for t in range(50):
         jd = int(dense.select_queries(1)[0])

@@ -394,14 +394,16 @@ def test_references_leave_out_the_users_person_not_everyone_called_so(quick, tmp
 
 def test_calibrate_is_what_calibrate_runs(quick, tmp_path):
     """The calibrate method: the default scenario's belief (lapse 0.05) -- for a real user
-    BALD over the bank with the references, i.e. bald_references --lapse 0.05, query for
-    query; for a generated user the latent bank with entropy queries."""
+    BALD over the bank with the references and a miss-only lapse, i.e. bald_references
+    --lapse 0.05 --lapse-mode miss, query for query; for a generated user the latent bank
+    with entropy queries and the coin lapse."""
     from reach_drake.belief import BeliefConfig
 
     real, with_refs = ba.calibrate_setup(BeliefConfig(gamma=0.2, lapse=0.0), True)
     assert with_refs and real.acquisition == "bald" and real.lapse == 0.05 and real.gamma == 0.05
+    assert real.lapse_mode == "miss"
     gen, with_refs = ba.calibrate_setup(BeliefConfig(), False)
-    assert not with_refs and gen.acquisition == "entropy" and gen.lapse == 0.05
+    assert not with_refs and gen.acquisition == "entropy" and gen.lapse == 0.05 and gen.lapse_mode == "coin"
     assert "calibrate" in ba.DEFAULT_METHODS
     rows = _rows(quick)
     for k, r in rows.items():
@@ -412,7 +414,7 @@ def test_calibrate_is_what_calibrate_runs(quick, tmp_path):
         assert r["curve"][0] == rows[k.replace("calibrate", base, 1)]["curve"][0]
     out = tmp_path / "bench"
     assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA), "--settings", "real",
-                 "--methods", "calibrate,bald_references", "--lapse", "0.05"]) == 0
+                 "--methods", "calibrate,bald_references", "--lapse", "0.05", "--lapse-mode", "miss"]) == 0
     rows2 = _rows(out)
     pairs = [(r, rows2[k.replace("calibrate", "bald_references", 1)]) for k, r in rows2.items()
              if r["method"] == "calibrate"]

@@ -439,3 +439,20 @@ def test_the_default_pool_keeps_only_presentable_targets_with_a_clear_path_from_
     assert presentable_mask(hand_positions_np(inside), p_WShoulder=shoulder, max_reach=0.93, min_height=0.02)[0]
     assert not pool_mask(inside, config=PoolConfig(), p_WShoulder=shoulder)[0]
     np.testing.assert_array_equal(pool_mask(q, config=PoolConfig(clear_path=False), p_WShoulder=shoulder), present)
+
+
+def test_a_miss_lapse_reaches_the_belief_and_the_planner(tiny_model):
+    """belief.lapse_mode: miss is the config of the Diagram's belief and planner, and the
+    belief system's update uses it (a success far outside a member is not capped)."""
+    text = "session: {num_queries: 2}\npool: {grid_n: 5}\nbelief: {lapse: 0.05, lapse_mode: miss}\n"
+    built = build_diagram(load_scenario(data=text), model=tiny_model)
+    assert built.belief.config.lapse_mode == built.planner.config.lapse_mode == "miss"
+    coin = build_diagram(load_scenario(data=text.replace("miss", "coin")), model=tiny_model)
+    assert coin.belief.config.lapse_mode == "coin"
+    from reach_drake.space import SPACE
+
+    q = SPACE.lower + 0.02 * SPACE.span  # a corner of the joint space: outside most members
+    miss_ll, coin_ll = built.belief._log_likelihood(q, 1), coin.belief._log_likelihood(q, 1)
+    assert (miss_ll < coin_ll).all() and coin_ll.min() >= np.log(0.025) - 1e-9 > miss_ll.min()
+    with pytest.raises(ValueError, match="lapse_mode"):
+        load_scenario(data="belief: {lapse_mode: guess}").validate()

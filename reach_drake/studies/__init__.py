@@ -12,7 +12,9 @@ _BELIEF_OPTIONS = {
     "min_distance": ("--min-distance", "minimum query distance, normalised units"),
     "tree_depth": ("--tree-depth", "the fast engine's policy-tree depth"),
     "lapse": ("--lapse", "the belief's lapse rate in [0, 1)"),
+    "lapse_mode": ("--lapse-mode", "the outcomes a lapse produces: coin (successes and failures) or miss (failures only)"),
 }
+_KINDS = {"tree_depth": int, "lapse_mode": str}
 
 
 def add_belief_arguments(p: argparse.ArgumentParser, names: tuple[str, ...],
@@ -21,7 +23,7 @@ def add_belief_arguments(p: argparse.ArgumentParser, names: tuple[str, ...],
     BeliefConfig's values; ``notes`` appends a sentence to an option's help."""
     for name in names:
         flag, text = _BELIEF_OPTIONS[name]
-        kind = int if name == "tree_depth" else float
+        kind = _KINDS.get(name, float)
         extra = f"; {notes[name]}" if notes and name in notes else ""
         p.add_argument(flag, dest=name, type=kind, default=None,
                        help=f"{text} (default: BeliefConfig){extra}")

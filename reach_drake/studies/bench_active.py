@@ -34,17 +34,18 @@ Methods (keys of ``results.json``):
   setting this measures how far other people's envelopes carry.
 * ``oracle_references`` -- the best IoU any single member of that extended bank reaches.
 * ``bald_references`` -- ``ours_references`` with BALD acquisition, the acquisition
-  ``calibrate`` uses while the references are in the bank (with ``--lapse 0.05``, its
-  configuration for a real participant); not in the default run (README "BALD with the
+  ``calibrate`` uses while the references are in the bank (with ``--lapse 0.05
+  --lapse-mode miss``, its configuration for a real participant); not in the default run (README "BALD with the
   references").
 * ``calibrate`` -- the method ``reach-drake calibrate`` runs, with the default scenario's
   settings (:func:`calibrate_setup`, read from :class:`reach_drake.scenario.Scenario`, so
   it follows the defaults when they change): its belief settings (lapse 0.05 included,
-  whatever ``--gamma`` / ``--eta`` / ``--delta`` / ``--lapse`` say), and for a real user
-  the bank with the references (as ``ours_references``: ``--references``,
-  ``--per-reference``, ``--reference-share``) and the references' acquisition (BALD);
-  for a generated user the latent bank and ``belief.acquisition`` (entropy). On the real
-  setting this is ``bald_references --lapse 0.05``. What the issue's targets for "the
+  whatever ``--gamma`` / ``--eta`` / ``--delta`` / ``--lapse`` / ``--lapse-mode`` say), and
+  for a real user the bank with the references (as ``ours_references``: ``--references``,
+  ``--per-reference``, ``--reference-share``), the references' acquisition (BALD) and
+  their lapse mode (miss); for a generated user the latent bank, ``belief.acquisition``
+  (entropy) and ``belief.lapse_mode`` (coin). On the real setting this is
+  ``bald_references --lapse 0.05 --lapse-mode miss``. What the issue's targets for "the
   default method" are measured on; only the pool is bench active's (uniform over Q, not
   the Panda's presentable one).
 * ``gp_classifier`` -- the generic tool a researcher would reach for instead (issue 15):
@@ -145,7 +146,7 @@ METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated"
 # methods outside the default run, which --methods still runs: the two model-choice pairs
 # (measured, not adopted: README "Letting the outcomes choose between the bank and a GP")
 # and BALD over the bank with references (README "BALD with the references": what
-# calibrate asks for a real participant; with --lapse 0.05 its configuration), added after
+# calibrate asks for a real participant; with --lapse 0.05 --lapse-mode miss its configuration), added after
 # the committed active.json, which the default run with --reference-level 0 reproduces (it
 # predates the references' level shift) but for the calibrate method
 EXPERIMENTS = [m for m in METHODS if m.endswith(("_bma", "_hybrid"))] + ["bald_references"]
@@ -202,6 +203,8 @@ def calibrate_setup(cfg, real: bool):
     out = replace(cfg, **asdict(sc.belief))
     if with_refs and sc.references.acquisition is not None:
         out = replace(out, acquisition=sc.references.acquisition)
+    if with_refs and sc.references.lapse_mode is not None:
+        out = replace(out, lapse_mode=sc.references.lapse_mode)
     return out, with_refs
 
 
@@ -242,7 +245,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "level_deg) [deg] (default: references.DEFAULT_LEVEL_DEG)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
-    add_belief_arguments(p, ("gamma", "eta", "delta", "lapse"), notes={
+    add_belief_arguments(p, ("gamma", "eta", "delta", "lapse", "lapse_mode"), notes={
         "gamma": "the simulated outcomes keep BeliefConfig's default",
         "lapse": "the simulated outcomes keep their own model"})
 

@@ -1,0 +1,7 @@
+# diagrams/calibration.yaml with a miss-only lapse (belief.lapse_mode: miss): a lapse
+# makes a reachable target fail, never an unreachable one succeed (README "A miss-only
+# lapse"). Every key left out is the default scenario's (tests/test_scenario.py checks
+# that diagrams/calibration.yaml states the defaults).
+
+belief:
+  lapse_mode: miss
