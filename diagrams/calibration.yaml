@@ -84,8 +84,8 @@ references:
   # Lapse mode while the references are in the bank (null: belief.lapse_mode). miss
   # (a lapse only makes a reachable target fail) raised the default method on the real
   # arms in bench active (20 queries +0.011 [+0.007, +0.014], 100 queries +0.067) and in
-  # the Diagram (0.482 -> 0.504); generated participants keep coin until measured
-  # (README "A miss-only lapse").
+  # the Diagram (0.482 -> 0.504); generated participants keep coin (Diagram 0.700 ->
+  # 0.694 with miss; README "A miss-only lapse").
   lapse_mode: miss
 
 pool:

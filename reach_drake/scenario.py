@@ -197,9 +197,9 @@ class ReferenceSettings:
     acquisition: str | None = "bald"
     # The lapse mode while the references are in the bank (null = belief.lapse_mode).
     # "miss" (failures only) raised bench active's default method on the real arms
-    # (paired, both outcome models, and the Diagram's real arms 0.482 -> 0.504); not yet
-    # measured on generated participants in the Diagram, who keep belief.lapse_mode
-    # (README "A miss-only lapse").
+    # (paired, both outcome models, and the Diagram's real arms 0.482 -> 0.504); generated
+    # participants keep belief.lapse_mode (Diagram 0.700 -> 0.694 with miss; README "A
+    # miss-only lapse").
     lapse_mode: str | None = "miss"
 
 
