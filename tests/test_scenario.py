@@ -343,11 +343,15 @@ def test_references_acquisition_applies_only_when_the_bank_holds_the_references(
     assert built.model.num_embeddings == 36  # the references are in the bank ...
     assert built.belief.config.acquisition == built.planner.config.acquisition == "bald"  # ... so BALD
     assert built.belief.config.lapse == 0.05
+    assert built.belief.config.lapse_mode == built.planner.config.lapse_mode == "miss"  # references.lapse_mode
     generated = build_diagram(load_scenario(data=text), model=tiny_model)  # latent bank only
     assert generated.model.num_embeddings == 30
     assert generated.belief.config.acquisition == generated.planner.config.acquisition == "entropy"
+    assert generated.belief.config.lapse_mode == generated.planner.config.lapse_mode == "coin"  # belief.lapse_mode
     with pytest.raises(ValueError, match="references.acquisition must be null, entropy or bald; got 'random'"):
         load_scenario(data="references: {acquisition: random}").validate()
+    with pytest.raises(ValueError, match="references.lapse_mode must be null, coin or miss; got 'guess'"):
+        load_scenario(data="references: {lapse_mode: guess}").validate()
     # the shipped calibration scenario: BALD for real participants, the paper's entropy otherwise
     default = load_scenario(filename=DEFAULT_SCENARIO_FILE)
     assert default.belief.acquisition == "entropy" and default.references.acquisition == "bald"
