@@ -435,6 +435,8 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
     kind = "presentable candidates" if scenario.pool.presentable_only else "candidates"
     log(f"model: {built.model.num_embeddings} embeddings; pool: {built.pool.size} {kind} "
         f"({scenario.pool.grid_n}^4 grid); built in {build_seconds:.1f} s")
+    bc = built.belief.config
+    log(f"belief: {bc.acquisition} queries, lapse {bc.lapse:g}" + (f" ({bc.lapse_mode})" if bc.lapse else ""))
 
     text_prior_info = None
     if scenario.participant.description:  # start from the text prior (reach_drake.priors)
