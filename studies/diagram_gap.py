@@ -29,7 +29,7 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
                                       "per_arm": {ARM: [iou@20 per seed]}}}, ...}
 
     .venv/bin/python studies/diagram_gap.py --out OUT [--data-dir DIR] [--seeds 5]
-        [--queries 20] [--ref-seeds 5] [--lapse L] [--acquisition entropy|bald]
+        [--queries 20] [--ref-seeds 5] [--lapse L] [--acquisition entropy|bald] [--lapse-mode coin|miss]
         [--arms NAME,NAME] [--resume]
 
 The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's
@@ -145,14 +145,17 @@ def session_key(pname: str, outcome: str, bank: str, arm: str, ref_seed: int, se
 
 
 def run_config(arms: list[str], data_dir, seeds: int, ref_seeds: int, queries: int, lapse: float,
-               acquisition: str = "entropy") -> dict:
+               acquisition: str = "entropy", lapse_mode: str = "coin") -> dict:
     """What decides the rows' values (a resume with anything else is refused; the arms'
-    order does not matter). The acquisition is recorded only when it is not the paper's
-    entropy, so runs made before the option existed still resume."""
+    order does not matter). The acquisition and the lapse mode are recorded only when they
+    are not the defaults (the paper's entropy, the coin lapse), so runs made before the
+    options existed still resume."""
     config = {"arms": sorted(arms), "data_dir": str(data_dir), "seeds": seeds, "ref_seeds": ref_seeds,
               "queries": queries, "lapse": lapse, "model": "shipped", "references": "shipped"}
     if acquisition != "entropy":
         config["acquisition"] = acquisition
+    if lapse_mode != "coin":
+        config["lapse_mode"] = lapse_mode
     return config
 
 
@@ -193,6 +196,9 @@ def main(argv=None) -> int:
     ap.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy",
                     help="the belief's acquisition in every cell (default: the paper's entropy; "
                          "calibrate uses BALD while the references are in the bank)")
+    ap.add_argument("--lapse-mode", choices=("coin", "miss"), default="coin",
+                    help="the outcomes a lapse produces in every cell (default: coin, the runs "
+                         "before the option; calibrate uses miss while the references are in the bank)")
     a = ap.parse_args(argv)
     a.lapse = diagram_lapse(ap, a.lapse)
     if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
@@ -224,12 +230,12 @@ def main(argv=None) -> int:
                      f"(there: {', '.join(r.name for r in recs)})")
         recs = [r for r in recs if r.name in wanted]
     config = run_config([r.name for r in recs], a.data_dir, a.seeds, a.ref_seeds, a.queries, a.lapse,
-                        a.acquisition)
+                        a.acquisition, a.lapse_mode)
     run = open_run(ap, a.out, "studies/diagram_gap.py", config, a.resume)
     arms = [r.name for r in recs]
     subjects = [r.subject for r in recs]
     pools = replay_pools()
-    cfg = BeliefConfig(lapse=a.lapse, acquisition=a.acquisition)
+    cfg = BeliefConfig(lapse=a.lapse, acquisition=a.acquisition, lapse_mode=a.lapse_mode)
     out = {"pools": {k: int(len(v)) for k, v in pools.items()}, "arms": arms,
            "seeds": a.seeds, "ref_seeds": a.ref_seeds, "queries": a.queries, "belief": vars(cfg),
            "command": " ".join(["studies/diagram_gap.py"] + (argv or sys.argv[1:]))}

@@ -10,7 +10,9 @@ better than the belief's own estimate.
 
 Protocol: ``bench active``'s real setting (every shared arm x 5 outcome seeds, the same
 pool, common random numbers, leave-one-subject-out references at the default level) and
-``calibrate``'s configuration (BALD, lapse 0.05). After 10 and 20 queries, three estimates
+``calibrate``'s configuration (BALD, lapse 0.05, and since the miss-only lapse became the
+real participants' default, its mode; the committed results predate it and used the coin
+lapse). After 10 and 20 queries, three estimates
 of the same session:
 
 * ``vote``: the belief's estimate (posterior vote >= 1/2; equals ``bench active``'s
@@ -54,7 +56,7 @@ def main(argv=None) -> int:
     from scipy.optimize import minimize
     from scipy.special import expit
 
-    from reach_drake.belief import Belief, BeliefConfig, CandidatePool
+    from reach_drake.belief import Belief, BeliefConfig, CandidatePool, lapsed
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
     from reach_drake.field import FieldParams, evaluate, evaluate_bank, occupancy_grid
     from reach_drake.latent import load_model
@@ -85,7 +87,7 @@ def main(argv=None) -> int:
         return perturb_with(base, (d * z[:4])[None], np.exp(s * z[4:8])[None], [[b * z[8]]])[0]
 
     def objective(z, base, x, y):
-        p = cfg.lapse / 2 + (1 - cfg.lapse) * expit(evaluate(member(z, base), x) / cfg.gamma)
+        p = lapsed(expit(evaluate(member(z, base), x) / cfg.gamma), cfg.lapse, cfg.lapse_mode)
         return -cfg.eta * float(np.where(y > 0, np.log(p), np.log1p(-p)).sum()) + 0.5 * float(z @ z)
 
     banks = {}

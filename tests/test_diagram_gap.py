@@ -109,3 +109,7 @@ def test_the_acquisition_enters_the_run_configuration_only_when_it_is_not_entrop
     assert "acquisition" not in base
     assert diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05, "entropy") == base
     assert diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05, "bald") == {**base, "acquisition": "bald"}
+    # likewise the lapse mode: coin (the runs before --lapse-mode) adds nothing
+    assert diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05, "entropy", "coin") == base
+    assert diagram_gap.run_config([ARM], "d", 5, 5, 20, 0.05, "bald", "miss") == {
+        **base, "acquisition": "bald", "lapse_mode": "miss"}
