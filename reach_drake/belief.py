@@ -514,7 +514,9 @@ def _first_best(scores: np.ndarray) -> int:
 def _score(p, e, cfg: BeliefConfig) -> np.ndarray:
     """Ungated acquisition score from p_bar (and E_i H[p_i] for BALD): entropy H[p_bar], or
     BALD's mutual information of the outcome, lapse included. The entropy leaves the lapse
-    out: it maps p_bar affinely about 1/2, so the order is the same."""
+    out: a coin lapse maps p_bar affinely about 1/2, so the order is the same; with a miss
+    lapse the entropy stays the paper's H[p_bar], the boundary's uncertainty
+    (:class:`BeliefConfig` ``lapse_mode``)."""
     if cfg.acquisition == "bald":
         return binary_entropy(lapsed(p, cfg.lapse, cfg.lapse_mode)) - e
     return binary_entropy(p)

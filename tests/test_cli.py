@@ -115,3 +115,12 @@ def test_other_exceptions_are_not_swallowed(fake_command):
 def test_exit_status_of_run_is_returned(fake_command):
     fake_command.behaviour = lambda: 3
     assert cli.main(["calibrate"]) == 3
+
+
+def test_a_bad_belief_option_names_the_value_before_any_work(tmp_path, capsys):
+    """--lapse-mode (and the other belief options) reach BeliefConfig's checks: a bad value
+    is one message naming it, and no output folder is made."""
+    out = tmp_path / "speed"
+    with pytest.raises(SystemExit, match="lapse_mode must be one of \\('coin', 'miss'\\); got 'guess'"):
+        cli.main(["bench", "speed", "--out", str(out), "--lapse-mode", "guess", "--quiet"])
+    assert not out.exists()

@@ -190,9 +190,9 @@ def run(args) -> int:
         raise UserError(f"--model {args.model}: no such file")
     if args.per_reference is not None and args.per_reference < 1:
         raise UserError(f"--per-reference must be >= 1; got {args.per_reference}")
+    fast_cfg = belief_config(args, acquisition=args.acquisition)  # a bad value: before the folder
     prepare_out_dir(args.out)  # before any timing
     out_file = args.out / "results.json"
-    fast_cfg = belief_config(args, acquisition=args.acquisition)
     # the dense reference runs at the process's thread count (its products are large)
     dense_cfg = replace(fast_cfg, method="dense", blas_threads=None)
     wall0 = time.perf_counter()
