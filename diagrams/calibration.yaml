@@ -57,6 +57,12 @@ belief:
   # failures, lapse / 2 each) or miss (failures only: the person may miss a target
   # they can reach, never reach one beyond their range of motion).
   lapse_mode: coin
+  # Lapse mode for a real participant (participant.source: real; null: lapse_mode).
+  # miss raised the default method on the real arms in bench active (20 queries +0.011
+  # [+0.007, +0.014], 100 queries +0.067; the latent bank alone too) and in the Diagram
+  # (0.482 -> 0.504 with the references, 0.116 -> 0.180 without); generated participants
+  # keep coin (Diagram 0.700 -> 0.694 with miss; README "A miss-only lapse").
+  lapse_mode_real: miss
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
@@ -81,12 +87,6 @@ references:
   # arms (0.398 -> 0.430); with the latent bank alone it lowered the Diagram's generated
   # participants (0.700 -> 0.678), so they keep entropy (README "BALD with the references").
   acquisition: bald
-  # Lapse mode while the references are in the bank (null: belief.lapse_mode). miss
-  # (a lapse only makes a reachable target fail) raised the default method on the real
-  # arms in bench active (20 queries +0.011 [+0.007, +0.014], 100 queries +0.067) and in
-  # the Diagram (0.482 -> 0.504); generated participants keep coin (Diagram 0.700 ->
-  # 0.694 with miss; README "A miss-only lapse").
-  lapse_mode: miss
 
 pool:
   grid_n: 8                 # candidates: cell centres of the 8^4 grid ...

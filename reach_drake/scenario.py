@@ -158,9 +158,21 @@ class BeliefSettings:
     # failures, lapse / 2 each) or "miss" (failures only: a target the person can reach
     # may be missed, one beyond their range of motion is never reached).
     lapse_mode: str = "coin"
+    # The lapse mode for a real participant (participant.source: real); null =
+    # lapse_mode. "miss" raised the default method on the real arms in bench active
+    # (paired, both outcome models, with and without the references) and in the Diagram
+    # (with the references 0.482 -> 0.504, the latent bank alone 0.116 -> 0.180), while on
+    # generated participants it was within noise (Diagram 0.700 -> 0.694), who keep
+    # lapse_mode (README "A miss-only lapse").
+    lapse_mode_real: str | None = "miss"
 
-    def to_config(self) -> BeliefConfig:
-        return BeliefConfig(**dataclasses.asdict(self))
+    def to_config(self, real: bool = False) -> BeliefConfig:
+        """The BeliefConfig for a generated participant, or with ``real`` for a real one."""
+        fields = dataclasses.asdict(self)
+        mode_real = fields.pop("lapse_mode_real")
+        if real and mode_real is not None:
+            fields["lapse_mode"] = mode_real
+        return BeliefConfig(**fields)
 
 
 @dataclass
@@ -195,12 +207,6 @@ class ReferenceSettings:
     # it lowered the Diagram's generated participants, who keep belief.acquisition (README,
     # "BALD with the references").
     acquisition: str | None = "bald"
-    # The lapse mode while the references are in the bank (null = belief.lapse_mode).
-    # "miss" (failures only) raised bench active's default method on the real arms
-    # (paired, both outcome models, and the Diagram's real arms 0.482 -> 0.504); generated
-    # participants keep belief.lapse_mode (Diagram 0.700 -> 0.694 with miss; README "A
-    # miss-only lapse").
-    lapse_mode: str | None = "miss"
 
 
 def participant_own_subjects(file, about: dict) -> set[str]:
@@ -321,6 +327,8 @@ class Scenario:
                "must be >= 0", s.noise_std_deg)
         _check(np.isfinite(s.latency) and s.latency >= 0, "sensor.latency", "must be >= 0", s.latency)
         _check(s.seed >= 0, "sensor.seed", "must be >= 0", s.seed)
+        _check(self.belief.lapse_mode_real in (None, "coin", "miss"), "belief.lapse_mode_real",
+               "must be null, coin or miss", self.belief.lapse_mode_real)
         try:
             self.belief.to_config()
         except ValueError as e:
@@ -332,8 +340,6 @@ class Scenario:
                "must be null or >= 0", lv)
         _check(self.references.acquisition in (None, "entropy", "bald"), "references.acquisition",
                "must be null, entropy or bald", self.references.acquisition)
-        _check(self.references.lapse_mode in (None, "coin", "miss"), "references.lapse_mode",
-               "must be null, coin or miss", self.references.lapse_mode)
         _check(self.pool.grid_n >= 2, "pool.grid_n", "must be >= 2", self.pool.grid_n)
         _check(np.isfinite(self.pool.max_reach) and self.pool.max_reach > 0, "pool.max_reach",
                "must be > 0", self.pool.max_reach)
@@ -706,11 +712,9 @@ def add_calibration(builder: DiagramBuilder, *, scenario: Scenario, plant, panda
     pool, pool_p_W = make_pool(model, config=scenario.pool, p_WShoulder=p_WShoulder,
                                target_offset=session.target_offset, body=profile.body,
                                rest=profile.band.rest)
-    belief_config = scenario.belief.to_config()
+    belief_config = scenario.belief.to_config(real=scenario.participant.source == "real")
     if with_refs and refs.acquisition is not None:
         belief_config = dataclasses.replace(belief_config, acquisition=refs.acquisition)
-    if with_refs and refs.lapse_mode is not None:
-        belief_config = dataclasses.replace(belief_config, lapse_mode=refs.lapse_mode)
     half = 0.5 * session.period
     belief = builder.AddNamedSystem("belief", BeliefSystem(
         pool=pool, config=belief_config, period=session.period, offset=half, profiler=profiler))

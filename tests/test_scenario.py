@@ -343,15 +343,25 @@ def test_references_acquisition_applies_only_when_the_bank_holds_the_references(
     assert built.model.num_embeddings == 36  # the references are in the bank ...
     assert built.belief.config.acquisition == built.planner.config.acquisition == "bald"  # ... so BALD
     assert built.belief.config.lapse == 0.05
-    assert built.belief.config.lapse_mode == built.planner.config.lapse_mode == "miss"  # references.lapse_mode
+    assert built.belief.config.lapse_mode == built.planner.config.lapse_mode == "miss"  # belief.lapse_mode_real
     generated = build_diagram(load_scenario(data=text), model=tiny_model)  # latent bank only
     assert generated.model.num_embeddings == 30
     assert generated.belief.config.acquisition == generated.planner.config.acquisition == "entropy"
     assert generated.belief.config.lapse_mode == generated.planner.config.lapse_mode == "coin"  # belief.lapse_mode
     with pytest.raises(ValueError, match="references.acquisition must be null, entropy or bald; got 'random'"):
         load_scenario(data="references: {acquisition: random}").validate()
-    with pytest.raises(ValueError, match="references.lapse_mode must be null, coin or miss; got 'guess'"):
-        load_scenario(data="references: {lapse_mode: guess}").validate()
+    with pytest.raises(ValueError, match="belief.lapse_mode_real must be null, coin or miss; got 'guess'"):
+        load_scenario(data="belief: {lapse_mode_real: guess}").validate()
+    # the rule follows the person, not the bank: a real participant without the references
+    # gets the miss lapse, and null keeps belief.lapse_mode
+    no_refs = text.replace("references: {", "references: {for_real_participants: false, ")
+    real_latent = build_diagram(load_scenario(data=no_refs + f"participant: {{source: real, envelope: "
+                                              f"ROM_Subject0_impairedR_Active, data_dir: '{REAL_DATA}'}}"),
+                                model=tiny_model)
+    assert real_latent.model.num_embeddings == 30 and real_latent.belief.config.lapse_mode == "miss"
+    coin = load_scenario(data=text.replace("lapse: 0.05}", "lapse: 0.05, lapse_mode_real: null}") + f"participant: "
+                         f"{{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{REAL_DATA}'}}")
+    assert build_diagram(coin, model=tiny_model).belief.config.lapse_mode == "coin"
     # the shipped calibration scenario: BALD for real participants, the paper's entropy otherwise
     default = load_scenario(filename=DEFAULT_SCENARIO_FILE)
     assert default.belief.acquisition == "entropy" and default.references.acquisition == "bald"

@@ -43,8 +43,8 @@ Methods (keys of ``results.json``):
   whatever ``--gamma`` / ``--eta`` / ``--delta`` / ``--lapse`` / ``--lapse-mode`` say), and
   for a real user the bank with the references (as ``ours_references``: ``--references``,
   ``--per-reference``, ``--reference-share``), the references' acquisition (BALD) and
-  their lapse mode (miss); for a generated user the latent bank, ``belief.acquisition``
-  (entropy) and ``belief.lapse_mode`` (coin). On the real setting this is
+  ``belief.lapse_mode_real`` (miss); for a generated user the latent bank,
+  ``belief.acquisition`` (entropy) and ``belief.lapse_mode`` (coin). On the real setting this is
   ``bald_references --lapse 0.05 --lapse-mode miss``. What the issue's targets for "the
   default method" are measured on; only the pool is bench active's (uniform over Q, not
   the Panda's presentable one).
@@ -200,11 +200,13 @@ def calibrate_setup(cfg, real: bool):
     if real:
         sc = replace(sc, participant=replace(sc.participant, source="real"))
     with_refs = refs_in_bank(sc)
-    out = replace(cfg, **asdict(sc.belief))
+    settings = asdict(sc.belief)  # the scenario's belief fields only (cfg keeps the engine's)
+    mode_real = settings.pop("lapse_mode_real")
+    if real and mode_real is not None:
+        settings["lapse_mode"] = mode_real  # the scenario's rule (BeliefSettings.to_config)
+    out = replace(cfg, **settings)
     if with_refs and sc.references.acquisition is not None:
         out = replace(out, acquisition=sc.references.acquisition)
-    if with_refs and sc.references.lapse_mode is not None:
-        out = replace(out, lapse_mode=sc.references.lapse_mode)
     return out, with_refs
 
 
