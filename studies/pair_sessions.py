@@ -50,18 +50,21 @@ def load_sessions(folder: Path) -> dict[str, float]:
 
 
 def pair(a: dict[str, float], b: dict[str, float], seed: int = 0) -> dict:
-    """The paired comparison of two {participant: final IoU} maps with the same keys."""
+    """The paired comparison of two {participant: final IoU} maps with the same keys; the
+    interval is ``bench_active.bootstrap_ci``'s paired one, each participant a cluster."""
+    from reach_drake.studies.bench_active import bootstrap_ci
+
     if set(a) != set(b):
         only = sorted(set(a) ^ set(b))
         raise SystemExit(f"the two sets hold different participants: {only}")
     names = sorted(a)
     xa, xb = np.array([a[n] for n in names]), np.array([b[n] for n in names])
     d = xb - xa
-    rng = np.random.default_rng(seed)
-    boot = d[rng.integers(d.size, size=(BOOTSTRAP, d.size))].mean(axis=1)
+    curves = {"ours": {i: [x] for i, x in enumerate(xa)}, "b": {i: [x] for i, x in enumerate(xb)}}
+    _, diff = bootstrap_ci(curves, list(range(len(names))), seed, BOOTSTRAP)
     return {"participants": names, "a_final_iou": xa.tolist(), "b_final_iou": xb.tolist(),
             "mean_a": float(xa.mean()), "mean_b": float(xb.mean()), "paired_mean": float(d.mean()),
-            "ci95_bootstrap_participants": [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))],
+            "ci95_bootstrap_participants": diff["b"][0],
             "better": int((d > 0).sum()), "worse": int((d < 0).sum())}
 
 
