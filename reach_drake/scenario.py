@@ -166,13 +166,18 @@ class BeliefSettings:
     # lapse_mode (README "A miss-only lapse").
     lapse_mode_real: str | None = "miss"
 
-    def to_config(self, real: bool = False) -> BeliefConfig:
-        """The BeliefConfig for a generated participant, or with ``real`` for a real one."""
+    def config_fields(self, real: bool = False) -> dict:
+        """These settings as BeliefConfig fields, for a generated participant or with
+        ``real`` for a real one (``lapse_mode_real`` replaces ``lapse_mode`` unless null)."""
         fields = dataclasses.asdict(self)
         mode_real = fields.pop("lapse_mode_real")
         if real and mode_real is not None:
             fields["lapse_mode"] = mode_real
-        return BeliefConfig(**fields)
+        return fields
+
+    def to_config(self, real: bool = False) -> BeliefConfig:
+        """The BeliefConfig for a generated participant, or with ``real`` for a real one."""
+        return BeliefConfig(**self.config_fields(real))
 
 
 @dataclass

@@ -124,7 +124,7 @@ import argparse
 import csv
 from collections import Counter
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 
 from . import add_belief_arguments, belief_config
 from pathlib import Path
@@ -200,11 +200,7 @@ def calibrate_setup(cfg, real: bool):
     if real:
         sc = replace(sc, participant=replace(sc.participant, source="real"))
     with_refs = refs_in_bank(sc)
-    settings = asdict(sc.belief)  # the scenario's belief fields only (cfg keeps the engine's)
-    mode_real = settings.pop("lapse_mode_real")
-    if real and mode_real is not None:
-        settings["lapse_mode"] = mode_real  # the scenario's rule (BeliefSettings.to_config)
-    out = replace(cfg, **settings)
+    out = replace(cfg, **sc.belief.config_fields(real))  # the scenario's fields; cfg keeps the engine's
     if with_refs and sc.references.acquisition is not None:
         out = replace(out, acquisition=sc.references.acquisition)
     return out, with_refs

@@ -465,8 +465,7 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
         "pool": {"size": built.pool.size, "grid_n": scenario.pool.grid_n},
         # the belief as built (references.acquisition replaces belief.acquisition while
         # the references are in the bank)
-        "belief": {"acquisition": built.belief.config.acquisition, "lapse": built.belief.config.lapse,
-                   "lapse_mode": built.belief.config.lapse_mode},
+        "belief": {"acquisition": bc.acquisition, "lapse": bc.lapse, "lapse_mode": bc.lapse_mode},
         "num_queries": session.num_queries,
         "observed": 0,
         "unpresented": 0,
