@@ -198,7 +198,7 @@ def main(argv=None) -> int:
                          "calibrate uses BALD while the references are in the bank)")
     ap.add_argument("--lapse-mode", choices=("coin", "miss"), default="coin",
                     help="the outcomes a lapse produces in every cell (default: coin, the runs "
-                         "before the option; calibrate uses miss while the references are in the bank)")
+                         "before the option; calibrate uses miss for a real participant)")
     a = ap.parse_args(argv)
     a.lapse = diagram_lapse(ap, a.lapse)
     if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
