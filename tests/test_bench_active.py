@@ -150,15 +150,20 @@ def test_model_averaged_estimates_ride_on_their_base_methods_sessions(quick):
 def test_hybrid_sessions_are_their_base_methods_until_they_hand_over(quick):
     """ours_hybrid / ours_references_hybrid ask the base method's queries and give its
     estimate until the hand-over, which is tested first after query HYBRID_FIRST_CHECK
-    (the --quick run's last); a session that never hands over is the base's."""
-    n = 0
+    (the --quick run's last); a session that never hands over is the base's. Some
+    sessions of the quick run do hand over (the bank misses the real arms), and there the
+    GP's estimate replaces the bank's: the last value changes in at least one of them."""
+    n, changed = 0, []
     for r, base in _with_base(quick, "_hybrid", ba._HYBRID):
         assert r["switched_at"] in (None, ba.HYBRID_FIRST_CHECK)
         assert r["curve"][:-1] == base["curve"][:-1]
         if r["switched_at"] is None:
             assert r["curve"] == base["curve"]
+        else:
+            changed.append(r["curve"][-1] != base["curve"][-1])
         n += 1
     assert n == 2 * 4 * 2  # both methods, 4 settings, 2 users
+    assert changed and any(changed), "no quick session handed over to the GP, or the hand-over changed nothing"
 
 
 def test_a_real_setting_takes_every_arm_equally_often(tmp_path):
