@@ -1,0 +1,127 @@
+"""Where does the lapse cost early queries on the real arms: in the picks or in the estimate?
+
+    .venv/bin/python studies/lapse_split.py [DATA_DIR] [--setting real] [--seeds 5] [--out OUT.json]
+
+``calibrate``'s real-participant belief (BALD, lapse 0.05, miss) is worse than the same
+belief without the lapse at 5 and 10 queries and better from 20 on (bench active's real
+setting). Two beliefs can run side by side on one session: one chooses the queries, the
+other only reads the same outcomes and gives the estimate. Crossing the lapse of the
+chooser with the lapse of the estimator (none / ``calibrate``'s) separates the two
+effects: ``pick X, estimate Y`` asks BALD under lapse X for each query and reads the
+estimate (posterior vote >= 1/2) off a belief under lapse Y updated with the same
+outcomes. The diagonal entries are bench active's ``bald_references`` (no lapse) and
+``calibrate`` (both value for value).
+
+Protocol: bench active's real setting (every shared arm x ``--seeds`` outcome seeds, the
+same pool, common random numbers, leave-one-subject-out references at the default
+level). A diagnosis, nothing fitted; a few minutes on one core. ``--out`` is rewritten
+atomically after each user with ``"complete": false`` until the last (no resume: rerun).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+COUNTS = (5, 10, 15, 20, 30)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data_dir", nargs="?", type=Path, default=Path("../shared/data/learning_rom"))
+    ap.add_argument("--setting", default="real", choices=("real", "real_misspecified"))
+    ap.add_argument("--seeds", type=int, default=5, help="outcome seeds per arm (default 5)")
+    ap.add_argument("--out", type=Path, default=None, help="also write the results to this JSON file")
+    a = ap.parse_args(argv)
+    if a.seeds < 1:
+        ap.error(f"--seeds must be >= 1; got {a.seeds}")
+
+    from reach_drake.belief import Belief, BeliefConfig, CandidatePool
+    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
+    from reach_drake.field import evaluate_bank, occupancy_grid
+    from reach_drake.latent import load_model
+    from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, load_references,
+                                        own_subjects_in_folder, prior_logits, reference_bank)
+    from reach_drake.results import atomic_write_json
+    from reach_drake.studies import bench_active as ba
+
+    t0 = time.time()
+    recs = load_learning_rom_dir(a.data_dir)
+    refs = load_references(None)
+    lapsed_cfg, with_refs = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)
+    assert with_refs, "calibrate's real-participant bank holds the references"
+    configs = {"none": replace(lapsed_cfg, lapse=0.0), "calibrate": lapsed_cfg}
+    model = load_model(None)
+    seed = 0
+    pool_q = CandidatePool.sample_configs(4096, seed=seed)
+    F = model.field_values(pool_q)
+    latent = model.decode()
+    latent_bits = ba.pack(occupancy_grid(latent))
+    envs = [fit_envelope(r.q, name=r.name) for r in recs]
+    subject_of = {r.name: r.subject for r in recs}
+    users = ba._users(a.setting, len(envs) * a.seeds, seed, envs, subject_of)
+    combos = [(p, e) for p in configs for e in configs]
+    label = {c: f"pick {c[0]}, estimate {c[1]}" for c in combos}
+
+    banks = {}
+    out = {"setting": a.setting, "belief": {k: vars(v) for k, v in configs.items()}, "counts": list(COUNTS),
+           "users": [], "command": " ".join(["studies/lapse_split.py"] + (argv if argv is not None else sys.argv[1:])),
+           "complete": False}
+    curves = {label[c]: {} for c in combos}
+    for ui, (name, f_true, occ, env, subject) in enumerate(users):
+        if subject not in banks:
+            rp, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=seed, level_deg=DEFAULT_LEVEL_DEG,
+                                   exclude_subjects=own_subjects_in_folder(refs, recs, subject))
+            banks[subject] = (CandidatePool(pool_q, np.concatenate([F, evaluate_bank(rp, pool_q).astype(F.dtype)])),
+                              np.concatenate([latent_bits, ba.pack(occupancy_grid(rp))]),
+                              prior_logits(len(latent), len(rp)))
+        pool, bits, prior = banks[subject]
+        truth = ba.pack(occ)
+        p_success = ba.success_probability(a.setting, np.asarray(f_true(pool_q), float),
+                                           env.decision(pool_q) >= 0, BeliefConfig().gamma)
+        u = ba.outcome_uniforms(seed, a.setting, ui, pool.size)
+        row = {"name": name, "subject": subject}
+        for pick in configs:
+            beliefs = {e: Belief(pool, configs[e], prior) for e in configs}
+            for t in range(1, max(COUNTS) + 1):
+                j = int(beliefs[pick].next_query()[0])
+                y = int(u[j] < p_success[j])  # bench active's common random numbers
+                for b in beliefs.values():
+                    b.update(j, y)
+                if t in COUNTS:
+                    for e, b in beliefs.items():
+                        row.setdefault(label[(pick, e)], []).append(
+                            ba.iou_of(ba.posterior_vote(b.weights, bits, 16**4) >= 0.5, truth))
+        for c in combos:
+            curves[label[c]][ui] = row[label[c]]
+        out["users"].append(row)
+        print(f"{name}: " + " | ".join(f"{label[c]} @10 {row[label[c]][1]:.3f} @20 {row[label[c]][3]:.3f}"
+                                       for c in combos), flush=True)
+        if a.out is not None:
+            atomic_write_json(a.out, out)
+    base = label[("calibrate", "calibrate")]
+    named = {("ours" if k == base else k): v for k, v in curves.items()}  # bootstrap_ci pairs against "ours"
+    ci, diff = ba.bootstrap_ci(named, [u[4] for u in users], seed)
+    out["mean"] = {k: [float(np.mean([c[i] for c in v.values()])) for i in range(len(COUNTS))] for k, v in curves.items()}
+    out["ci95"] = {(base if k == "ours" else k): v for k, v in ci.items()}
+    out["ci95_diff_vs_calibrate"] = diff
+    print("mean IoU [95% CI, subjects resampled] at " + ", ".join(map(str, COUNTS)) + " queries:")
+    for k, v in out["mean"].items():
+        print(f"  {k:34s} " + " ".join(f"{m:.3f} [{lo:.3f}, {hi:.3f}]" for m, (lo, hi) in zip(v, out["ci95"][k])))
+    for k, v in diff.items():
+        print(f"  {k} - calibrate: " + " ".join(f"[{lo:+.3f}, {hi:+.3f}]" for lo, hi in v))
+    out["wall_s"] = time.time() - t0
+    out["complete"] = True
+    if a.out is not None:
+        atomic_write_json(a.out, out)
+        print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
