@@ -373,6 +373,8 @@ class CandidatePool:
         self.field_fn = field_fn
         self.space = space
         self._neighbors: dict[float, list[np.ndarray]] = {}
+        self._F_rows: np.ndarray | None = None
+        self._abs_max: np.ndarray | None = None
 
     @staticmethod
     def sample_configs(m: int = 4096, seed: int = 0, *, space: JointSpace = SPACE) -> np.ndarray:
@@ -411,6 +413,33 @@ class CandidatePool:
     def FT(self) -> np.ndarray:
         """(M, N) float32 field values, candidate-major (read-only, C-contiguous)."""
         return self._FT
+
+    @property
+    def F_rows(self) -> np.ndarray:
+        """(N, M) float32 field values, embedding-major (read-only, C-contiguous): a copy
+        of :attr:`FT` transposed, made on first use and then shared by every engine on
+        this pool (N M 4 bytes: 164 MB for 10,000 x 4,096)."""
+        if self._F_rows is None:
+            rows = np.empty(self._FT.shape[::-1], np.float32)
+            step = max(1, (1 << 22) // max(self.n_fields, 1))
+            for s in range(0, self.size, step):  # in slabs: a whole transpose at once thrashes
+                rows[:, s:s + step] = self._FT[s:s + step].T
+            rows.setflags(write=False)
+            self._F_rows = rows
+        return self._F_rows
+
+    @property
+    def abs_max(self) -> np.ndarray:
+        """(M,) largest |f_i| at each candidate over the N embeddings (float32 values as
+        float64, read-only; computed on first use)."""
+        if self._abs_max is None:
+            step = max(1, (1 << 22) // max(self.n_fields, 1))
+            out = np.empty(self.size)
+            for s in range(0, self.size, step):
+                out[s:s + step] = np.abs(self._FT[s:s + step]).max(axis=1)
+            out.setflags(write=False)
+            self._abs_max = out
+        return self._abs_max
 
     @property
     def n_fields(self) -> int:
@@ -651,17 +680,15 @@ class _FastEngine:
         self.ST = np.empty((m, n), np.float32)
         self.H = np.empty((n, m), np.float32) if self.bald else None
         self.HT = np.empty((m, n), np.float32) if self.bald else None
-        self.colmax = np.empty(m)  # largest |F| per candidate: bounds f_bar rounding
-        self.Fr = np.empty((n, m), np.float32)  # F row-major: settles the gate (argmax)
+        self.colmax = pool.abs_max  # largest |F| per candidate: bounds f_bar rounding
+        self.Fr = pool.F_rows  # F row-major, shared by the pool's engines: settles the gate
         step = max(1, (1 << 22) // n)
         for s in range(0, m, step):
-            self.colmax[s:s + step] = np.abs(self.FT[s:s + step]).max(axis=1)
             sig = expit(_scaled(self.FT[s:s + step], cfg.gamma))
             h = binary_entropy(lapsed(sig, cfg.lapse, cfg.lapse_mode)) if self.bald else None
             sig[sig < _FLUSH] = 0.0
             self.ST[s:s + step] = sig
             self.S[:, s:s + step] = sig.T
-            self.Fr[:, s:s + step] = self.FT[s:s + step].T
             if self.bald:
                 h[h < _FLUSH] = 0.0
                 self.HT[s:s + step] = h

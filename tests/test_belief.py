@@ -501,3 +501,17 @@ def test_fast_engine_picks_what_the_dense_engine_picks_with_a_lapse_rate(acquisi
         dense.update(jd, y)
     np.testing.assert_allclose(fast.log_weights, dense.log_weights)
     assert pruned > 10
+
+
+def test_engines_on_one_pool_share_its_row_major_table():
+    """The fast engine's row-major copy of F and its per-candidate max |f| belong to the
+    pool: made once, read-only, equal to F, and shared by every engine on that pool."""
+    rng = np.random.default_rng(3)
+    F = rng.normal(0.0, 0.3, (40, 300)).astype(np.float32)
+    pool = CandidatePool(SPACE.sample_uniform(rng, 300), F)
+    a = Belief(pool, BeliefConfig(tree_depth=0))._engine
+    b = Belief(pool, BeliefConfig(tree_depth=0, acquisition="bald", lapse=0.05))._engine
+    assert a.Fr is b.Fr is pool.F_rows and a.colmax is pool.abs_max
+    assert pool.F_rows.flags.c_contiguous and not pool.F_rows.flags.writeable
+    np.testing.assert_array_equal(pool.F_rows, F)
+    np.testing.assert_array_equal(pool.abs_max, np.abs(F).max(axis=0))
