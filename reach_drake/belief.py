@@ -69,6 +69,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Callable
 
@@ -374,6 +375,7 @@ class CandidatePool:
         self.space = space
         self._neighbors: dict[float, list[np.ndarray]] = {}
         self._F_rows: np.ndarray | None = None
+        self._tables: weakref.WeakValueDictionary = weakref.WeakValueDictionary()  # engine tables
         self._abs_max: np.ndarray | None = None
 
     @staticmethod
@@ -440,6 +442,41 @@ class CandidatePool:
             out.setflags(write=False)
             self._abs_max = out
         return self._abs_max
+
+    def _engine_tables(self, gamma: float, lapse: float, lapse_mode: str, bald: bool) -> tuple:
+        """The fast engine's float32 tables on this pool: (S, ST) = sigmoid(F / gamma)
+        embedding- and candidate-major, with entries below ``_FLUSH`` set to 0, and for
+        ``bald`` (H, HT) = the binary entropy of the lapsed sigmoid, flushed alike (else
+        None, None). Read-only, and shared while any engine holds them: engines with the same
+        gamma share S and ST, and with the same lapse too H and HT (held weakly here, so
+        they go with the last engine that uses them)."""
+        lapse_key = (float(lapse), lapse_mode) if lapse else (0.0, "coin")  # lapse 0: no mode
+        keys = [("S", gamma), ("ST", gamma)] + ([("H", gamma, *lapse_key), ("HT", gamma, *lapse_key)] if bald else [])
+        have = {k: self._tables.get(k) for k in keys}
+        missing = [k for k, v in have.items() if v is None]
+        if missing:
+            n, m = self.n_fields, self.size
+            new = {k: np.empty((n, m) if k[0] in ("S", "H") else (m, n), np.float32) for k in missing}
+            want_h = any(k[0] in ("H", "HT") for k in missing)
+            step = max(1, (1 << 22) // n)
+            for s in range(0, m, step):
+                sig = expit(_scaled(self._FT[s:s + step], gamma))
+                h = binary_entropy(lapsed(sig, lapse, lapse_mode)) if want_h else None
+                sig[sig < _FLUSH] = 0.0
+                if h is not None:
+                    h[h < _FLUSH] = 0.0
+                for k, a in new.items():
+                    v = sig if k[0] in ("S", "ST") else h
+                    if k[0] in ("ST", "HT"):
+                        a[s:s + step] = v
+                    else:
+                        a[:, s:s + step] = v.T
+            for k, a in new.items():
+                a.setflags(write=False)
+                self._tables[k] = a
+                have[k] = a
+        out = [have[k] for k in keys]
+        return tuple(out) if bald else (out[0], out[1], None, None)
 
     @property
     def n_fields(self) -> int:
@@ -676,23 +713,10 @@ class _FastEngine:
         n, m = pool.n_fields, pool.size
         self.n, self.m = n, m
         self.bald = cfg.acquisition == "bald"
-        self.S = np.empty((n, m), np.float32)
-        self.ST = np.empty((m, n), np.float32)
-        self.H = np.empty((n, m), np.float32) if self.bald else None
-        self.HT = np.empty((m, n), np.float32) if self.bald else None
+        # read-only tables, shared with the other engines on this pool that need the same
+        self.S, self.ST, self.H, self.HT = pool._engine_tables(cfg.gamma, cfg.lapse, cfg.lapse_mode, self.bald)
         self.colmax = pool.abs_max  # largest |F| per candidate: bounds f_bar rounding
         self.Fr = pool.F_rows  # F row-major, shared by the pool's engines: settles the gate
-        step = max(1, (1 << 22) // n)
-        for s in range(0, m, step):
-            sig = expit(_scaled(self.FT[s:s + step], cfg.gamma))
-            h = binary_entropy(lapsed(sig, cfg.lapse, cfg.lapse_mode)) if self.bald else None
-            sig[sig < _FLUSH] = 0.0
-            self.ST[s:s + step] = sig
-            self.S[:, s:s + step] = sig.T
-            if self.bald:
-                h[h < _FLUSH] = 0.0
-                self.HT[s:s + step] = h
-                self.H[:, s:s + step] = h.T
         # the smallest outcome entropy a member can have: 0, or H(lapse / 2) with a coin
         # lapse (below every float32 table entry); a miss lapse leaves p = 0 at 0
         coin = cfg.lapse_mode == "coin"

@@ -515,3 +515,34 @@ def test_engines_on_one_pool_share_its_row_major_table():
     assert pool.F_rows.flags.c_contiguous and not pool.F_rows.flags.writeable
     np.testing.assert_array_equal(pool.F_rows, F)
     np.testing.assert_array_equal(pool.abs_max, np.abs(F).max(axis=0))
+
+
+def test_engines_share_the_tables_they_have_in_common_and_only_while_they_live():
+    """S / ST depend on gamma, H / HT also on the lapse: engines on one pool share what
+    they have in common, the values are the definitions (flushed below 1e-19), and the
+    pool holds them only while an engine does."""
+    import gc
+
+    from reach_drake.belief import lapsed
+
+    rng = np.random.default_rng(4)
+    F = rng.normal(0.0, 0.3, (30, 200)).astype(np.float32)
+    pool = CandidatePool(SPACE.sample_uniform(rng, 200), F)
+    mk = lambda **kw: Belief(pool, BeliefConfig(tree_depth=0, **kw))  # noqa: E731
+    ent, bald, miss, other = mk(), mk(acquisition="bald"), mk(acquisition="bald", lapse=0.05, lapse_mode="miss"), \
+        mk(gamma=0.1)
+    e, b, m, o = (x._engine for x in (ent, bald, miss, other))
+    assert e.S is b.S is m.S and e.ST is m.ST and o.S is not e.S
+    assert e.H is None and b.H is not m.H and b.HT is not m.HT
+    sig = expit(F.astype(np.float64) / 0.05)
+    sig[sig < 1e-19] = 0.0
+    np.testing.assert_array_equal(e.S, sig.astype(np.float32))
+    np.testing.assert_array_equal(m.ST, sig.T.astype(np.float32))
+    h = binary_entropy(lapsed(expit(F.astype(np.float64) / 0.05), 0.05, "miss"))
+    h[h < 1e-19] = 0.0
+    np.testing.assert_array_equal(m.H, h.astype(np.float32))
+    assert not (e.S.flags.writeable or m.H.flags.writeable)
+    assert len(pool._tables) == 8  # S, ST for two gammas; H, HT for two lapses
+    del ent, bald, miss, other, e, b, m, o
+    gc.collect()
+    assert len(pool._tables) == 0
