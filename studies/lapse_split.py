@@ -41,50 +41,26 @@ def main(argv=None) -> int:
     if a.seeds < 1:
         ap.error(f"--seeds must be >= 1; got {a.seeds}")
 
-    from reach_drake.belief import Belief, BeliefConfig, CandidatePool
-    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
-    from reach_drake.field import evaluate_bank, occupancy_grid
-    from reach_drake.latent import load_model
-    from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, load_references,
-                                        own_subjects_in_folder, prior_logits, reference_bank)
+    from reach_drake.belief import Belief
     from reach_drake.results import atomic_write_json
     from reach_drake.studies import bench_active as ba
 
     t0 = time.time()
-    recs = load_learning_rom_dir(a.data_dir)
-    refs = load_references(None)
-    lapsed_cfg, with_refs = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)
-    assert with_refs, "calibrate's real-participant bank holds the references"
+    real = ba.CalibrateRealSessions(a.data_dir, a.setting, a.seeds)
+    lapsed_cfg = real.cfg
     configs = {"none": replace(lapsed_cfg, lapse=0.0), "calibrate": lapsed_cfg}
-    model = load_model(None)
-    seed = 0
-    pool_q = CandidatePool.sample_configs(4096, seed=seed)
-    F = model.field_values(pool_q)
-    latent = model.decode()
-    latent_bits = ba.pack(occupancy_grid(latent))
-    envs = [fit_envelope(r.q, name=r.name) for r in recs]
-    subject_of = {r.name: r.subject for r in recs}
-    users = ba._users(a.setting, len(envs) * a.seeds, seed, envs, subject_of)
+    users = real.users
     combos = [(p, e) for p in configs for e in configs]
     label = {c: f"pick {c[0]}, estimate {c[1]}" for c in combos}
 
-    banks = {}
     out = {"setting": a.setting, "belief": {k: vars(v) for k, v in configs.items()}, "counts": list(COUNTS),
            "users": [], "command": " ".join(["studies/lapse_split.py"] + (argv if argv is not None else sys.argv[1:])),
            "complete": False}
     curves = {label[c]: {} for c in combos}
     for ui, (name, f_true, occ, env, subject) in enumerate(users):
-        if subject not in banks:
-            rp, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=seed, level_deg=DEFAULT_LEVEL_DEG,
-                                   exclude_subjects=own_subjects_in_folder(refs, recs, subject))
-            banks[subject] = (CandidatePool(pool_q, np.concatenate([F, evaluate_bank(rp, pool_q).astype(F.dtype)])),
-                              np.concatenate([latent_bits, ba.pack(occupancy_grid(rp))]),
-                              prior_logits(len(latent), len(rp)))
-        pool, bits, prior = banks[subject]
+        pool, bits, _, prior = real.bank(subject)
         truth = ba.pack(occ)
-        p_success = ba.success_probability(a.setting, np.asarray(f_true(pool_q), float),
-                                           env.decision(pool_q) >= 0, BeliefConfig().gamma)
-        u = ba.outcome_uniforms(seed, a.setting, ui, pool.size)
+        p_success, u = real.outcomes(ui)
         row = {"name": name, "subject": subject}
         for pick in configs:
             beliefs = {e: Belief(pool, configs[e], prior) for e in configs}
@@ -106,7 +82,7 @@ def main(argv=None) -> int:
             atomic_write_json(a.out, out)
     base = label[("calibrate", "calibrate")]
     named = {("ours" if k == base else k): v for k, v in curves.items()}  # bootstrap_ci pairs against "ours"
-    ci, diff = ba.bootstrap_ci(named, [u[4] for u in users], seed)
+    ci, diff = ba.bootstrap_ci(named, [u[4] for u in users], real.seed)
     out["mean"] = {k: [float(np.mean([c[i] for c in v.values()])) for i in range(len(COUNTS))] for k, v in curves.items()}
     out["ci95"] = {(base if k == "ours" else k): v for k, v in ci.items()}
     out["ci95_diff_vs_calibrate"] = diff

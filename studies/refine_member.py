@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -56,30 +55,16 @@ def main(argv=None) -> int:
     from scipy.optimize import minimize
     from scipy.special import expit
 
-    from reach_drake.belief import Belief, BeliefConfig, CandidatePool, lapsed
-    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
-    from reach_drake.field import FieldParams, evaluate, evaluate_bank, occupancy_grid
-    from reach_drake.latent import load_model
+    from reach_drake.belief import Belief, lapsed
+    from reach_drake.field import FieldParams, evaluate, occupancy_grid
     from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, DEFAULT_SHIFT_DEG,
-                                        DEFAULT_STRETCH_SIGMA, load_references, own_subjects_in_folder,
-                                        perturb_with, prior_logits, reference_bank)
+                                        DEFAULT_STRETCH_SIGMA, perturb_with)
     from reach_drake.results import atomic_write_json
     from reach_drake.studies import bench_active as ba
 
     t0 = time.time()
-    recs = load_learning_rom_dir(a.data_dir)
-    refs = load_references(None)
-    cfg, with_refs = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)
-    assert with_refs, "calibrate's real-participant bank holds the references"
-    model = load_model(None)
-    seed = 0
-    pool_q = CandidatePool.sample_configs(4096, seed=seed)
-    F = model.field_values(pool_q)
-    latent = model.decode()
-    latent_bits = ba.pack(occupancy_grid(latent))
-    envs = [fit_envelope(r.q, name=r.name) for r in recs]
-    subject_of = {r.name: r.subject for r in recs}
-    users = ba._users(a.setting, len(envs) * a.seeds, seed, envs, subject_of)
+    real = ba.CalibrateRealSessions(a.data_dir, a.setting, a.seeds)
+    cfg, latent, users = real.cfg, real.latent, real.users
     spread = np.deg2rad([DEFAULT_SHIFT_DEG] * 4), DEFAULT_STRETCH_SIGMA, np.deg2rad(DEFAULT_LEVEL_DEG)  # the bank's
 
     def member(z, base):
@@ -90,24 +75,16 @@ def main(argv=None) -> int:
         p = lapsed(expit(evaluate(member(z, base), x) / cfg.gamma), cfg.lapse, cfg.lapse_mode)
         return -cfg.eta * float(np.where(y > 0, np.log(p), np.log1p(-p)).sum()) + 0.5 * float(z @ z)
 
-    banks = {}
     out = {"setting": a.setting, "top": a.top, "belief": vars(cfg), "counts": list(COUNTS),
            "per_reference": DEFAULT_PER_REFERENCE, "level_deg": DEFAULT_LEVEL_DEG, "users": [],
            "command": " ".join(["studies/refine_member.py"] + (argv if argv is not None else sys.argv[1:])),
            "complete": False}
     curves = {"ours": {}, "map": {}, "refined": {}}  # "ours": the vote (bootstrap_ci's base name)
+    pool_q = real.pool_q
     for ui, (name, f_true, occ, env, subject) in enumerate(users):
-        if subject not in banks:
-            rp, _ = reference_bank(refs, DEFAULT_PER_REFERENCE, seed=seed, level_deg=DEFAULT_LEVEL_DEG,
-                                   exclude_subjects=own_subjects_in_folder(refs, recs, subject))
-            banks[subject] = (CandidatePool(pool_q, np.concatenate([F, evaluate_bank(rp, pool_q).astype(F.dtype)])),
-                              np.concatenate([latent_bits, ba.pack(occupancy_grid(rp))]), rp,
-                              prior_logits(len(latent), len(rp)))
-        pool, bits, rp, prior = banks[subject]
+        pool, bits, rp, prior = real.bank(subject)
         truth = ba.pack(occ)
-        p_success = ba.success_probability(a.setting, np.asarray(f_true(pool_q), float),
-                                           env.decision(pool_q) >= 0, BeliefConfig().gamma)
-        u = ba.outcome_uniforms(seed, a.setting, ui, pool.size)
+        p_success, u = real.outcomes(ui)
         belief = Belief(pool, cfg, prior)
         hist, ys, row = [], [], {"name": name, "subject": subject}
         for t in range(1, max(COUNTS) + 1):
@@ -139,7 +116,7 @@ def main(argv=None) -> int:
                                        f"refined {row[t]['refined']:.3f}" for t in COUNTS), flush=True)
         if a.out is not None:
             atomic_write_json(a.out, out)
-    ci, diff = ba.bootstrap_ci(curves, [u[4] for u in users], seed)
+    ci, diff = ba.bootstrap_ci(curves, [u[4] for u in users], real.seed)
     out["mean"] = {("vote" if k == "ours" else k): [float(np.mean([c[i] for c in v.values()])) for i in range(len(COUNTS))]
                    for k, v in curves.items()}
     out["ci95"] = {("vote" if k == "ours" else k): v for k, v in ci.items()}

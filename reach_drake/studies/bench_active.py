@@ -299,6 +299,71 @@ def outcome_uniforms(seed: int, setting: str, user: int, m: int) -> np.ndarray:
     return np.random.default_rng([seed, SETTINGS.index(setting), user, 0xC7]).random(m)
 
 
+class CalibrateRealSessions:
+    """bench active's real sessions as ``calibrate`` runs them, for diagnosis scripts that
+    replay or vary them (``studies/refine_member.py``, ``studies/lapse_split.py``): every
+    recorded arm of ``data_dir`` x ``seeds`` outcome seeds, the same pool (4,096
+    candidates of ``seed``), common random numbers, and per subject the shipped latent
+    bank plus the shipped references at the default level with that subject's own left
+    out (leave-one-subject-out, as ``calibrate`` for a new person).
+
+    Attributes: ``cfg`` (calibrate's real-participant BeliefConfig, one BLAS thread),
+    ``users`` (:func:`_users`' tuples), ``pool_q`` (M, 4), ``latent`` (the decoded
+    latent members' FieldParams), ``references`` (the shipped fits), ``recordings``.
+    """
+
+    def __init__(self, data_dir, setting: str = "real", seeds: int = 5, seed: int = 0):
+        from ..belief import BeliefConfig, CandidatePool
+        from ..envelopes import fit_envelope, load_learning_rom_dir
+        from ..field import occupancy_grid
+        from ..latent import load_model
+        from ..references import load_references
+
+        if setting not in REAL_SETTINGS:
+            raise ValueError(f"setting must be one of {', '.join(REAL_SETTINGS)}; got {setting!r}")
+        self.setting, self.seed = setting, seed
+        self.recordings = load_learning_rom_dir(data_dir)
+        self.references = load_references(None)
+        self.cfg, with_refs = calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)
+        assert with_refs, "calibrate's real-participant bank holds the references"
+        model = load_model(None)
+        self.pool_q = CandidatePool.sample_configs(4096, seed=seed)
+        self._F = model.field_values(self.pool_q)
+        self.latent = model.decode()
+        self._latent_bits = pack(occupancy_grid(self.latent))
+        envs = [fit_envelope(r.q, name=r.name) for r in self.recordings]
+        subject_of = {r.name: r.subject for r in self.recordings}
+        self.users = _users(setting, len(envs) * seeds, seed, envs, subject_of)
+        self._banks: dict = {}
+
+    def bank(self, subject):
+        """(CandidatePool, packed occupancy bits of every member, the reference members'
+        FieldParams, prior log-weights) of the bank for a user of ``subject`` (cached)."""
+        if subject not in self._banks:
+            from ..belief import CandidatePool
+            from ..field import evaluate_bank, occupancy_grid
+            from ..references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, own_subjects_in_folder,
+                                      prior_logits, reference_bank)
+
+            rp, _ = reference_bank(self.references, DEFAULT_PER_REFERENCE, seed=self.seed, level_deg=DEFAULT_LEVEL_DEG,
+                                   exclude_subjects=own_subjects_in_folder(self.references, self.recordings, subject))
+            F = np.concatenate([self._F, evaluate_bank(rp, self.pool_q).astype(self._F.dtype)])
+            self._banks[subject] = (CandidatePool(self.pool_q, F),
+                                    np.concatenate([self._latent_bits, pack(occupancy_grid(rp))]), rp,
+                                    prior_logits(len(self.latent), len(rp)))
+        return self._banks[subject]
+
+    def outcomes(self, ui: int):
+        """(success probability (M,), common uniforms (M,)) of user ``ui``: the outcome at
+        candidate j is ``u[j] < p[j]`` for every method."""
+        from ..belief import BeliefConfig
+
+        name, f_true, occ, env, subject = self.users[ui]
+        p = success_probability(self.setting, np.asarray(f_true(self.pool_q), float),
+                                env.decision(self.pool_q) >= 0, BeliefConfig().gamma)
+        return p, outcome_uniforms(self.seed, self.setting, ui, len(self.pool_q))
+
+
 def nearest_real_index(log_lik: np.ndarray, subjects: list, subject) -> int:
     """Index of the most consistent real envelope, every envelope of ``subject`` (the test
     user's own person; None for a generated user) left out; -1 if none is left."""
