@@ -11,9 +11,10 @@ better than the belief's own estimate.
 Protocol: ``bench active``'s real setting (every shared arm x 5 outcome seeds, the same
 pool, common random numbers, leave-one-subject-out references at the default level) and
 ``calibrate``'s configuration (BALD, lapse 0.05, and since the miss-only lapse became the
-real participants' default, its mode; the committed results predate it and used the coin
-lapse). After 10 and 20 queries, three estimates
-of the same session:
+real participants' default, its mode: ``refine_member_miss*.json``; the earlier
+``refine_member.json`` / ``refine_member_misspecified.json`` used the coin lapse; the setup
+is :class:`~reach_drake.studies.bench_active.CalibrateRealSessions`). After 10 and 20
+queries, three estimates of the same session:
 
 * ``vote``: the belief's estimate (posterior vote >= 1/2; equals ``bench active``'s
   ``calibrate`` value for value);
