@@ -45,3 +45,9 @@ def test_calibrate_real_sessions_are_bench_actives():
     np.testing.assert_array_equal(u, ba.outcome_uniforms(0, "real_misspecified", 5, 4096))
     with pytest.raises(ValueError, match="in_distribution"):
         ba.CalibrateRealSessions(data, "in_distribution")
+
+
+def test_lapse_split_refuses_an_out_it_cannot_write(tmp_path):
+    r = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "is a folder" in r.stderr

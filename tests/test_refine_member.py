@@ -16,3 +16,9 @@ def test_refine_member_refuses_bad_arguments(args, needle, tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and needle in r.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_refine_member_refuses_an_out_it_cannot_write(tmp_path):
+    r = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "is a folder" in r.stderr
