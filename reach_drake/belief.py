@@ -378,6 +378,16 @@ class CandidatePool:
         self._tables: weakref.WeakValueDictionary = weakref.WeakValueDictionary()  # engine tables
         self._abs_max: np.ndarray | None = None
 
+    def __getstate__(self) -> dict:
+        """Pickled without the engines' caches (remade on first use where it is unpickled)."""
+        state = dict(self.__dict__)
+        state.update(_F_rows=None, _abs_max=None, _tables=None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._tables = weakref.WeakValueDictionary()
+
     @staticmethod
     def sample_configs(m: int = 4096, seed: int = 0, *, space: JointSpace = SPACE) -> np.ndarray:
         """m configurations drawn uniformly from ``space`` with ``seed``, shape (m, 4)."""

@@ -546,3 +546,20 @@ def test_engines_share_the_tables_they_have_in_common_and_only_while_they_live()
     del ent, bald, miss, other, e, b, m, o
     gc.collect()
     assert len(pool._tables) == 0
+
+
+def test_a_pool_pickles_without_its_engine_caches():
+    """A pool goes to worker processes (the executor pickles payloads): its shared engine
+    tables stay behind and are remade there."""
+    import pickle
+
+    rng = np.random.default_rng(5)
+    F = rng.normal(0.0, 0.3, (20, 80)).astype(np.float32)
+    pool = CandidatePool(SPACE.sample_uniform(rng, 80), F)
+    b = Belief(pool, BeliefConfig(tree_depth=0))
+    copy = pickle.loads(pickle.dumps(pool))
+    assert len(copy._tables) == 0 and copy._F_rows is None
+    np.testing.assert_array_equal(copy.F_rows, F)
+    c = Belief(copy, BeliefConfig(tree_depth=0))
+    np.testing.assert_array_equal(c._engine.S, b._engine.S)
+    assert int(c.select_queries(1)[0]) == int(b.select_queries(1)[0])
