@@ -121,6 +121,20 @@ def atomic_write_json(path: Path | str, data: Any) -> Path:
     return atomic_write_text(path, to_json(data) + "\n")
 
 
+def finish_json(path: Path | str | None, data: dict, started: float) -> None:
+    """A script's last write: ``data`` gets ``"wall_s"`` (seconds since ``started``, a
+    ``time.time()``) and ``"complete": true`` and is written atomically to ``path``, which
+    is then printed (``path`` None: only the two fields are set). For the diagnosis scripts
+    that rewrite one JSON file after each unit with ``"complete": false``."""
+    import time
+
+    data["wall_s"] = time.time() - started
+    data["complete"] = True
+    if path is not None:
+        atomic_write_json(path, data)
+        print(f"wrote {path}")
+
+
 def config_hash(config: dict) -> str:
     """A short stable hash of a JSON-able configuration."""
     text = json.dumps(_clean(config), sort_keys=True, default=_json_default, allow_nan=False)

@@ -49,7 +49,7 @@ def main(argv=None) -> int:
             ap.error(str(e))
 
     from reach_drake.belief import Belief
-    from reach_drake.results import atomic_write_json
+    from reach_drake.results import atomic_write_json, finish_json
     from reach_drake.studies import bench_active as ba
 
     t0 = time.time()
@@ -98,11 +98,7 @@ def main(argv=None) -> int:
         print(f"  {k:34s} " + " ".join(f"{m:.3f} [{lo:.3f}, {hi:.3f}]" for m, (lo, hi) in zip(v, out["ci95"][k])))
     for k, v in diff.items():
         print(f"  {k} - calibrate: " + " ".join(f"[{lo:+.3f}, {hi:+.3f}]" for lo, hi in v))
-    out["wall_s"] = time.time() - t0
-    out["complete"] = True
-    if a.out is not None:
-        atomic_write_json(a.out, out)
-        print(f"wrote {a.out}")
+    finish_json(a.out, out, t0)
     return 0
 
 

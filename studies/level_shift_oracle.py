@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     from reach_drake.field import evaluate_grid, occupancy_grid
     from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, load_references,
                                         own_subjects_in_folder, reference_bank)
-    from reach_drake.results import atomic_write_json
+    from reach_drake.results import atomic_write_json, finish_json
     from reach_drake.studies.bench_active import iou_packed, pack
 
     t0 = time.time()
@@ -75,11 +75,7 @@ def main(argv=None) -> int:
     print("mean: fixed " + " ".join(f"{k}:{v:.3f}" for k, v in out["mean"]["fixed"].items())
           + f" | best fixed per arm {out['mean']['best_fixed_per_arm']:.3f} | random "
           + " ".join(f"{k} deg:{v:.3f}" for k, v in out["mean"]["random"].items()))
-    out["wall_s"] = time.time() - t0
-    out["complete"] = True
-    if a.out is not None:
-        atomic_write_json(a.out, out)
-        print(f"wrote {a.out}")
+    finish_json(a.out, out, t0)
     return 0
 
 

@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     from reach_drake.field import FieldParams, evaluate, occupancy_grid
     from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, DEFAULT_SHIFT_DEG,
                                         DEFAULT_STRETCH_SIGMA, perturb_with)
-    from reach_drake.results import atomic_write_json
+    from reach_drake.results import atomic_write_json, finish_json
     from reach_drake.studies import bench_active as ba
 
     t0 = time.time()
@@ -134,11 +134,7 @@ def main(argv=None) -> int:
                                     for t, m, (lo, hi) in zip(COUNTS, v, out["ci95"][k])))
     for k, v in diff.items():
         print(f"{k} - vote: " + " ".join(f"@{t} [{lo:+.3f}, {hi:+.3f}]" for t, (lo, hi) in zip(COUNTS, v)))
-    out["wall_s"] = time.time() - t0
-    out["complete"] = True
-    if a.out is not None:
-        atomic_write_json(a.out, out)
-        print(f"wrote {a.out}")
+    finish_json(a.out, out, t0)
     return 0
 
 

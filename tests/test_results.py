@@ -10,6 +10,7 @@ from reach_drake.results import (
     UserError,
     atomic_write_json,
     check_writable_file,
+    finish_json,
     prepare_out_dir,
 )
 
@@ -75,3 +76,17 @@ def test_atomic_files_get_the_mode_open_would_give(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_finish_json_marks_complete_with_the_wall_time_and_writes_once_more(tmp_path, capsys):
+    import time
+
+    out = {"rows": [1], "complete": False}
+    atomic_write_json(tmp_path / "r.json", out)  # the partial file a killed run leaves
+    finish_json(tmp_path / "r.json", out, time.time() - 2.0)
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert data["complete"] is True and data["rows"] == [1] and 2.0 <= data["wall_s"] < 60
+    assert f"wrote {tmp_path / 'r.json'}" in capsys.readouterr().out
+    quiet = {"complete": False}
+    finish_json(None, quiet, time.time())  # no file: only the fields
+    assert quiet["complete"] is True and "wall_s" in quiet and capsys.readouterr().out == ""
