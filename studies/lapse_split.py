@@ -40,13 +40,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.seeds < 1:
         ap.error(f"--seeds must be >= 1; got {a.seeds}")
-    if a.out is not None:  # before minutes of work
-        from reach_drake.results import UserError, check_writable_file
+    from reach_drake.studies import check_out_file
 
-        try:
-            check_writable_file(a.out)
-        except UserError as e:
-            ap.error(str(e))
+    check_out_file(ap, a.out)  # before minutes of work
 
     from reach_drake.belief import Belief
     from reach_drake.results import atomic_write_json, finish_json

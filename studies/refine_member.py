@@ -52,13 +52,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.top < 1 or a.seeds < 1:
         ap.error(f"--top and --seeds must be >= 1; got {a.top}, {a.seeds}")
-    if a.out is not None:  # before minutes of work
-        from reach_drake.results import UserError, check_writable_file
+    from reach_drake.studies import check_out_file
 
-        try:
-            check_writable_file(a.out)
-        except UserError as e:
-            ap.error(str(e))
+    check_out_file(ap, a.out)  # before minutes of work
 
     from scipy.optimize import minimize
     from scipy.special import expit

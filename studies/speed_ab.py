@@ -96,7 +96,8 @@ def main(argv=None) -> int:
     from threadpoolctl import threadpool_limits
 
     from reach_drake.belief import Belief, BeliefConfig, CandidatePool
-    from reach_drake.results import UserError, atomic_write_json, check_writable_file
+    from reach_drake.results import atomic_write_json
+    from reach_drake.studies import check_out_file
     from reach_drake.studies import bench_speed as bs
 
     base = parse_fields(a.base, "--base")
@@ -106,11 +107,7 @@ def main(argv=None) -> int:
             cfgs[key] = BeliefConfig(**{**base, **parse_fields(text, f"--{key.lower()}")})
         except (TypeError, ValueError) as e:
             raise SystemExit(f"--{key.lower()} {text!r} (with --base {a.base!r}): {e}") from None
-    if a.out is not None:
-        try:
-            check_writable_file(a.out)
-        except UserError as e:
-            raise SystemExit(str(e)) from None
+    check_out_file(ap, a.out)
     threadpool_limits(a.threads)
     t0 = time.time()
     if a.bank == "synthetic":

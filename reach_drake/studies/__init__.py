@@ -39,3 +39,16 @@ def belief_config(args: argparse.Namespace, **fixed):
         return BeliefConfig(**fixed, **given)
     except ValueError as e:
         raise SystemExit(f"bad belief setting: {e}") from None
+
+
+def check_out_file(parser: argparse.ArgumentParser, path) -> None:
+    """For a script's ``--out FILE``: exit with the parser's usage error (status 2) when
+    ``path`` cannot be written, before any work (None: nothing to check)."""
+    if path is None:
+        return
+    from ..results import UserError, check_writable_file
+
+    try:
+        check_writable_file(path)
+    except UserError as e:
+        parser.error(str(e))
