@@ -14,7 +14,7 @@ outcomes. The diagonal entries are bench active's ``bald_references`` (no lapse)
 
 Protocol: bench active's real setting (every shared arm x ``--seeds`` outcome seeds, the
 same pool, common random numbers, leave-one-subject-out references at the default
-level). A diagnosis, nothing fitted; a few minutes on one core. ``--out`` is rewritten
+level). A diagnosis, nothing fitted; about 14 minutes on one core. ``--out`` is rewritten
 atomically after each user with ``"complete": false`` until the last (no resume: rerun).
 """
 
