@@ -1,5 +1,5 @@
 """studies/lapse_split.py: bad arguments are refused before any work (the diagnosis itself
-runs for about 20 minutes and is measured in the README, not here)."""
+runs for about 14 minutes and is measured in the README, not here)."""
 import subprocess
 import sys
 from pathlib import Path
