@@ -135,6 +135,30 @@ def finish_json(path: Path | str | None, data: dict, started: float) -> None:
         print(f"wrote {path}")
 
 
+def resume_json(path: Path | str, settings: dict, *, option: str = "--out") -> dict | None:
+    """What a killed run of a one-file script left in ``path`` (its last atomic write),
+    for ``--resume``: None when there is no file; the data when its ``"settings"`` equal
+    ``settings`` (the arguments that decide the results); otherwise a :class:`UserError`
+    naming the file and the first setting that differs (rows of two configurations never
+    mix). An unreadable file is also a UserError."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise UserError(f"{option} {path}: cannot resume from it ({e})") from None
+    old = data.get("settings") if isinstance(data, dict) else None
+    want = json.loads(to_json(settings))  # as it would be written
+    if old != want:
+        if not isinstance(old, dict):
+            raise UserError(f"{option} {path}: cannot resume from it (no \"settings\" recorded)")
+        key = next(k for k in sorted(set(old) | set(want)) if old.get(k) != want.get(k))
+        raise UserError(f"{option} {path} was written with {key} = {old.get(key)!r}, not {want.get(key)!r}; "
+                        "use another file or the same arguments")
+    return data
+
+
 def config_hash(config: dict) -> str:
     """A short stable hash of a JSON-able configuration."""
     text = json.dumps(_clean(config), sort_keys=True, default=_json_default, allow_nan=False)

@@ -15,7 +15,8 @@ outcomes. The diagonal entries are bench active's ``bald_references`` (no lapse)
 Protocol: bench active's real setting (every shared arm x ``--seeds`` outcome seeds, the
 same pool, common random numbers, leave-one-subject-out references at the default
 level). A diagnosis, nothing fitted; about 14 minutes on one core. ``--out`` is rewritten
-atomically after each user with ``"complete": false`` until the last (no resume: rerun).
+atomically after each user with ``"complete": false`` until the last; ``--resume`` keeps
+the users a killed run with the same arguments wrote there.
 """
 
 from __future__ import annotations
@@ -37,30 +38,42 @@ def main(argv=None) -> int:
     ap.add_argument("--setting", default="real", choices=("real", "real_misspecified"))
     ap.add_argument("--seeds", type=int, default=5, help="outcome seeds per arm (default 5)")
     ap.add_argument("--out", type=Path, default=None, help="also write the results to this JSON file")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the users a killed run with the same arguments wrote to --out")
     a = ap.parse_args(argv)
     if a.seeds < 1:
         ap.error(f"--seeds must be >= 1; got {a.seeds}")
-    from reach_drake.studies import check_out_file
-
-    check_out_file(ap, a.out)  # before minutes of work
-
-    from reach_drake.belief import Belief
+    from reach_drake.belief import Belief, BeliefConfig
     from reach_drake.results import atomic_write_json, finish_json
-    from reach_drake.studies import bench_active as ba
+    from reach_drake.studies import bench_active as ba, check_out_file, resumed_json
+
+    lapsed_cfg = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)[0]
+    configs = {"none": replace(lapsed_cfg, lapse=0.0), "calibrate": lapsed_cfg}
+    settings = {"data_dir": str(a.data_dir.resolve()), "setting": a.setting, "seeds": a.seeds,
+                "counts": list(COUNTS), "belief": {k: vars(v) for k, v in configs.items()}}
+    prev = resumed_json(ap, a.out, a.resume, settings)  # before minutes of work
+    check_out_file(ap, a.out)
 
     t0 = time.time()
     real = ba.CalibrateRealSessions(a.data_dir, a.setting, a.seeds)
-    lapsed_cfg = real.cfg
-    configs = {"none": replace(lapsed_cfg, lapse=0.0), "calibrate": lapsed_cfg}
+    assert real.cfg == lapsed_cfg
     users = real.users
     combos = [(p, e) for p in configs for e in configs]
     label = {c: f"pick {c[0]}, estimate {c[1]}" for c in combos}
 
-    out = {"setting": a.setting, "belief": {k: vars(v) for k, v in configs.items()}, "counts": list(COUNTS),
+    out = {"settings": settings, "setting": a.setting, "belief": settings["belief"], "counts": list(COUNTS),
            "users": [], "command": " ".join(["studies/lapse_split.py"] + (argv if argv is not None else sys.argv[1:])),
            "complete": False}
     curves = {label[c]: {} for c in combos}
+    done = prev["users"] if prev else []
     for ui, (name, f_true, occ, env, subject) in enumerate(users):
+        if ui < len(done):  # resumed: the killed run's row
+            if done[ui]["name"] != name:
+                ap.error(f"--resume: {a.out} holds {done[ui]['name']!r} as user {ui}, not {name!r}")
+            for c in combos:
+                curves[label[c]][ui] = done[ui][label[c]]
+            out["users"].append(done[ui])
+            continue
         pool, bits, _, prior = real.bank(subject)
         truth = ba.pack(occ)
         p_success, u = real.outcomes(ui)

@@ -27,7 +27,8 @@ queries, three estimates of the same session:
 Nothing here is tuned: the objective is the belief's own likelihood, the prior the bank's
 own spread, the search settings fixed before the first run. About 7 minutes on one core
 (most of it the Powell searches). ``--out`` is rewritten atomically after each user, with
-``"complete": false`` until the last (no resume: rerun it).
+``"complete": false`` until the last; ``--resume`` keeps the users a killed run with the
+same arguments wrote there.
 """
 
 from __future__ import annotations
@@ -49,26 +50,33 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=3, help="members refined (default 3)")
     ap.add_argument("--seeds", type=int, default=5, help="outcome seeds per arm (default 5)")
     ap.add_argument("--out", type=Path, default=None, help="also write the results to this JSON file")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the users a killed run with the same arguments wrote to --out")
     a = ap.parse_args(argv)
     if a.top < 1 or a.seeds < 1:
         ap.error(f"--top and --seeds must be >= 1; got {a.top}, {a.seeds}")
-    from reach_drake.studies import check_out_file
-
-    check_out_file(ap, a.out)  # before minutes of work
+    from dataclasses import replace
 
     from scipy.optimize import minimize
     from scipy.special import expit
 
-    from reach_drake.belief import Belief, lapsed
+    from reach_drake.belief import Belief, BeliefConfig, lapsed
     from reach_drake.field import FieldParams, evaluate, occupancy_grid
     from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, DEFAULT_SHIFT_DEG,
                                         DEFAULT_STRETCH_SIGMA, perturb_with)
     from reach_drake.results import atomic_write_json, finish_json
-    from reach_drake.studies import bench_active as ba
+    from reach_drake.studies import bench_active as ba, check_out_file, resumed_json
+
+    cfg = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)[0]
+    settings = {"data_dir": str(a.data_dir.resolve()), "setting": a.setting, "seeds": a.seeds, "top": a.top,
+                "counts": list(COUNTS), "belief": vars(cfg)}
+    prev = resumed_json(ap, a.out, a.resume, settings)  # before minutes of work
+    check_out_file(ap, a.out)
 
     t0 = time.time()
     real = ba.CalibrateRealSessions(a.data_dir, a.setting, a.seeds)
-    cfg, latent, users = real.cfg, real.latent, real.users
+    assert real.cfg == cfg
+    latent, users = real.latent, real.users
     spread = np.deg2rad([DEFAULT_SHIFT_DEG] * 4), DEFAULT_STRETCH_SIGMA, np.deg2rad(DEFAULT_LEVEL_DEG)  # the bank's
 
     def member(z, base):
@@ -79,13 +87,21 @@ def main(argv=None) -> int:
         p = lapsed(expit(evaluate(member(z, base), x) / cfg.gamma), cfg.lapse, cfg.lapse_mode)
         return -cfg.eta * float(np.where(y > 0, np.log(p), np.log1p(-p)).sum()) + 0.5 * float(z @ z)
 
-    out = {"setting": a.setting, "top": a.top, "belief": vars(cfg), "counts": list(COUNTS),
+    out = {"settings": settings, "setting": a.setting, "top": a.top, "belief": vars(cfg), "counts": list(COUNTS),
            "per_reference": DEFAULT_PER_REFERENCE, "level_deg": DEFAULT_LEVEL_DEG, "users": [],
            "command": " ".join(["studies/refine_member.py"] + (argv if argv is not None else sys.argv[1:])),
            "complete": False}
     curves = {"ours": {}, "map": {}, "refined": {}}  # "ours": the vote (bootstrap_ci's base name)
     pool_q = real.pool_q
+    done = prev["users"] if prev else []
     for ui, (name, f_true, occ, env, subject) in enumerate(users):
+        if ui < len(done):  # resumed: the killed run's row (its counts are JSON's string keys)
+            if done[ui]["name"] != name:
+                ap.error(f"--resume: {a.out} holds {done[ui]['name']!r} as user {ui}, not {name!r}")
+            for k, key in (("ours", "vote"), ("map", "map"), ("refined", "refined")):
+                curves[k][ui] = [done[ui][str(t)][key] for t in COUNTS]
+            out["users"].append(done[ui])
+            continue
         pool, bits, rp, prior = real.bank(subject)
         truth = ba.pack(occ)
         p_success, u = real.outcomes(ui)

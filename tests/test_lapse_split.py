@@ -51,3 +51,35 @@ def test_lapse_split_refuses_an_out_it_cannot_write(tmp_path):
     r = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "is a folder" in r.stderr
+
+
+def test_lapse_split_resumes_only_its_own_arguments(tmp_path):
+    """--resume needs --out, and a file written with other arguments is refused before any
+    work (naming the setting)."""
+    import json
+
+    r = subprocess.run([sys.executable, str(SCRIPT), "--resume"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--resume needs --out" in r.stderr
+    f = tmp_path / "r.json"
+    f.write_text(json.dumps({"settings": {"seeds": 3}, "users": [], "complete": False}))
+    r = subprocess.run([sys.executable, str(SCRIPT), "--resume", "--out", str(f)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "was written with" in r.stderr
+
+
+@pytest.mark.slow  # two runs of the diagnosis on four users (~6 min; `pytest -m slow tests/test_lapse_split.py`)
+def test_a_resumed_lapse_split_equals_an_uninterrupted_one(tmp_path):
+    import json
+
+    full, part = tmp_path / "full.json", tmp_path / "part.json"
+    run = lambda out, *extra: subprocess.run([sys.executable, str(SCRIPT), "--seeds", "1", "--out", str(out), *extra],  # noqa: E731
+                                             capture_output=True, text=True, timeout=1800)
+    assert run(full).returncode == 0
+    data = json.loads(full.read_text())
+    killed = {k: v for k, v in data.items() if k in ("settings", "setting", "belief", "counts", "command")}
+    part.write_text(json.dumps(dict(killed, users=data["users"][:2], complete=False)))  # what a kill leaves
+    r = run(part, "--resume")
+    assert r.returncode == 0, r.stderr
+    again = json.loads(part.read_text())
+    assert again["complete"] is True and again["users"] == data["users"] and again["mean"] == data["mean"]
+    assert again["ci95"] == data["ci95"]

@@ -11,6 +11,7 @@ from reach_drake.results import (
     atomic_write_json,
     check_writable_file,
     finish_json,
+    resume_json,
     prepare_out_dir,
 )
 
@@ -90,3 +91,18 @@ def test_finish_json_marks_complete_with_the_wall_time_and_writes_once_more(tmp_
     quiet = {"complete": False}
     finish_json(None, quiet, time.time())  # no file: only the fields
     assert quiet["complete"] is True and "wall_s" in quiet and capsys.readouterr().out == ""
+
+
+def test_resume_json_takes_only_a_run_of_the_same_settings(tmp_path):
+    f = tmp_path / "r.json"
+    assert resume_json(f, {"seeds": 5}) is None  # nothing to resume
+    atomic_write_json(f, {"settings": {"seeds": 5, "gamma": 0.05}, "users": [{"name": "a"}], "complete": False})
+    assert resume_json(f, {"gamma": 0.05, "seeds": 5})["users"] == [{"name": "a"}]
+    with pytest.raises(UserError, match=r"written with seeds = 5, not 2"):
+        resume_json(f, {"gamma": 0.05, "seeds": 2})
+    atomic_write_json(f, {"users": []})
+    with pytest.raises(UserError, match="no \"settings\" recorded"):
+        resume_json(f, {"seeds": 5})
+    f.write_text("{torn")
+    with pytest.raises(UserError, match="cannot resume"):
+        resume_json(f, {"seeds": 5})

@@ -52,3 +52,19 @@ def check_out_file(parser: argparse.ArgumentParser, path) -> None:
         check_writable_file(path)
     except UserError as e:
         parser.error(str(e))
+
+
+def resumed_json(parser: argparse.ArgumentParser, path, resume: bool, settings: dict) -> dict | None:
+    """For a one-file script's ``--resume``: the data a killed run left in ``path`` when its
+    recorded ``"settings"`` equal ``settings`` (:func:`~reach_drake.results.resume_json`),
+    None without ``resume`` or without a file; a usage error (status 2) otherwise."""
+    if not resume:
+        return None
+    if path is None:
+        parser.error("--resume needs --out (the file to resume)")
+    from ..results import UserError, resume_json
+
+    try:
+        return resume_json(path, settings)
+    except UserError as e:
+        parser.error(str(e))
