@@ -43,11 +43,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.seeds < 1:
         ap.error(f"--seeds must be >= 1; got {a.seeds}")
-    from reach_drake.belief import Belief, BeliefConfig
+    from reach_drake.belief import Belief
     from reach_drake.results import atomic_write_json, finish_json
     from reach_drake.studies import bench_active as ba, check_out_file, resumed_json
 
-    lapsed_cfg = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)[0]
+    lapsed_cfg = ba.CalibrateRealSessions.belief_config()
     configs = {"none": replace(lapsed_cfg, lapse=0.0), "calibrate": lapsed_cfg}
     settings = {"data_dir": str(a.data_dir.resolve()), "setting": a.setting, "seeds": a.seeds,
                 "counts": list(COUNTS), "belief": {k: vars(v) for k, v in configs.items()}}
@@ -56,7 +56,6 @@ def main(argv=None) -> int:
 
     t0 = time.time()
     real = ba.CalibrateRealSessions(a.data_dir, a.setting, a.seeds)
-    assert real.cfg == lapsed_cfg
     users = real.users
     combos = [(p, e) for p in configs for e in configs]
     label = {c: f"pick {c[0]}, estimate {c[1]}" for c in combos}

@@ -55,19 +55,17 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.top < 1 or a.seeds < 1:
         ap.error(f"--top and --seeds must be >= 1; got {a.top}, {a.seeds}")
-    from dataclasses import replace
-
     from scipy.optimize import minimize
     from scipy.special import expit
 
-    from reach_drake.belief import Belief, BeliefConfig, lapsed
+    from reach_drake.belief import Belief, lapsed
     from reach_drake.field import FieldParams, evaluate, occupancy_grid
     from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, DEFAULT_SHIFT_DEG,
                                         DEFAULT_STRETCH_SIGMA, perturb_with)
     from reach_drake.results import atomic_write_json, finish_json
     from reach_drake.studies import bench_active as ba, check_out_file, resumed_json
 
-    cfg = ba.calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)[0]
+    cfg = ba.CalibrateRealSessions.belief_config()
     settings = {"data_dir": str(a.data_dir.resolve()), "setting": a.setting, "seeds": a.seeds, "top": a.top,
                 "counts": list(COUNTS), "belief": vars(cfg)}
     prev = resumed_json(ap, a.out, a.resume, settings)  # before minutes of work
@@ -75,7 +73,6 @@ def main(argv=None) -> int:
 
     t0 = time.time()
     real = ba.CalibrateRealSessions(a.data_dir, a.setting, a.seeds)
-    assert real.cfg == cfg
     latent, users = real.latent, real.users
     spread = np.deg2rad([DEFAULT_SHIFT_DEG] * 4), DEFAULT_STRETCH_SIGMA, np.deg2rad(DEFAULT_LEVEL_DEG)  # the bank's
 

@@ -312,8 +312,18 @@ class CalibrateRealSessions:
     latent members' FieldParams), ``references`` (the shipped fits), ``recordings``.
     """
 
+    @staticmethod
+    def belief_config():
+        """``calibrate``'s BeliefConfig for a real participant, with one BLAS thread (cheap:
+        scripts record it before the setup's minute of work)."""
+        from ..belief import BeliefConfig
+
+        cfg, with_refs = calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)
+        assert with_refs, "calibrate's real-participant bank holds the references"
+        return cfg
+
     def __init__(self, data_dir, setting: str = "real", seeds: int = 5, seed: int = 0):
-        from ..belief import BeliefConfig, CandidatePool
+        from ..belief import CandidatePool
         from ..envelopes import fit_envelope, load_learning_rom_dir
         from ..field import occupancy_grid
         from ..latent import load_model
@@ -324,8 +334,7 @@ class CalibrateRealSessions:
         self.setting, self.seed = setting, seed
         self.recordings = load_learning_rom_dir(data_dir)
         self.references = load_references(None)
-        self.cfg, with_refs = calibrate_setup(replace(BeliefConfig(), blas_threads=1), True)
-        assert with_refs, "calibrate's real-participant bank holds the references"
+        self.cfg = self.belief_config()
         model = load_model(None)
         self.pool_q = CandidatePool.sample_configs(4096, seed=seed)
         self._F = model.field_values(self.pool_q)
