@@ -135,12 +135,13 @@ def finish_json(path: Path | str | None, data: dict, started: float) -> None:
         print(f"wrote {path}")
 
 
-def resume_json(path: Path | str, settings: dict, *, option: str = "--out") -> dict | None:
+def resume_json(path: Path | str, settings: dict, *, key: str = "settings",
+                option: str = "--out") -> dict | None:
     """What a killed run of a one-file script left in ``path`` (its last atomic write),
-    for ``--resume``: None when there is no file; the data when its ``"settings"`` equal
-    ``settings`` (the arguments that decide the results); otherwise a :class:`UserError`
-    naming the file and the first setting that differs (rows of two configurations never
-    mix). An unreadable file is also a UserError."""
+    for ``--resume``: None when there is no file; the data when what it recorded under
+    ``key`` equals ``settings`` (the arguments that decide the results); otherwise a
+    :class:`UserError` naming the file and the first setting that differs (rows of two
+    configurations never mix). An unreadable file is also a UserError."""
     path = Path(path)
     if not path.exists():
         return None
@@ -148,11 +149,11 @@ def resume_json(path: Path | str, settings: dict, *, option: str = "--out") -> d
         data = json.loads(path.read_text())
     except (OSError, ValueError) as e:
         raise UserError(f"{option} {path}: cannot resume from it ({e})") from None
-    old = data.get("settings") if isinstance(data, dict) else None
+    old = data.get(key) if isinstance(data, dict) else None
     want = json.loads(to_json(settings))  # as it would be written
     if old != want:
         if not isinstance(old, dict):
-            raise UserError(f"{option} {path}: cannot resume from it (no \"settings\" recorded)")
+            raise UserError(f"{option} {path}: cannot resume from it (no \"{key}\" recorded)")
         key = next(k for k in sorted(set(old) | set(want)) if old.get(k) != want.get(k))
         raise UserError(f"{option} {path} was written with {key} = {old.get(key)!r}, not {want.get(key)!r}; "
                         "use another file or the same arguments")

@@ -151,6 +151,7 @@ def main(argv=None) -> int:
                                         reference_bank)
     from reach_drake.results import atomic_write_json
     from reach_drake.space import SPACE
+    from reach_drake.studies import resumed_json
     from reach_drake.studies.bench_active import pack
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -170,8 +171,6 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true",
                     help="keep the truths already in --out (a run of the same arguments) and do the rest")
     a = ap.parse_args(argv)
-    if a.resume and a.out is None:
-        ap.error("--resume needs --out (the file of the run to continue)")
     if not a.data_dir.is_dir():
         ap.error(f"{a.data_dir} is not a folder of learning-rom .mat files")
     try:
@@ -186,13 +185,8 @@ def main(argv=None) -> int:
               "seed": a.seed, "posterior": not a.no_posterior}
     out = {"command": " ".join(["studies/vote_oracle.py"] + (argv if argv is not None else sys.argv[1:])),
            "config": config, "candidates": ks, "steps": step_list, "rows": [], "complete": False}
-    if a.resume and a.out.is_file():
-        import json
-
-        previous = json.loads(a.out.read_text())
-        if previous.get("config") != config:
-            ap.error(f"--resume: {a.out} holds a run of other arguments ({previous.get('config')}); "
-                     "use another --out or drop --resume")
+    previous = resumed_json(ap, a.out, a.resume, config, key="config")
+    if previous is not None:
         out["rows"] = previous["rows"]
         print(f"resuming: {len(out['rows'])} truths already in {a.out}", flush=True)
     import torch

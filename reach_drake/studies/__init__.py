@@ -54,9 +54,10 @@ def check_out_file(parser: argparse.ArgumentParser, path) -> None:
         parser.error(str(e))
 
 
-def resumed_json(parser: argparse.ArgumentParser, path, resume: bool, settings: dict) -> dict | None:
-    """For a one-file script's ``--resume``: the data a killed run left in ``path`` when its
-    recorded ``"settings"`` equal ``settings`` (:func:`~reach_drake.results.resume_json`),
+def resumed_json(parser: argparse.ArgumentParser, path, resume: bool, settings: dict,
+                 key: str = "settings") -> dict | None:
+    """For a one-file script's ``--resume``: the data a killed run left in ``path`` when
+    what it recorded under ``key`` equals ``settings`` (:func:`~reach_drake.results.resume_json`),
     None without ``resume`` or without a file; a usage error (status 2) otherwise."""
     if not resume:
         return None
@@ -65,6 +66,6 @@ def resumed_json(parser: argparse.ArgumentParser, path, resume: bool, settings: 
     from ..results import UserError, resume_json
 
     try:
-        return resume_json(path, settings)
+        return resume_json(path, settings, key=key)
     except UserError as e:
         parser.error(str(e))
