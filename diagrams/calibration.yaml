@@ -48,20 +48,26 @@ belief:
   min_distance: 0.1   # normalised joint units
   acquisition: entropy
   method: fast
-  # Chance that an outcome is a coin flip whatever the envelope (BeliefConfig.lapse):
-  # the simulated person misses some targets inside the envelope (the path stalls) and
-  # reaches some just outside. 0.05 (Wichmann & Hill 2001's range, not tuned) raised
-  # the final IoU on real arms from 0.230 to 0.319, generated 0.663 -> 0.675 (README).
-  lapse: 0.05
+  # Lapse rate for a generated participant (BeliefConfig.lapse): the chance that an
+  # outcome is a lapse whatever the envelope. 0 (the paper's Eq. 2): a generated person
+  # comes from the bank's own population and its simulated reaching misses almost no
+  # target inside its envelope; 0.05 measured no gain for them (Diagram 0.700 vs 0.694
+  # without; bench active out of distribution 0.466 vs 0.495 without; README "A lapse for
+  # real participants only").
+  lapse: 0.0
   # Which outcomes a lapse produces (BeliefConfig.lapse_mode): coin (successes and
   # failures, lapse / 2 each) or miss (failures only: the person may miss a target
   # they can reach, never reach one beyond their range of motion).
   lapse_mode: coin
-  # Lapse mode for a real participant (participant.source: real; null: lapse_mode).
-  # miss raised the default method on the real arms in bench active (20 queries +0.011
-  # [+0.007, +0.014], 100 queries +0.067; the latent bank alone too) and in the Diagram
-  # (0.482 -> 0.504 with the references, 0.116 -> 0.180 without); generated participants
-  # keep coin (Diagram 0.700 -> 0.694 with miss; README "A miss-only lapse").
+  # Lapse rate for a real participant (participant.source: real; null: lapse). 0.05
+  # (Wichmann & Hill 2001's range, not tuned): a real envelope is not in the bank, and
+  # the lapse raised the real arms' final IoU in the Diagram (0.230 -> 0.319; README
+  # "A lapse rate in the likelihood").
+  lapse_real: 0.05
+  # Lapse mode for a real participant (null: lapse_mode). miss raised the default
+  # method on the real arms in bench active (20 queries +0.011 [+0.007, +0.014], 100
+  # queries +0.067; the latent bank alone too) and in the Diagram (0.482 -> 0.504 with
+  # the references, 0.116 -> 0.180 without; README "A miss-only lapse").
   lapse_mode_real: miss
 
 references:

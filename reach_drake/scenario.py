@@ -149,28 +149,36 @@ class BeliefSettings:
     acquisition: str = "entropy"
     # "fast" (certified incremental engine) or "dense" (reference).
     method: str = "fast"
-    # Lapse rate of the observation model in [0, 1): the chance that an attempt's outcome
-    # is a coin flip whatever the envelope (BeliefConfig.lapse; 0 = the paper's Eq. 2).
-    # 0.05 in the Diagram: simulated reaching misses some targets inside the envelope
-    # (measured in the README, "A lapse rate in the likelihood").
-    lapse: float = 0.05
+    # Lapse rate of the observation model in [0, 1) for a generated participant: the
+    # chance that an attempt's outcome is a lapse whatever the envelope (BeliefConfig.lapse;
+    # 0 = the paper's Eq. 2). 0: a generated participant is drawn from the bank's own
+    # population and its simulated reaching misses almost no target inside its envelope
+    # (3 of 400 judged outcomes in the Diagram), and the lapse measured no gain for
+    # generated participants (README "A lapse for real participants only").
+    lapse: float = 0.0
     # Which outcomes a lapse produces (BeliefConfig.lapse_mode): "coin" (successes and
     # failures, lapse / 2 each) or "miss" (failures only: a target the person can reach
     # may be missed, one beyond their range of motion is never reached).
     lapse_mode: str = "coin"
-    # The lapse mode for a real participant (participant.source: real); null =
-    # lapse_mode. "miss" raised the default method on the real arms in bench active
-    # (paired, both outcome models, with and without the references) and in the Diagram
-    # (with the references 0.482 -> 0.504, the latent bank alone 0.116 -> 0.180), while on
-    # generated participants it was within noise (Diagram 0.700 -> 0.694), who keep
-    # lapse_mode (README "A miss-only lapse").
+    # The lapse rate for a real participant (participant.source: real); null = lapse.
+    # 0.05 (Wichmann & Hill 2001's range of fitted lapse rates, not tuned): a real
+    # person's envelope is not in the bank, and the lapse raised the real arms' IoU in
+    # the Diagram and in bench active (README "A lapse rate in the likelihood").
+    lapse_real: float | None = 0.05
+    # The lapse mode for a real participant; null = lapse_mode. "miss" raised the
+    # default method on the real arms in bench active (paired, both outcome models, with
+    # and without the references) and in the Diagram (with the references 0.482 ->
+    # 0.504, the latent bank alone 0.116 -> 0.180) (README "A miss-only lapse").
     lapse_mode_real: str | None = "miss"
 
     def config_fields(self, real: bool = False) -> dict:
         """These settings as BeliefConfig fields, for a generated participant or with
-        ``real`` for a real one (``lapse_mode_real`` replaces ``lapse_mode`` unless null)."""
+        ``real`` for a real one (``lapse_real`` / ``lapse_mode_real`` replace ``lapse`` /
+        ``lapse_mode`` unless null)."""
         fields = dataclasses.asdict(self)
-        mode_real = fields.pop("lapse_mode_real")
+        lapse_real, mode_real = fields.pop("lapse_real"), fields.pop("lapse_mode_real")
+        if real and lapse_real is not None:
+            fields["lapse"] = lapse_real
         if real and mode_real is not None:
             fields["lapse_mode"] = mode_real
         return fields
@@ -332,10 +340,14 @@ class Scenario:
                "must be >= 0", s.noise_std_deg)
         _check(np.isfinite(s.latency) and s.latency >= 0, "sensor.latency", "must be >= 0", s.latency)
         _check(s.seed >= 0, "sensor.seed", "must be >= 0", s.seed)
+        lr = self.belief.lapse_real
+        _check(lr is None or (np.isfinite(lr) and 0 <= lr < 1), "belief.lapse_real",
+               "must be null or in [0, 1)", lr)
         _check(self.belief.lapse_mode_real in (None, "coin", "miss"), "belief.lapse_mode_real",
                "must be null, coin or miss", self.belief.lapse_mode_real)
         try:
             self.belief.to_config()
+            self.belief.to_config(real=True)
         except ValueError as e:
             raise ValueError(f"belief: {e}") from None
         _check(self.references.per_reference >= 1, "references.per_reference", "must be >= 1",

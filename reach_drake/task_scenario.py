@@ -57,9 +57,10 @@ class SandwichScenario(sc.Scenario):
 
 
 def default_sandwich_scenario() -> SandwichScenario:
-    # the sandwich study's numbers (README) were measured without the belief's lapse rate
+    # the sandwich study's numbers (README) were measured without the belief's lapse rate,
+    # for every participant (a generated one has none by default; lapse_real 0: nor a real one)
     return SandwichScenario(plant_config=_sandwich_plant_config(), panda=_sandwich_panda(),
-                            belief=sc.BeliefSettings(lapse=0.0))
+                            belief=sc.BeliefSettings(lapse=0.0, lapse_real=0.0))
 
 
 def load_sandwich_scenario(filename: Path | str | None = None) -> SandwichScenario:

@@ -133,7 +133,9 @@ def main(argv=None) -> int:
     ap.add_argument("--population", choices=("in_distribution", "ood"), default="in_distribution",
                     help="calibrate's population:I (in_distribution) or ood:I participants")
     ap.add_argument("--lapse", type=float, default=None,
-                    help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml belief.lapse)")
+                    help="the belief's lapse rate (default: the Diagram's for a generated participant, "
+                         "diagrams/calibration.yaml belief.lapse: 0 since the lapse became a real "
+                         "participant's only; the committed run used 0.05)")
     ap.add_argument("--pools", default=",".join(POOLS), help="comma-separated subset of %(default)s")
     ap.add_argument("--outcomes", default=",".join(OUTCOMES), help="comma-separated subset of %(default)s")
     ap.add_argument("--resume", action="store_true",
@@ -145,7 +147,7 @@ def main(argv=None) -> int:
     if bad or not pools_wanted or not outcomes_wanted:
         ap.error(f"--pools must name some of {', '.join(POOLS)} and --outcomes some of "
                  f"{', '.join(OUTCOMES)}; got {a.pools!r} and {a.outcomes!r}")
-    a.lapse = diagram_lapse(ap, a.lapse)
+    a.lapse = diagram_lapse(ap, a.lapse, real=False)
     if a.users < 2 or a.seeds < 1 or a.queries < max(COUNTS):
         ap.error(f"need --users >= 2, --seeds >= 1 and --queries >= {max(COUNTS)}; "
                  f"got {a.users}, {a.seeds}, {a.queries}")

@@ -32,8 +32,9 @@ deterministic, so one session per arm and reference seed) to OUT/results.json::
         [--queries 20] [--ref-seeds 5] [--lapse L] [--acquisition entropy|bald] [--lapse-mode coin|miss]
         [--arms NAME,NAME] [--resume]
 
-The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's
-``belief.lapse`` (0 gives the runs made before the Diagram had a lapse rate).
+The belief is the Diagram's: ``--lapse`` defaults to diagrams/calibration.yaml's lapse for
+a real participant, ``belief.lapse_real`` (0 gives the runs made before the Diagram had a
+lapse rate).
 Every session is a row of OUT/rows.jsonl, appended as it finishes
 (:class:`reach_drake.results.ResultsRun`, key ``POOL/OUTCOMES/BANK/ARM/rREF_SEED/sSEED``);
 results.json is rewritten atomically from the rows after each pool and bank with
@@ -90,13 +91,14 @@ def open_run(ap: argparse.ArgumentParser, out: Path, command: str, config: dict,
     return run
 
 
-def diagram_lapse(ap: argparse.ArgumentParser, lapse: float | None) -> float:
-    """``--lapse`` resolved: None gives the Diagram's (diagrams/calibration.yaml
-    ``belief.lapse``); a value outside [0, 1) is refused through ``ap``."""
+def diagram_lapse(ap: argparse.ArgumentParser, lapse: float | None, real: bool) -> float:
+    """``--lapse`` resolved: None gives the Diagram's for a real (``real``) or a generated
+    participant (diagrams/calibration.yaml ``belief.lapse_real`` / ``belief.lapse``); a
+    value outside [0, 1) is refused through ``ap``."""
     if lapse is None:
         from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
-        lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
+        lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.to_config(real=real).lapse)
     if not 0.0 <= lapse < 1.0:
         ap.error(f"--lapse must be in [0, 1); got {lapse}")
     return float(lapse)
@@ -191,8 +193,9 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true",
                     help="continue the run in --out from its rows.jsonl (same arguments)")
     ap.add_argument("--lapse", type=float, default=None,
-                    help="the belief's lapse rate (default: the Diagram's, diagrams/calibration.yaml "
-                         "belief.lapse; 0 reproduces the runs before the Diagram had one)")
+                    help="the belief's lapse rate (default: the Diagram's for a real participant, "
+                         "diagrams/calibration.yaml belief.lapse_real; 0 reproduces the runs "
+                         "before the Diagram had one)")
     ap.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy",
                     help="the belief's acquisition in every cell (default: the paper's entropy; "
                          "calibrate uses BALD while the references are in the bank)")
@@ -200,7 +203,7 @@ def main(argv=None) -> int:
                     help="the outcomes a lapse produces in every cell (default: coin, the runs "
                          "before the option; calibrate uses miss for a real participant)")
     a = ap.parse_args(argv)
-    a.lapse = diagram_lapse(ap, a.lapse)
+    a.lapse = diagram_lapse(ap, a.lapse, real=True)
     if a.seeds < 1 or a.ref_seeds < 1 or a.queries < max(COUNTS):
         ap.error(f"need --seeds >= 1, --ref-seeds >= 1 and --queries >= {max(COUNTS)}; "
                  f"got {a.seeds}, {a.ref_seeds}, {a.queries}")

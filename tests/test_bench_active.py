@@ -398,25 +398,31 @@ def test_references_leave_out_the_users_person_not_everyone_called_so(quick, tmp
 
 
 def test_calibrate_is_what_calibrate_runs(quick, tmp_path):
-    """The calibrate method: the default scenario's belief (lapse 0.05) -- for a real user
-    BALD over the bank with the references and a miss-only lapse, i.e. bald_references
-    --lapse 0.05 --lapse-mode miss, query for query; for a generated user the latent bank
-    with entropy queries and the coin lapse."""
+    """The calibrate method: the default scenario's belief -- for a real user BALD over the
+    bank with the references and a miss-only lapse 0.05, i.e. bald_references --lapse 0.05
+    --lapse-mode miss, query for query; for a generated user the latent bank with entropy
+    queries and no lapse, i.e. ours."""
     from reach_drake.belief import BeliefConfig
 
     real, with_refs = ba.calibrate_setup(BeliefConfig(gamma=0.2, lapse=0.0), True)
     assert with_refs and real.acquisition == "bald" and real.lapse == 0.05 and real.gamma == 0.05
     assert real.lapse_mode == "miss"
     gen, with_refs = ba.calibrate_setup(BeliefConfig(), False)
-    assert not with_refs and gen.acquisition == "entropy" and gen.lapse == 0.05 and gen.lapse_mode == "coin"
+    assert not with_refs and gen.acquisition == "entropy" and gen.lapse == 0.0
     assert "calibrate" in ba.DEFAULT_METHODS
     rows = _rows(quick)
+    generated = 0
     for k, r in rows.items():
         if r["method"] != "calibrate":
             continue
         # before the first query: the same bank and prior as ours_references / ours
         base = "ours_references" if r["subject"] else "ours"
-        assert r["curve"][0] == rows[k.replace("calibrate", base, 1)]["curve"][0]
+        twin = rows[k.replace("calibrate", base, 1)]
+        assert r["curve"][0] == twin["curve"][0]
+        if not r["subject"]:  # a generated user: ours, query for query
+            assert r["history"] == twin["history"] and r["curve"] == twin["curve"]
+            generated += 1
+    assert generated >= 2
     out = tmp_path / "bench"
     assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA), "--settings", "real",
                  "--methods", "calibrate,bald_references", "--lapse", "0.05", "--lapse-mode", "miss"]) == 0

@@ -154,8 +154,8 @@ def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypat
                      "--queries", "2", "--out", str(out), "--no-progress"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["observed"] == 2 and results["participant"]["source"] == "ood"
-    assert results["belief"]["lapse_mode"] == "coin"  # a generated participant's lapse
-    assert "belief: entropy queries, lapse 0.05 (coin)" in capsys.readouterr().out  # says what it runs
+    assert results["belief"]["lapse"] == 0.0  # a generated participant has no lapse
+    assert "belief: entropy queries, lapse 0\n" in capsys.readouterr().out  # says what it runs
     # a bad value is one line naming it, exit status 2 (reach_drake.cli)
     assert cli_main(["calibrate", "--participant", "robot:1", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()

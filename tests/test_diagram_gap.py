@@ -62,7 +62,7 @@ def _fake_rows(tmp_path, data_dir, arms, curve_of):
     from reach_drake.results import ResultsRun
     from reach_drake.scenario import DEFAULT_SCENARIO_FILE, load_scenario
 
-    lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.lapse)
+    lapse = float(load_scenario(filename=DEFAULT_SCENARIO_FILE).belief.to_config(real=True).lapse)
     subjects = {r.name: r.subject for r in load_learning_rom_dir(data_dir)}
     out = tmp_path / "gap"
     run = ResultsRun(out, command="studies/diagram_gap.py",

@@ -375,6 +375,33 @@ def test_references_acquisition_applies_only_when_the_bank_holds_the_references(
     assert bald.references == default.references and bald.session == default.session
 
 
+def test_the_lapse_is_a_real_participants_only(tiny_model):
+    """The default scenario: no lapse for a generated participant, belief.lapse_real
+    (0.05) with belief.lapse_mode_real (miss) for a real one; null keeps belief.lapse;
+    the study variants keep what they say."""
+    default = load_scenario(filename=DEFAULT_SCENARIO_FILE)
+    gen, real = default.belief.to_config(), default.belief.to_config(real=True)
+    assert (gen.lapse, real.lapse, real.lapse_mode) == (0.0, 0.05, "miss")
+    text = "session: {num_queries: 2}\npool: {grid_n: 5}\nreferences: {for_real_participants: false}\n"
+    person = f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{REAL_DATA}'}}\n"
+    assert build_diagram(load_scenario(data=text), model=tiny_model).belief.config.lapse == 0.0
+    built = build_diagram(load_scenario(data=text + person), model=tiny_model)
+    assert built.belief.config.lapse == built.planner.config.lapse == 0.05
+    null = load_scenario(data=text + person + "belief: {lapse: 0.02, lapse_real: null}")
+    assert build_diagram(null, model=tiny_model).belief.config.lapse == 0.02
+    with pytest.raises(ValueError, match="belief.lapse_real must be null or in \\[0, 1\\); got 1.5"):
+        load_scenario(data="belief: {lapse_real: 1.5}").validate()
+    variants = Path(__file__).resolve().parents[1] / "studies" / "scenarios"
+    before = load_scenario(filename=variants / "calibration_lapse_generated.yaml").belief
+    assert before == dataclasses.replace(default.belief, lapse=0.05)  # the previous default
+    none = load_scenario(filename=variants / "calibration_lapse_0.yaml").belief
+    assert none.to_config().lapse == none.to_config(real=True).lapse == 0.0
+    coin = load_scenario(filename=variants / "calibration_coin.yaml").belief
+    assert [(c.lapse, c.lapse_mode) for c in (coin.to_config(), coin.to_config(real=True))] == [(0.05, "coin")] * 2
+    miss = load_scenario(filename=variants / "calibration_miss.yaml").belief.to_config()
+    assert (miss.lapse, miss.lapse_mode) == (0.05, "miss")
+
+
 def test_presentable_mask_keeps_targets_near_the_panda_above_the_table():
     p = np.array([[0.5, -0.2, 1.0], [0.5, -0.2, 0.6], [-0.3, -0.2, 1.0]])
     mask = presentable_mask(p, p_WShoulder=[1.10, -0.20, 1.053], max_reach=0.93, min_height=0.02)

@@ -39,13 +39,14 @@ Methods (keys of ``results.json``):
   references").
 * ``calibrate`` -- the method ``reach-drake calibrate`` runs, with the default scenario's
   settings (:func:`calibrate_setup`, read from :class:`reach_drake.scenario.Scenario`, so
-  it follows the defaults when they change): its belief settings (lapse 0.05 included,
-  whatever ``--gamma`` / ``--eta`` / ``--delta`` / ``--lapse`` / ``--lapse-mode`` say), and
-  for a real user the bank with the references (as ``ours_references``: ``--references``,
+  it follows the defaults when they change): its belief settings (whatever ``--gamma`` /
+  ``--eta`` / ``--delta`` / ``--lapse`` / ``--lapse-mode`` say), and for a real user the
+  bank with the references (as ``ours_references``: ``--references``,
   ``--per-reference``, ``--reference-share``), the references' acquisition (BALD) and
-  ``belief.lapse_mode_real`` (miss); for a generated user the latent bank,
-  ``belief.acquisition`` (entropy) and ``belief.lapse_mode`` (coin). On the real setting this is
-  ``bald_references --lapse 0.05 --lapse-mode miss``. What the issue's targets for "the
+  ``belief.lapse_real`` / ``belief.lapse_mode_real`` (0.05, miss); for a generated user
+  the latent bank, ``belief.acquisition`` (entropy) and ``belief.lapse`` (0). On the real
+  setting this is ``bald_references --lapse 0.05 --lapse-mode miss``, on the generated
+  ones ``ours``. What the issue's targets for "the
   default method" are measured on; only the pool is bench active's (uniform over Q, not
   the Panda's presentable one).
 * ``gp_classifier`` -- the generic tool a researcher would reach for instead (issue 15):

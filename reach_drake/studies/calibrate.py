@@ -464,8 +464,8 @@ def _run_session(scenario, *, out, model, record, progress, log, occupancy_cache
                       "sources": sorted(set(built.model.names))}},
         "pool": {"size": built.pool.size, "grid_n": scenario.pool.grid_n},
         # the belief as built (references.acquisition replaces belief.acquisition while
-        # the references are in the bank; belief.lapse_mode_real replaces
-        # belief.lapse_mode for a real participant)
+        # the references are in the bank; belief.lapse_real / belief.lapse_mode_real
+        # replace belief.lapse / belief.lapse_mode for a real participant)
         "belief": {"acquisition": bc.acquisition, "lapse": bc.lapse, "lapse_mode": bc.lapse_mode},
         "num_queries": session.num_queries,
         "observed": 0,

@@ -51,6 +51,7 @@ belief:
   acquisition: entropy
   method: fast
   lapse: 0.0          # measured before the Diagram's lapse default (README)
+  lapse_real: 0.0
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and

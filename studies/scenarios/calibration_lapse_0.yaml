@@ -51,6 +51,7 @@ belief:
   acquisition: entropy
   method: fast
   lapse: 0.0          # no lapse (BeliefConfig.lapse)
+  lapse_real: 0.0     # nor for a real participant
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and
