@@ -58,9 +58,9 @@ class SandwichScenario(sc.Scenario):
 
 def default_sandwich_scenario() -> SandwichScenario:
     # the sandwich study's numbers (README) were measured without the belief's lapse rate,
-    # for every participant (a generated one has none by default; lapse_real 0: nor a real one)
+    # for every participant (lapse_real null: a real one follows belief.lapse too)
     return SandwichScenario(plant_config=_sandwich_plant_config(), panda=_sandwich_panda(),
-                            belief=sc.BeliefSettings(lapse=0.0, lapse_real=0.0))
+                            belief=sc.BeliefSettings(lapse=0.0, lapse_real=None))
 
 
 def load_sandwich_scenario(filename: Path | str | None = None) -> SandwichScenario:
