@@ -61,7 +61,9 @@ and the lowest pool index wins.
 Memory (N = 10,000, M = 4,096): the pool keeps F once (164 MB, float32); the fast
 engine adds two float32 tables of sigmoid(F / gamma), a row-major float32 copy of F and
 a compact-table buffer (about 590 MB; BALD adds two more tables and a buffer); the
-dense engine two float64 tables (656 MB).
+dense engine two float64 tables (656 MB). Updates at pool candidates read a float64 table
+of the likelihood's log1p(exp(-|f / gamma|)) (328 MB, per pool and gamma, shared;
+``BeliefConfig.tail_table``).
 """
 
 from __future__ import annotations
@@ -87,24 +89,35 @@ _U32 = 2.0**-24  # unit roundoff of float32
 # slow every multiply-add that meets one by ~50x
 _FLUSH = 1e-19
 _TIE = 1e-12  # acquisition scores this close to the best [nats] tie; the lowest index wins
+#: largest :meth:`CandidatePool.log_sigmoid_tails` table [bytes]; a larger pool computes
+#: the likelihood's exp and log1p at every update instead
+TAIL_TABLE_MAX_BYTES = 1 << 30
 _METHODS = ("fast", "dense")
 _ACQUISITIONS = ("entropy", "bald")
 _LAPSE_MODES = ("coin", "miss")
 
 
 # --------------------------------------------------------------------- elementwise math
-def log_sigmoid(z, *, overwrite: bool = False) -> np.ndarray:
+def log_sigmoid(z, *, overwrite: bool = False, tail: np.ndarray | None = None) -> np.ndarray:
     """log sigmoid(z), stable for any finite z: min(z, 0) - log1p(exp(-|z|)).
 
-    ``overwrite=True`` lets it reuse a float64 ``z`` as the output buffer.
+    ``overwrite=True`` lets it reuse a float64 ``z`` as the output buffer. ``tail``: the
+    term log1p(exp(-|z|)) already computed (:func:`log_sigmoid_tail`, the same bits; it
+    is the same for z and -z), so only the minimum and the difference are left.
     """
     z = np.asarray(z, dtype=float)
-    t = np.abs(z)
-    np.negative(t, out=t)
-    np.exp(t, out=t)
-    np.log1p(t, out=t)
+    t = log_sigmoid_tail(z) if tail is None else tail
     m = np.minimum(z, 0.0, out=z if overwrite else None)
     return np.subtract(m, t, out=m)
+
+
+def log_sigmoid_tail(z: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """log1p(exp(-|z|)) of a float64 ``z``, elementwise (the part of :func:`log_sigmoid`
+    that costs an exp and a log1p); into ``out`` when given."""
+    t = np.abs(z, out=out)
+    np.negative(t, out=t)
+    np.exp(t, out=t)
+    return np.log1p(t, out=t)
 
 
 def binary_entropy(p) -> np.ndarray:
@@ -290,6 +303,12 @@ class BeliefConfig:
             mostly waits (a 128-row product took 20 ms instead of 0.05 ms with 2 threads
             under load). Its large, bandwidth-bound products (running sums over >= 256
             rows, verification batches of >= 16 candidates) use the process's setting.
+        tail_table: updates at pool candidates (either engine, and the policy tree) read
+            log1p(exp(-|f / gamma|)) from the pool's table
+            (:meth:`CandidatePool.log_sigmoid_tails`: 8 N M bytes, 328 MB at 10,000 x
+            4,096, made once per pool and gamma in about 0.7 s, shared by the beliefs on
+            that pool) instead of computing that exp and log1p over all N members at every
+            update; the same bits either way (tested). False saves the memory.
     """
 
     gamma: float = 0.05
@@ -305,6 +324,7 @@ class BeliefConfig:
     forgetting: float = 1.0
     lapse: float = 0.0
     lapse_mode: str = "coin"
+    tail_table: bool = True
 
     def __post_init__(self):
         if not (np.isfinite(self.gamma) and self.gamma > 0):
@@ -487,6 +507,27 @@ class CandidatePool:
                 have[k] = a
         out = [have[k] for k in keys]
         return tuple(out) if bald else (out[0], out[1], None, None)
+
+    def log_sigmoid_tails(self, gamma: float) -> np.ndarray | None:
+        """(M, N) float64 table of :func:`log_sigmoid_tail` (F / gamma), candidate-major:
+        with it the likelihood update at a pool candidate needs no exp or log1p
+        (:meth:`Belief.log_likelihood`; the same bits as computing it there, for either
+        outcome, since the tail is even in f). Made on first use per gamma (about 0.7 s
+        and 8 N M bytes: 328 MB for 10,000 x 4,096) and shared like the engines' tables
+        (held weakly, read-only); None when it would exceed :data:`TAIL_TABLE_MAX_BYTES`."""
+        n, m = self.n_fields, self.size
+        if 8 * n * m > TAIL_TABLE_MAX_BYTES:
+            return None
+        key = ("T", float(gamma))
+        table = self._tables.get(key)
+        if table is None:
+            table = np.empty((m, n))
+            step = max(1, (1 << 20) // max(n, 1))
+            for s in range(0, m, step):  # slabs: the same elementwise ufuncs as one row at a time
+                log_sigmoid_tail(_scaled(self._FT[s:s + step], gamma), out=table[s:s + step])
+            table.setflags(write=False)
+            self._tables[key] = table
+        return table
 
     @property
     def n_fields(self) -> int:
@@ -1248,6 +1289,7 @@ class Belief:
         self._engine = engine(pool, self.config)
         self._nbrs = pool.neighbors(self.config.min_distance)
         self._trees: dict[bytes, dict[tuple[int, ...], int]] = {}
+        self._tails: np.ndarray | bool | None = None  # the pool's likelihood tails, on first use
         self._last: SelectionInfo | None = None
         self.reset(prior_logits)
 
@@ -1299,7 +1341,7 @@ class Belief:
                 after = eligible.copy()
                 after[self._nbrs[j]] = False
                 for y in (0, 1):
-                    visit(path + (y,), self._updated(l, f, y), after)
+                    visit(path + (y,), self._updated(l, f, y, j), after)
 
         try:
             visit((), l0, e0)
@@ -1339,14 +1381,16 @@ class Belief:
         return self._last
 
     # --------------------------------------------------------------- update
-    def log_likelihood(self, f, y) -> np.ndarray:
+    def log_likelihood(self, f, y, *, tail: np.ndarray | None = None) -> np.ndarray:
         """log p(y | q, z_i) of Eq. (13) for field values f (N,) at q: log sigmoid(+-f / gamma),
         with a lapse rate epsilon (``BeliefConfig.lapse``) log(epsilon / 2 + (1 - epsilon)
         sigmoid(+-f / gamma)); with ``lapse_mode="miss"`` log((1 - epsilon) sigmoid(f / gamma))
-        for a success and log(epsilon + (1 - epsilon) sigmoid(-f / gamma)) for a failure."""
+        for a success and log(epsilon + (1 - epsilon) sigmoid(-f / gamma)) for a failure.
+        ``tail``: :func:`log_sigmoid_tail` (f / gamma) when known (a row of
+        :meth:`CandidatePool.log_sigmoid_tails`; the same result, without its exp and log1p)."""
         y = _check_outcome(y)
         z = _scaled(f, self.config.gamma if y == 1 else -self.config.gamma)
-        ll = log_sigmoid(z, overwrite=True)
+        ll = log_sigmoid(z, overwrite=True, tail=tail)
         eps = self.config.lapse
         if eps > 0:
             if self.config.lapse_mode == "coin":
@@ -1362,9 +1406,23 @@ class Belief:
         """The log-weights l_0 of the last reset (a copy): where forgetting tempers to."""
         return self._prior.copy()
 
-    def _updated(self, l: np.ndarray, f: np.ndarray, y: int) -> np.ndarray:
-        """Eq. (14) with forgetting: :func:`updated_logits` (a new array)."""
-        return updated_logits(l, self.log_likelihood(f, y), self.config, self._prior)
+    def _updated(self, l: np.ndarray, f: np.ndarray, y: int, index: int | None = None) -> np.ndarray:
+        """Eq. (14) with forgetting: :func:`updated_logits` (a new array); at a pool
+        candidate ``index`` with the pool's table of likelihood tails."""
+        return updated_logits(l, self.log_likelihood(f, y, tail=self.tail_at(index)), self.config,
+                              self._prior)
+
+    def tail_at(self, index: int | None) -> np.ndarray | None:
+        """The ``tail`` of :meth:`log_likelihood` at pool candidate ``index``: a row of the
+        pool's :meth:`~CandidatePool.log_sigmoid_tails` (made on first use), or None (no
+        index, ``BeliefConfig.tail_table`` off, or a pool too large for the table)."""
+        if index is None or not self.config.tail_table:
+            return None
+        if self._tails is None:
+            self._tails = self.pool.log_sigmoid_tails(self.config.gamma)
+            if self._tails is None:
+                self._tails = False  # too large for the table: compute at every update
+        return None if self._tails is False else self._tails[index]
 
     def _tempered(self, l: np.ndarray, factor: float) -> np.ndarray:
         return tempered_logits(l, self._prior, factor)
@@ -1395,7 +1453,7 @@ class Belief:
         if self._path is not None:
             on_tree = index is not None and self._tree.get(self._path) == index
             self._path = self._path + (y,) if on_tree else None
-        self._l = self._updated(self._l, f, y)
+        self._l = self._updated(self._l, f, y, index)
         self._history.append(Observation(q=q, index=index, y=y))
         self._exclude(index, q)
         self._synced = False

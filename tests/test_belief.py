@@ -563,3 +563,43 @@ def test_a_pool_pickles_without_its_engine_caches():
     c = Belief(copy, BeliefConfig(tree_depth=0))
     np.testing.assert_array_equal(c._engine.S, b._engine.S)
     assert int(c.select_queries(1)[0]) == int(b.select_queries(1)[0])
+
+
+@pytest.mark.parametrize("lapse, mode", [(0.0, "coin"), (0.05, "coin"), (0.05, "miss")])
+def test_the_pools_likelihood_tails_give_the_same_session_bit_for_bit(monkeypatch, lapse, mode):
+    """Updates at pool candidates read log1p(exp(-|f / gamma|)) from the pool's table
+    (made once per gamma, read-only): the table is that definition, and a session (policy
+    tree, picks and log-weights) equals, bit for bit, one that computes it at every update
+    (the table disabled by its size cap, or by BeliefConfig.tail_table)."""
+    import reach_drake.belief as bel
+
+    rng = np.random.default_rng(6)
+    F = rng.normal(0.0, 0.4, (300, 500)).astype(np.float32)
+    F[0, :5] = [0.0, 1e-8, -3.0, 3.0, 40.0]  # a tail of log 2, ~0, and exp underflow far out
+    configs = SPACE.sample_uniform(rng, 500)
+    pool = CandidatePool(configs, F)
+    table = pool.log_sigmoid_tails(0.05)
+    np.testing.assert_array_equal(table, np.log1p(np.exp(-np.abs(F.T.astype(np.float64) / 0.05))))
+    assert pool.log_sigmoid_tails(0.05) is table and not table.flags.writeable
+    for y in (0, 1):
+        b = Belief(pool, BeliefConfig(tree_depth=0, lapse=lapse, lapse_mode=mode))
+        np.testing.assert_array_equal(b.log_likelihood(pool.FT[7], y, tail=table[7]),
+                                      b.log_likelihood(pool.FT[7], y))
+
+    def session(p, **kw):
+        b = Belief(p, BeliefConfig(tree_depth=3, lapse=lapse, lapse_mode=mode, **kw))
+        picks = []
+        for _ in range(12):
+            j = int(b.select_queries(1)[0])
+            picks.append(j)
+            b.update(j, int(F[0, j] > -0.05))
+        return b, picks
+
+    with_table, picks = session(pool)
+    off, picks_off = session(pool, tail_table=False)
+    monkeypatch.setattr(bel, "TAIL_TABLE_MAX_BYTES", 0)
+    capped, picks_capped = session(CandidatePool(configs, F))
+    assert with_table._tails is table and off._tails is None and capped._tails is False
+    assert picks == picks_off == picks_capped
+    np.testing.assert_array_equal(with_table.log_weights, off.log_weights)
+    np.testing.assert_array_equal(with_table.log_weights, capped.log_weights)

@@ -218,8 +218,10 @@ class BeliefSystem(LeafSystem):
             raise ValueError(f"BeliefSystem: observation outcome y must be 0 or 1; got {y!r}")
         q = self.pool.space.validate(q, what="BeliefSystem observation q")
         hit = np.flatnonzero(np.all(self.pool.configs == q, axis=1))
-        f = self.pool.FT[int(hit[0])] if hit.size else self.pool.evaluate(q)[:, 0]
-        return self._work.log_likelihood(f, int(y))
+        if hit.size:  # a candidate: its values and likelihood tails from the pool's tables
+            j = int(hit[0])
+            return self._work.log_likelihood(self.pool.FT[j], int(y), tail=self._work.tail_at(j))
+        return self._work.log_likelihood(self.pool.evaluate(q)[:, 0], int(y))
 
     # ---------------------------------------------------------------- outputs
     def _calc_posterior(self, context, output):
