@@ -69,6 +69,9 @@ belief:
   # queries +0.067; the latent bank alone too) and in the Diagram (0.482 -> 0.504 with
   # the references, 0.116 -> 0.180 without; README "A miss-only lapse").
   lapse_mode_real: miss
+  # The pool's table of the likelihood's tails (BeliefConfig.tail_table): faster updates,
+  # the same results; false saves its memory (8 bytes x embeddings x candidates).
+  tail_table: true
 
 references:
   # Reference users (reach_drake.references): compositional fits of real envelopes and

@@ -170,6 +170,9 @@ class BeliefSettings:
     # and without the references) and in the Diagram (with the references 0.482 ->
     # 0.504, the latent bank alone 0.116 -> 0.180) (README "A miss-only lapse").
     lapse_mode_real: str | None = "miss"
+    # The pool's table of the likelihood's tails (BeliefConfig.tail_table): faster
+    # updates, the same results; false saves its 8 N M bytes (90 MB for the default pool).
+    tail_table: bool = True
 
     def config_fields(self, real: bool = False) -> dict:
         """These settings as BeliefConfig fields, for a generated participant or with

@@ -383,6 +383,14 @@ def test_bench_speed_quick_run_writes_the_results(tmp_path):
     res = json.loads((tmp_path / "bald" / "results.json").read_text())
     assert res["belief_config"]["acquisition"] == "bald" and res["belief_config"]["lapse"] == 0.05
     assert res["same_choice_fraction"] == 1.0
+    # without the pool's tail table: recorded, and the same picks as the dense engine's
+    assert main(["bench", "speed", "--out", str(tmp_path / "off"), "--n", "500", "--m", "256", "--cycles", "50",
+                 "--quiet", "--extra-banks", "", "--tail-table", "off"]) == 0
+    res = json.loads((tmp_path / "off" / "results.json").read_text())
+    assert res["belief_config"]["tail_table"] is False and res["same_choice_fraction"] == 1.0
+    with pytest.raises(SystemExit):
+        main(["bench", "speed", "--out", str(tmp_path / "bad"), "--tail-table", "maybe"])
+    assert not (tmp_path / "bad").exists()
 
 
 def test_lapse_rate_bounds_the_cost_of_one_contradicting_outcome():

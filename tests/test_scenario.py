@@ -402,6 +402,19 @@ def test_the_lapse_is_a_real_participants_only(tiny_model):
     assert (miss.lapse, miss.lapse_mode) == (0.05, "miss")
 
 
+def test_the_tail_table_is_a_scenario_key(tiny_model):
+    """belief.tail_table reaches the Diagram's belief: on by default (the BeliefSystem's
+    updates read the pool's table), off computes the tails at every update, with the same
+    likelihood."""
+    text = "session: {num_queries: 2}\npool: {grid_n: 5}\n"
+    on = build_diagram(load_scenario(data=text), model=tiny_model)
+    off = build_diagram(load_scenario(data=text + "belief: {tail_table: false}"), model=tiny_model)
+    assert on.belief.config.tail_table and not off.belief.config.tail_table
+    q = on.pool.configs[3]
+    np.testing.assert_array_equal(on.belief._log_likelihood(q, 1.0), off.belief._log_likelihood(q, 1.0))
+    assert on.belief._work.tail_at(3) is not None and off.belief._work.tail_at(3) is None
+
+
 def test_presentable_mask_keeps_targets_near_the_panda_above_the_table():
     p = np.array([[0.5, -0.2, 1.0], [0.5, -0.2, 0.6], [-0.3, -0.2, 1.0]])
     mask = presentable_mask(p, p_WShoulder=[1.10, -0.20, 1.053], max_reach=0.93, min_height=0.02)

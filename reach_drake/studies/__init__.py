@@ -13,8 +13,19 @@ _BELIEF_OPTIONS = {
     "tree_depth": ("--tree-depth", "the fast engine's policy-tree depth"),
     "lapse": ("--lapse", "the belief's lapse rate in [0, 1)"),
     "lapse_mode": ("--lapse-mode", "the outcomes a lapse produces: coin (successes and failures) or miss (failures only)"),
+    "tail_table": ("--tail-table", "on or off: the pool's table of the likelihood's tails "
+                                   "(8 N M bytes; off computes them at every update, the same results)"),
 }
-_KINDS = {"tree_depth": int, "lapse_mode": str}
+
+
+def _on_off(text: str) -> bool:
+    if text.lower() not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"must be on or off; got {text!r}")
+    return text.lower() == "on"
+
+
+_KINDS = {"tree_depth": int, "lapse_mode": str, "tail_table": _on_off}
+_METAVARS = {"tail_table": "{on,off}"}
 
 
 def add_belief_arguments(p: argparse.ArgumentParser, names: tuple[str, ...],
@@ -25,7 +36,7 @@ def add_belief_arguments(p: argparse.ArgumentParser, names: tuple[str, ...],
         flag, text = _BELIEF_OPTIONS[name]
         kind = _KINDS.get(name, float)
         extra = f"; {notes[name]}" if notes and name in notes else ""
-        p.add_argument(flag, dest=name, type=kind, default=None,
+        p.add_argument(flag, dest=name, type=kind, default=None, metavar=_METAVARS.get(name),
                        help=f"{text} (default: BeliefConfig){extra}")
 
 

@@ -244,7 +244,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "level_deg) [deg] (default: references.DEFAULT_LEVEL_DEG)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
-    add_belief_arguments(p, ("gamma", "eta", "delta", "lapse", "lapse_mode"), notes={
+    add_belief_arguments(p, ("gamma", "eta", "delta", "lapse", "lapse_mode", "tail_table"), notes={
         "gamma": "the simulated outcomes keep BeliefConfig's default",
         "lapse": "the simulated outcomes keep their own model"})
 

@@ -160,7 +160,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_belief_arguments(p, ("gamma", "eta", "delta", "min_distance"))
     p.add_argument("--acquisition", choices=("entropy", "bald"), default="entropy",
                    help="acquisition function: the paper's entropy or BALD (default: %(default)s)")
-    add_belief_arguments(p, ("tree_depth", "lapse", "lapse_mode"))
+    add_belief_arguments(p, ("tree_depth", "lapse", "lapse_mode", "tail_table"))
     p.add_argument("--extra-banks", default="model,model_references",
                    help="comma list of further banks to time with the fast engine: model (the "
                         "shipped latent model's bank), model_references (plus the shipped "
