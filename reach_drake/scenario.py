@@ -349,8 +349,7 @@ class Scenario:
         _check(self.belief.lapse_mode_real in (None, "coin", "miss"), "belief.lapse_mode_real",
                "must be null, coin or miss", self.belief.lapse_mode_real)
         try:
-            self.belief.to_config()
-            self.belief.to_config(real=True)
+            self.belief.to_config()  # a real participant's two fields are checked above
         except ValueError as e:
             raise ValueError(f"belief: {e}") from None
         _check(self.references.per_reference >= 1, "references.per_reference", "must be >= 1",
