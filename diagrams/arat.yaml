@@ -47,6 +47,8 @@ sensor_latency: 0.1          # s
 pool_grid_n: 8
 bank_stride: 1
 belief_method: fast
+belief_tail_table: true      # the pool's table of the likelihood's tails: faster updates, the
+                             # same results; false saves its 8 N M bytes (328 MB here)
 calibration_queries: 20      # at the first tension, from a uniform prior
 queries_on_failure: 3
 max_attempts: 3              # cube attempts per trial

@@ -15,7 +15,7 @@ import pytest
 from reach_drake.cli import main as cli_main
 from reach_drake.scenario import ScenarioError
 from reach_drake.studies.arat import (
-    CUBE_HALF, FAULT_ENV, METHODS, candidate_goals, clear_of_scene, cube_centre, default_file, load_arat_scenario,
+    CUBE_HALF, FAULT_ENV, METHODS, arat_belief_config, candidate_goals, clear_of_scene, cube_centre, default_file, load_arat_scenario,
     path_clear, robot_servable, schedule_of, shelf_board_top,
 )
 
@@ -65,6 +65,20 @@ def test_the_scenario_file_loads_and_bad_keys_are_named(tmp_path):
     with pytest.raises(ScenarioError, match=r"schedule.tensions must rise"):
         load_arat_scenario(bad)
     assert cli_main(["study", "arat", "--scenario", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_the_tail_table_is_an_arat_scenario_key(tmp_path):
+    """belief_tail_table reaches the session's BeliefConfig: on by default, off from a file,
+    and a value that is not a bool is named."""
+    on = arat_belief_config(load_arat_scenario())
+    assert on.tail_table and on.method == "fast" and on.forgetting == 1.0
+    f = tmp_path / "off.yaml"
+    f.write_text("belief_tail_table: false\nbelief_method: dense\n")
+    off = arat_belief_config(load_arat_scenario(f))
+    assert not off.tail_table and off.method == "dense"
+    f.write_text("belief_tail_table: maybe\n")
+    with pytest.raises(ScenarioError, match=r"belief_tail_table"):
+        load_arat_scenario(f)
 
 
 def test_query_pool_keeps_the_arm_above_the_table():

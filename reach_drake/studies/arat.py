@@ -287,6 +287,10 @@ class AratScenario:
     pool_grid_n: int = 8
     bank_stride: int = 1
     belief_method: str = "fast"
+    # The pool's table of the likelihood's tails (BeliefConfig.tail_table): faster
+    # updates, the same results; false saves its 8 N M bytes (328 MB for the default
+    # 8^4 pool and 10,000 embeddings).
+    belief_tail_table: bool = True
     calibration_queries: int = 20
     queries_on_failure: int = 3
     max_attempts: int = 3
@@ -1099,9 +1103,16 @@ def run_participant(task: dict) -> dict:
         return _run_participant(task, held)
 
 
+def arat_belief_config(scenario: AratScenario):
+    """The belief of an ARAT session: the scenario's engine and tail table, forgetting 1
+    (the adaptive method sets ``forgetting`` in the Diagram after calibration)."""
+    from ..belief import BeliefConfig
+
+    return BeliefConfig(method=scenario.belief_method, forgetting=1.0, tail_table=scenario.belief_tail_table)
+
+
 def _run_participant(task: dict, held: list) -> dict:
     from ..assistance import PosteriorField, predicted_reachable
-    from ..belief import BeliefConfig
     from ..body import reachable_ground_truth
     from ..scenario import ParticipantConfig, make_participant
 
@@ -1119,7 +1130,7 @@ def _run_participant(task: dict, held: list) -> dict:
         source="population", index=index, seed=scenario.population_seed,
         strength_scale=scenario.strength_scale, band_tension=tensions[0]))
     pool, bank = _bank(scenario, profile.body, rest=profile.band.rest)
-    config = BeliefConfig(method=scenario.belief_method, forgetting=1.0)
+    config = arat_belief_config(scenario)
     meshcat = None
     if task.get("record"):
         from ..systems.visualization import start_meshcat
