@@ -1491,10 +1491,19 @@ class Belief:
             raise ValueError(f"q must be a pool index or a configuration of shape "
                              f"({pool.space.dim},); got {q_or_index!r}")
         q = pool.space.validate(q)
+        j, f = self.locate(q, need_field)
+        return j, q.copy(), f
+
+    def locate(self, q: np.ndarray, need_field: bool = True) -> tuple[int | None, np.ndarray | None]:
+        """A validated configuration ``q`` (dim,) in the pool: its candidate index and the
+        bank's values there from the pool's table, or (None, the values evaluated at q)
+        when q is no candidate (values None if not ``need_field``). With :meth:`tail_at`
+        of that index, what :meth:`log_likelihood` needs at q."""
+        pool = self.pool
         hit = np.flatnonzero(np.all(pool.configs == q, axis=1))
         if hit.size:
-            return int(hit[0]), q.copy(), pool.FT[int(hit[0])]
-        return None, q.copy(), pool.evaluate(q)[:, 0] if need_field else None
+            return int(hit[0]), pool.FT[int(hit[0])]
+        return None, pool.evaluate(q)[:, 0] if need_field else None
 
     # ----------------------------------------------------------- selection
     def select_queries(self, k: int = 1) -> np.ndarray:

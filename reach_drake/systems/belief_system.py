@@ -217,11 +217,8 @@ class BeliefSystem(LeafSystem):
         if y not in (0.0, 1.0):
             raise ValueError(f"BeliefSystem: observation outcome y must be 0 or 1; got {y!r}")
         q = self.pool.space.validate(q, what="BeliefSystem observation q")
-        hit = np.flatnonzero(np.all(self.pool.configs == q, axis=1))
-        if hit.size:  # a candidate: its values and likelihood tails from the pool's tables
-            j = int(hit[0])
-            return self._work.log_likelihood(self.pool.FT[j], int(y), tail=self._work.tail_at(j))
-        return self._work.log_likelihood(self.pool.evaluate(q)[:, 0], int(y))
+        j, f = self._work.locate(q)  # a candidate: its values and likelihood tails from the pool's tables
+        return self._work.log_likelihood(f, int(y), tail=self._work.tail_at(j))
 
     # ---------------------------------------------------------------- outputs
     def _calc_posterior(self, context, output):
