@@ -90,7 +90,7 @@ def test_update_at_a_configuration_uses_pool_values_or_field_fn():
     np.testing.assert_allclose(a.logits, expected, rtol=1e-12)
     np.testing.assert_allclose(a.predictive(extra[None]), a.weights @ expit(field_fn(extra) / 0.05))
     j, f = a.locate(configs[2])  # what BeliefSystem's observations use
-    assert j == 2 and np.array_equal(f, F[:, 2])
+    assert j == 2 and f is not None and np.array_equal(f, pool.FT[2]) and np.allclose(f, F[:, 2])
     j, f = a.locate(extra)
     assert j is None and np.array_equal(f, [0.2, -0.3]) and a.locate(extra, need_field=False) == (None, None)
 
