@@ -1,6 +1,6 @@
 """Does moving the references' whole boundary express the real arms better?
 
-    .venv/bin/python studies/level_shift_oracle.py [DATA_DIR] [--out OUT.json]
+    .venv/bin/python studies/level_shift_oracle.py [DATA_DIR] [--out OUT.json [--resume]]
 
 Leave one subject out as ``bench active`` does, the best IoU any single member of the
 reference bank reaches with each real arm (the bank's oracle; the shipped spread of
@@ -13,7 +13,8 @@ reference bank reaches with each real arm (the bank's oracle; the shipped spread
   ``references.DEFAULT_LEVEL_DEG`` (each copy its own b ~ N(0, level_deg)).
 
 About 2.5 minutes; a diagnosis, nothing is fitted or shipped. ``--out`` is rewritten
-atomically after each arm, with ``"complete": false`` until the last (no resume: rerun it).
+atomically after each arm, with ``"complete": false`` until the last; ``--resume`` keeps the
+arms a killed run with the same data and settings (its ``"settings"``) already wrote.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_dir", nargs="?", type=Path, default=Path("../shared/data/learning_rom"))
     ap.add_argument("--out", type=Path, default=None, help="also write the results to this JSON file")
+    ap.add_argument("--resume", action="store_true", help="keep the arms already in --out (same data and settings)")
     a = ap.parse_args(argv)
 
     from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
@@ -40,6 +42,7 @@ def main(argv=None) -> int:
     from reach_drake.references import (DEFAULT_LEVEL_DEG, DEFAULT_PER_REFERENCE, load_references,
                                         own_subjects_in_folder, reference_bank)
     from reach_drake.results import atomic_write_json, finish_json
+    from reach_drake.studies import resumed_json
     from reach_drake.studies.bench_active import iou_packed, pack
 
     t0 = time.time()
@@ -49,7 +52,15 @@ def main(argv=None) -> int:
     out = {"shifts_rad": list(SHIFTS), "levels_deg": levels, "per_reference": DEFAULT_PER_REFERENCE,
            "arms": {}, "command": " ".join(["studies/level_shift_oracle.py"] + (argv or sys.argv[1:])),
            "complete": False}
+    out["settings"] = {"data": sorted(r.name for r in recs), "shifts_rad": out["shifts_rad"],
+                       "levels_deg": levels, "per_reference": DEFAULT_PER_REFERENCE}
+    previous = resumed_json(ap, a.out, a.resume, out["settings"])
+    if previous is not None:
+        out["arms"] = previous.get("arms", {})
+        print(f"resuming: {len(out['arms'])} of {len(recs)} arms already in {a.out}", flush=True)
     for r in recs:
+        if r.name in out["arms"]:
+            continue
         truth = pack(fit_envelope(r.q, name=r.name).occupancy(16)[None])[0]
         left_out = own_subjects_in_folder(refs, recs, r.subject)
         row = {"fixed": {}, "random": {}}

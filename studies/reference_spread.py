@@ -12,13 +12,13 @@ reference (``reference_bank`` itself: the fit and its non-empty, one-piece
 perturbations; no whole-boundary level shift, ``level_deg = 0``, the bank when this
 ran; ``studies/level_shift_oracle.py`` measures that one). A diagnosis; nothing is fitted or shipped. ``--out`` is rewritten
 atomically after each spread (``"complete": false`` until the last); ``--resume`` keeps
-the spreads a killed run of the same data, members and seed already wrote.
+the spreads a killed run of the same data, members and seed (its ``"settings"``) already
+wrote (``reach_drake.results.resume_json``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -37,8 +37,6 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="also write the rows to this JSON file")
     ap.add_argument("--resume", action="store_true", help="keep the spreads already in --out (same data, members, seed)")
     a = ap.parse_args(argv)
-    if a.resume and a.out is None:
-        ap.error("--resume needs --out")
     from reach_drake.references import DEFAULT_PER_REFERENCE
 
     if a.members < DEFAULT_PER_REFERENCE:
@@ -48,23 +46,18 @@ def main(argv=None) -> int:
     from reach_drake.field import occupancy_grid
     from reach_drake.references import load_references, own_subjects_in_folder, reference_bank
     from reach_drake.results import atomic_write_json
+    from reach_drake.studies import resumed_json
     from reach_drake.studies.bench_active import iou_packed, pack
 
     t0 = time.time()
     recs = load_learning_rom_dir(a.data_dir)
     refs = load_references()
     data = sorted(r.name for r in recs)
+    settings = {"members": a.members, "seed": a.seed, "data": data}
+    previous = resumed_json(ap, a.out, a.resume, settings)
     rows = []
-    if a.resume and a.out.exists():
-        try:
-            old = json.loads(a.out.read_text())
-        except (OSError, ValueError) as e:
-            ap.error(f"--resume: cannot read {a.out}: {e}")
-        mine = {"members": a.members, "seed": a.seed, "data": data}
-        theirs = {k: old.get(k) for k in mine}
-        if theirs != mine:
-            ap.error(f"--resume: {a.out} holds another run ({theirs} vs {mine}); use a new --out or drop --resume")
-        rows = [r for r in old.get("rows", []) if (r["shift_deg"], r["stretch_sigma"]) in SPREADS]
+    if previous is not None:
+        rows = [r for r in previous.get("rows", []) if (r["shift_deg"], r["stretch_sigma"]) in SPREADS]
         print(f"resuming: {len(rows)} of {len(SPREADS)} spreads already in {a.out}", flush=True)
     done = {(r["shift_deg"], r["stretch_sigma"]) for r in rows}
     if len(done) < len(SPREADS):
@@ -92,7 +85,7 @@ def main(argv=None) -> int:
               + ", ".join(f"{k.split('_')[1]}_{k.split('_')[2]} {v['all']:.3f}" for k, v in per_arm.items()),
               flush=True)
         if a.out:
-            atomic_write_json(a.out, {"rows": rows, "members": a.members, "seed": a.seed, "data": data,
+            atomic_write_json(a.out, {"rows": rows, "settings": settings, **settings,
                                       "complete": len(rows) == len(SPREADS),
                                       "wall_s": time.time() - t0})
     return 0

@@ -22,8 +22,9 @@ def _out(tmp_path, ns, **over):
     names = sorted(p.stem for p in DATA.glob("*.mat"))
     rows = [{"shift_deg": s, "stretch_sigma": t, "per_arm": {}, "oracle_500": 0.1 * i, "oracle_all": 0.2 * i}
             for i, (s, t) in enumerate(ns["SPREADS"])]
-    doc = {"rows": rows, "members": 1000, "seed": 0, "data": names, "complete": True, "wall_s": 1.0}
-    doc.update(over)
+    settings = {"members": 1000, "seed": 0, "data": names}
+    settings.update(over)
+    doc = {"rows": rows, "settings": settings, **settings, "complete": True, "wall_s": 1.0}
     p = tmp_path / "spread.json"
     p.write_text(json.dumps(doc))
     return p
@@ -44,7 +45,7 @@ def test_resume_refuses_another_runs_file(tmp_path, capsys):
     with pytest.raises(SystemExit):
         ns["main"]([str(DATA), "--out", str(out), "--resume"])
     err = capsys.readouterr().err
-    assert "another run" in err and "'seed': 3" in err
+    assert "was written with seed = 3, not 0" in err
     with pytest.raises(SystemExit):
         ns["main"]([str(DATA), "--resume"])
     assert "--resume needs --out" in capsys.readouterr().err
