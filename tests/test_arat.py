@@ -15,8 +15,8 @@ import pytest
 from reach_drake.cli import main as cli_main
 from reach_drake.scenario import ScenarioError
 from reach_drake.studies.arat import (
-    CUBE_HALF, FAULT_ENV, METHODS, arat_belief_config, candidate_goals, clear_of_scene, cube_centre, default_file, load_arat_scenario,
-    path_clear, robot_servable, schedule_of, shelf_board_top,
+    CUBE_HALF, FAULT_ENV, METHODS, arat_belief_config, candidate_goals, clear_of_scene, cube_centre, default_file,
+    load_arat_scenario, path_clear, robot_servable, schedule_of, shelf_board_top,
 )
 
 REPO = Path(__file__).resolve().parents[1]
