@@ -1053,7 +1053,9 @@ class _FastEngine:
                                          e * (1 - rel) - tiny, e * (1 + rel) + tiny)
         else:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, p * (1 + rel) + tiny)
-        return lo, hi, f, (rel + tiny) * self.colmax[cols], p
+        # f_bar's dead rows count twice (missing terms, and mass missing from z), with
+        # either sign: one more m_dead / z than p_bar needs
+        return lo, hi, f, (rel + tiny + self.m_dead / z) * self.colmax[cols], p
 
     def _verify64(self, cols: np.ndarray, near: bool = False):
         """As :meth:`_verify32` with float64 sums (error: the tables' float32 rounding).
@@ -1077,7 +1079,8 @@ class _FastEngine:
                                          e * (1 - rel) - tiny, (e + rest) * (1 + rel) + tiny)
         else:
             lo, hi = self._loss_interval(p * (1 - rel) - tiny, (p + rest) * (1 + rel) + tiny)
-        return lo, hi, f, (self.n * 2.0**-52 + tiny + rest) * self.colmax[cols], p
+        # (f_bar: the dead rows once more, as in _verify32)
+        return lo, hi, f, (self.n * 2.0**-52 + tiny + rest + self.m_dead / z) * self.colmax[cols], p
 
     @staticmethod
     def _rows_of(table: np.ndarray, cols: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
@@ -1096,9 +1099,9 @@ class _FastEngine:
 
         Used to settle the gate for many candidates at once. The rows carrying all but
         ``_SETTLE_REST`` of the mass (a few hundred once the posterior has narrowed,
-        instead of all N) are summed in float32 from the row-major table; the rest and
-        the dead rows widen the interval by their mass over z times the column's
-        largest |F|, float32 rounding by (k + 2) 2^-24 relative (k rows summed, the
+        instead of all N) are summed in float32 from the row-major table; the rest widens
+        the interval by its mass over z times the column's largest |F| and the dead rows
+        by twice theirs (missing terms and mass missing from z), float32 rounding by (k + 2) 2^-24 relative (k rows summed, the
         conversion of w and the table entries).
         """
         z = self.z
@@ -1119,7 +1122,8 @@ class _FastEngine:
             f = (wk.astype(np.float32) @ table)[cols].astype(np.float64) / z
         kk = k + 2
         rel = kk * _U32 / (1 - kk * _U32) * float(wk.sum()) / z
-        df = rel + 2 * _FLUSH * (1 + k / z) + (rest * (1 + self.n * 2.0**-52) + self.m_dead) / z
+        # the dead rows twice: missing terms of either sign and mass missing from z
+        df = rel + 2 * _FLUSH * (1 + k / z) + (rest * (1 + self.n * 2.0**-52) + 2 * self.m_dead) / z
         return f, df * self.colmax[cols]
 
     def _settle_gate(self, key: np.ndarray, live: np.ndarray, gate: float) -> None:
