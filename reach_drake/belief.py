@@ -1101,8 +1101,8 @@ class _FastEngine:
         ``_SETTLE_REST`` of the mass (a few hundred once the posterior has narrowed,
         instead of all N) are summed in float32 from the row-major table; the rest widens
         the interval by its mass over z times the column's largest |F| and the dead rows
-        by twice theirs (missing terms and mass missing from z), float32 rounding by (k + 2) 2^-24 relative (k rows summed, the
-        conversion of w and the table entries).
+        by twice theirs (missing terms and mass missing from z), float32 rounding by
+        (k + 2) 2^-24 relative (k rows summed, the conversion of w and the table entries).
         """
         z = self.z
         rows, w = (self.vrows, self.vw) if self.vrows is not None else (None, self.w)
