@@ -1,6 +1,6 @@
 """Do the learning-rom angles describe the arm the way this package's joint chain does?
 
-    .venv/bin/python studies/real_convention.py [DATA_DIR] [--users 500] [--seed 11] [--out OUT.json]
+    .venv/bin/python studies/real_convention.py [DATA_DIR] [--users 500] [--seed 11] [--out OUT.json] [--plot OUT.png]
 
 A diagnosis (nothing here is fitted or shipped). The loader maps the toolbox's columns by
 name (ShAA -> shoulder_abduction, ShFE -> shoulder_flexion, ShRot -> shoulder_rotation,
@@ -60,21 +60,25 @@ def main(argv=None) -> int:
     ap.add_argument("--users", type=int, default=500, help="generated users to compare (default 500)")
     ap.add_argument("--seed", type=int, default=11, help="population seed (default 11)")
     ap.add_argument("--out", type=Path, default=None, help="write the numbers to this JSON file")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="draw each arm's frame elevations against generated users' highest cells (PNG)")
     a = ap.parse_args(argv)
     if not a.data_dir.is_dir():
         ap.error(f"{a.data_dir} is not a folder of learning-rom .mat files")
     if a.users < 1:
         ap.error(f"--users must be >= 1; got {a.users}")
-    if a.out:
-        check_writable_file(a.out)
+    for path, option in ((a.out, "--out"), (a.plot, "--plot")):
+        if path:
+            check_writable_file(path, option=option)
 
     grid = SPACE.grid(16)
     grid_elev = elevation_deg(grid)
     neutral = np.deg2rad([[0.0, 0.0, 0.0, 10.0]])
     out = {"settings": {"users": a.users, "seed": a.seed},
            "real": {}, "generated": {}}
+    frame_elev: dict[str, np.ndarray] = {}
     for r in load_learning_rom_dir(a.data_dir):
-        e = elevation_deg(r.q)
+        e = frame_elev[r.name] = elevation_deg(r.q)
         env = fit_envelope(r.q, name=r.name)
         inside = env.decision(grid) >= 0
         row = {"frames": int(r.q.shape[0]),
@@ -91,9 +95,10 @@ def main(argv=None) -> int:
     occ = occupancy_grid(pop.params).reshape(a.users, -1)
     f0 = evaluate(pop.params, neutral)[:, 0]  # the generator's own fields at neutral
     normal = np.array([c == "normal" for c in pop.conditions])
+    highest: dict[str, np.ndarray] = {}
     for label, sel in (("normal", normal), ("impaired", ~normal)):
         keep = sel & occ.any(axis=1)
-        emax = np.array([grid_elev[o].max() for o in occ[keep]])
+        emax = highest[label] = np.array([grid_elev[o].max() for o in occ[keep]])
         g = {"users": int(sel.sum()), "nonempty": int(keep.sum()),
              "envelope_max_elevation_deg_p5_p50_p95": np.round(np.percentile(emax, [5, 50, 95]), 1).tolist(),
              "holds_neutral_fraction": round(float(np.mean(f0[sel] >= 0)), 3)}
@@ -104,7 +109,44 @@ def main(argv=None) -> int:
     if a.out:
         atomic_write_json(a.out, out)
         print(f"wrote {a.out}")
+    if a.plot:
+        plot(frame_elev, highest, a.plot)
+        print(f"wrote {a.plot}")
     return 0
+
+
+def plot(frame_elev: dict[str, np.ndarray], highest: dict[str, np.ndarray], path: Path) -> None:
+    """One panel per recording: its frames' elevation through the package's chain, with the
+    highest envelope cell of the generated healthy and impaired users below it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reach_drake.results import atomic_write_bytes
+
+    bins = np.arange(0.0, 181.0, 5.0)
+    names = list(frame_elev)
+    fig, axes = plt.subplots(len(names) + 1, 1, figsize=(7, 1.6 * (len(names) + 1)), sharex=True)
+    for ax, k in zip(axes, names):
+        ax.hist(frame_elev[k], bins=bins, color="tab:blue", density=True)
+        ax.set_ylabel("frames", fontsize=8)
+        ax.set_title(f"{k}: elevation of its frames, read through the package's chain", fontsize=8)
+    ax = axes[-1]
+    for label, color in (("normal", "tab:green"), ("impaired", "tab:orange")):
+        ax.hist(highest[label], bins=bins, color=color, alpha=0.6, density=True,
+                label=f"generated {label} users ({highest[label].size})")
+    ax.set_title("generated users: the highest elevation inside each envelope (16^4 grid)", fontsize=8)
+    ax.set_ylabel("users", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.set_xlabel("humeral elevation [deg] (0 = arm hanging)")
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 if __name__ == "__main__":

@@ -22,8 +22,10 @@ def test_elevation_through_the_package_chain():
 
 
 def test_diagnosis_on_the_shared_recordings(data_dir, tmp_path):
-    out = tmp_path / "rc.json"
-    assert runpy.run_path(str(SCRIPT))["main"]([str(data_dir), "--users", "60", "--out", str(out)]) == 0
+    out, png = tmp_path / "rc.json", tmp_path / "rc.png"
+    assert runpy.run_path(str(SCRIPT))["main"]([str(data_dir), "--users", "60", "--out", str(out),
+                                                "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = json.loads(out.read_text())
     assert r["settings"] == {"users": 60, "seed": 11}
     assert len(r["real"]) == 4
