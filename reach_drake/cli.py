@@ -50,8 +50,8 @@ COMMANDS: list[tuple[str | None, str, str, str]] = [
 ]
 
 GROUP_HELP = {
-    "study": "the paper's studies (Fig. 3, Table I)",
-    "bench": "benchmarks (Fig. 5, speed)",
+    "study": "the paper's studies (Fig. 3, Tables I-III, Fig. 6c sandwich, Fig. 6e ARAT)",
+    "bench": "benchmarks (Fig. 5, calibration speed, field speed, assistance planner cost)",
 }
 
 
