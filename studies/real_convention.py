@@ -21,9 +21,10 @@ posture has other numbers in the two conventions. Three measurements show how fa
 2. *Its low end*: between movements the arm hangs, which the package's chain reads as
    elevation near 0; the 1st percentile and the minimum over the frames say where the
    recordings' lowest postures fall instead.
-3. *On the 16^4 grid*: the largest elevation inside each real envelope (one-class SVM)
-   against ``--users`` generated users, and whether the envelope holds the package's
-   neutral posture (abduction = flexion = 0, rotation 0, elbow at 10 deg).
+3. *On the 16^4 grid*: the smallest and largest elevation inside each real envelope
+   (one-class SVM) against ``--users`` generated users (the grid's lowest cells lie at
+   about 8 deg), and whether the envelope holds the package's neutral posture (abduction
+   = flexion = 0, rotation 0, elbow at 10 deg).
 
 This does not change the loader: files in this format may come already converted to the
 package's convention (the other lab's data is), and which of Motive's bone axes is the
@@ -84,12 +85,14 @@ def main(argv=None) -> int:
         row = {"frames": int(r.q.shape[0]),
                "frame_elevation_deg_min_p1_p50_p99_max": np.round(np.percentile(e, [0, 1, 50, 99, 100]), 1).tolist(),
                "frame_abduction_below_0_fraction": round(float(np.mean(r.q[:, 0] < 0)), 4),
+               "envelope_min_elevation_deg": round(float(grid_elev[inside].min()), 1) if inside.any() else None,
                "envelope_max_elevation_deg": round(float(grid_elev[inside].max()), 1) if inside.any() else None,
                "envelope_holds_neutral": bool(env.decision(neutral)[0] >= 0)}
         out["real"][r.name] = row
         print(f"{r.name}: frames' elevation min/p1/p50/p99/max {row['frame_elevation_deg_min_p1_p50_p99_max']} deg, "
-              f"abduction < 0 in {row['frame_abduction_below_0_fraction']:.1%}; envelope max elevation "
-              f"{row['envelope_max_elevation_deg']} deg, holds neutral {row['envelope_holds_neutral']}", flush=True)
+              f"abduction < 0 in {row['frame_abduction_below_0_fraction']:.1%}; envelope elevation "
+              f"{row['envelope_min_elevation_deg']}-{row['envelope_max_elevation_deg']} deg, holds neutral "
+              f"{row['envelope_holds_neutral']}", flush=True)
 
     pop = generate(a.users, seed=a.seed)
     occ = occupancy_grid(pop.params).reshape(a.users, -1)
@@ -99,13 +102,16 @@ def main(argv=None) -> int:
     for label, sel in (("normal", normal), ("impaired", ~normal)):
         keep = sel & occ.any(axis=1)
         emax = highest[label] = np.array([grid_elev[o].max() for o in occ[keep]])
+        emin = np.array([grid_elev[o].min() for o in occ[keep]])
         g = {"users": int(sel.sum()), "nonempty": int(keep.sum()),
              "envelope_max_elevation_deg_p5_p50_p95": np.round(np.percentile(emax, [5, 50, 95]), 1).tolist(),
+             "envelope_min_elevation_deg_p5_p50_p95": np.round(np.percentile(emin, [5, 50, 95]), 1).tolist(),
+             "no_cell_below_15_deg_fraction": round(float(np.mean(emin > 15.0)), 4),
              "holds_neutral_fraction": round(float(np.mean(f0[sel] >= 0)), 3)}
         out["generated"][label] = g
         print(f"generated {label} users ({g['nonempty']} non-empty of {g['users']}): envelope max elevation "
-              f"p5/p50/p95 {g['envelope_max_elevation_deg_p5_p50_p95']} deg; hold neutral "
-              f"{g['holds_neutral_fraction']:.0%}", flush=True)
+              f"p5/p50/p95 {g['envelope_max_elevation_deg_p5_p50_p95']} deg, no cell below 15 deg in "
+              f"{g['no_cell_below_15_deg_fraction']:.1%}; hold neutral {g['holds_neutral_fraction']:.0%}", flush=True)
     if a.out:
         atomic_write_json(a.out, out)
         print(f"wrote {a.out}")

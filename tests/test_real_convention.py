@@ -33,8 +33,10 @@ def test_diagnosis_on_the_shared_recordings(data_dir, tmp_path):
         e = row["frame_elevation_deg_min_p1_p50_p99_max"]
         assert e == sorted(e) and 0.0 <= e[0] and e[-1] <= 180.0
         assert 0.0 <= row["frame_abduction_below_0_fraction"] <= 1.0
-        assert 0.0 < row["envelope_max_elevation_deg"] <= 180.0
+        assert 0.0 < row["envelope_min_elevation_deg"] <= row["envelope_max_elevation_deg"] <= 180.0
     g = r["generated"]
     assert g["normal"]["users"] + g["impaired"]["users"] == 60
     # the generator's healthy shoulders rise as Haering's union of adults (162-175 deg)
     assert g["normal"]["envelope_max_elevation_deg_p5_p50_p95"][1] > 150.0
+    for label in ("normal", "impaired"):
+        assert 0.0 <= g[label]["no_cell_below_15_deg_fraction"] <= 1.0
