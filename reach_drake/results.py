@@ -113,6 +113,17 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> Path:
     return path
 
 
+def atomic_write_figure(path: Path | str, fig, **savefig_kwargs) -> Path:
+    """Save a matplotlib figure to ``path`` atomically (:func:`atomic_write_bytes`), in the
+    format its suffix names; ``savefig_kwargs`` go to ``fig.savefig`` (dpi, bbox_inches)."""
+    import io
+
+    path = Path(path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
 def atomic_write_text(path: Path | str, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 

@@ -129,7 +129,7 @@ def plot(frame_elev: dict[str, np.ndarray], highest: dict[str, np.ndarray], path
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from reach_drake.results import atomic_write_bytes
+    from reach_drake.results import atomic_write_figure
 
     bins = np.arange(0.0, 181.0, 5.0)
     names = list(frame_elev)
@@ -147,12 +147,8 @@ def plot(frame_elev: dict[str, np.ndarray], highest: dict[str, np.ndarray], path
     ax.legend(fontsize=7)
     ax.set_xlabel("humeral elevation [deg] (0 = arm hanging)")
     fig.tight_layout()
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_figure(path, fig, dpi=110)
     plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 if __name__ == "__main__":

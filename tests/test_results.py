@@ -106,3 +106,22 @@ def test_resume_json_takes_only_a_run_of_the_same_settings(tmp_path):
     f.write_text("{torn")
     with pytest.raises(UserError, match="cannot resume"):
         resume_json(f, {"seeds": 5})
+
+
+def test_atomic_write_figure_writes_the_suffix_format_and_leaves_no_temporary(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reach_drake.results import atomic_write_figure
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    png, svg = tmp_path / "f.png", tmp_path / "f.svg"
+    assert atomic_write_figure(png, fig, dpi=50) == png
+    atomic_write_figure(svg, fig)
+    plt.close(fig)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert b"<svg" in svg.read_bytes()[:2000]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.png", "f.svg"]

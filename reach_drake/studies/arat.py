@@ -1482,7 +1482,7 @@ def plot(path: Path, results: dict) -> None:
     a.legend(fontsize=8)
     b.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    from ..results import atomic_write_figure
+
+    atomic_write_figure(path, fig, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)

@@ -1132,5 +1132,7 @@ def _plot(results, settings, path):
     fig.tight_layout()
     # beside the panels, not over the last one's curves
     fig.legend(handles.values(), handles.keys(), fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    from ..results import atomic_write_figure
+
+    atomic_write_figure(path, fig, dpi=120, bbox_inches="tight")
     plt.close(fig)

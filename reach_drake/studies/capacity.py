@@ -311,14 +311,10 @@ def _plot(path: Path, results: dict, ks: list[int]) -> None:
     ax.legend(loc="lower right")
     ax.set_title(f"Model capacity, {len(results['envelopes'])} learning-rom envelopes")
     fig.tight_layout()
-    import io
+    from ..results import atomic_write_figure
 
-    from ..results import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=150, format="png")
+    atomic_write_figure(path, fig, dpi=150)
     plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def _summary(results: dict, ks: list[int]) -> str:

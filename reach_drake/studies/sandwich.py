@@ -360,10 +360,10 @@ def plot(path: Path, results: dict) -> None:
     fig.suptitle(f"Simulated sandwich study (n = {n}); "
                  "mean and 95% CI; conservative is outside the test", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    from ..results import atomic_write_figure
+
+    atomic_write_figure(path, fig, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 # ------------------------------------------------------------------ command
