@@ -101,8 +101,13 @@ def main(argv=None) -> int:
     highest: dict[str, np.ndarray] = {}
     for label, sel in (("normal", normal), ("impaired", ~normal)):
         keep = sel & occ.any(axis=1)
-        emax = highest[label] = np.array([grid_elev[o].max() for o in occ[keep]])
-        emin = np.array([grid_elev[o].min() for o in occ[keep]])
+        span = np.array([(grid_elev[o].min(), grid_elev[o].max()) for o in occ[keep]]).reshape(-1, 2)
+        emin, emax = span[:, 0], span[:, 1]
+        highest[label] = emax
+        if not keep.any():  # a small --users may draw no user of a group
+            out["generated"][label] = {"users": int(sel.sum()), "nonempty": 0}
+            print(f"generated {label} users: none with a non-empty envelope of {int(sel.sum())}", flush=True)
+            continue
         g = {"users": int(sel.sum()), "nonempty": int(keep.sum()),
              "envelope_max_elevation_deg_p5_p50_p95": np.round(np.percentile(emax, [5, 50, 95]), 1).tolist(),
              "envelope_min_elevation_deg_p5_p50_p95": np.round(np.percentile(emin, [5, 50, 95]), 1).tolist(),
@@ -140,6 +145,8 @@ def plot(frame_elev: dict[str, np.ndarray], highest: dict[str, np.ndarray], path
         ax.set_title(f"{k}: elevation of its frames, read through the package's chain", fontsize=8)
     ax = axes[-1]
     for label, color in (("normal", "tab:green"), ("impaired", "tab:orange")):
+        if not highest[label].size:
+            continue
         ax.hist(highest[label], bins=bins, color=color, alpha=0.6, density=True,
                 label=f"generated {label} users ({highest[label].size})")
     ax.set_title("generated users: the highest elevation inside each envelope (16^4 grid)", fontsize=8)

@@ -40,3 +40,13 @@ def test_diagnosis_on_the_shared_recordings(data_dir, tmp_path):
     assert g["normal"]["envelope_max_elevation_deg_p5_p50_p95"][1] > 150.0
     for label in ("normal", "impaired"):
         assert 0.0 <= g[label]["no_cell_below_15_deg_fraction"] <= 1.0
+
+
+def test_a_group_without_users_is_reported_not_a_crash(data_dir, tmp_path):
+    # one generated user (seed 11: a normal one): the impaired group is empty
+    out, png = tmp_path / "rc.json", tmp_path / "rc.png"
+    assert runpy.run_path(str(SCRIPT))["main"]([str(data_dir), "--users", "1", "--out", str(out),
+                                                "--plot", str(png)]) == 0
+    g = json.loads(out.read_text())["generated"]
+    assert g["impaired"] == {"users": 0, "nonempty": 0}
+    assert g["normal"]["users"] == 1 and png.stat().st_size > 0
