@@ -64,15 +64,21 @@ JOINT_SOURCES: dict[str, str] = {
 #:   range (e.g. rotation -108..62), and a negated elbow would be mostly negative.
 LEFT_ARM_MIRROR: dict[str, float] = {name: 1.0 for name in JOINT_NAMES}
 
+#: ``ROM_<subject>_<healthy|impaired><L|R>_<task>``. The learning-rom files name their
+#: subjects ``Subject0``, ``Subject1``...; any identifier without an underscore (letters,
+#: digits, ``-``) is accepted, so another dataset converted to this format may name its
+#: people as it likes (``ROM_P07_impairedL_Active``). The subject is the person: a
+#: subject's other arms are left out together in the leave-one-subject-out benchmarks.
 _NAME_PATTERN = re.compile(
-    r"^ROM_(?P<subject>Subject\d+)_(?P<condition>healthy|impaired)(?P<side>[LR])_(?P<task>\w+)$"
+    r"^ROM_(?P<subject>[A-Za-z0-9-]+)_(?P<condition>healthy|impaired)(?P<side>[LR])_(?P<task>\w+)$"
 )
 
 
 def parse_recording_name(stem: str) -> dict[str, str] | None:
     """The parts of a learning-rom file stem (``subject``, ``condition``, ``side``,
     ``task``), e.g. ``"ROM_Subject1_healthyL_Active"`` -> ``{"subject": "Subject1", ...}``;
-    None when the stem does not follow ``ROM_<Subject#>_<healthy|impaired><L|R>_<task>``."""
+    None when the stem does not follow ``ROM_<subject>_<healthy|impaired><L|R>_<task>``
+    (``<subject>``: letters, digits and ``-``, e.g. ``Subject1`` or ``P07``)."""
     m = _NAME_PATTERN.match(stem)
     return None if m is None else m.groupdict()
 
@@ -131,7 +137,7 @@ def load_learning_rom(path: str | Path) -> RomRecording:
 
     Raises (both :class:`~reach_drake.results.UserError`, message naming the file):
         MissingInputError (a FileNotFoundError): the file does not exist.
-        InputFileError (a ValueError): the name does not follow ``ROM_<Subject#>_
+        InputFileError (a ValueError): the name does not follow ``ROM_<subject>_
             <healthy|impaired><L|R>_<task>.mat``, the file is not a readable MATLAB file,
             holds no 2-D numeric matrix, the matrix does not have the 7 toolbox columns,
             or every frame is NaN.
@@ -147,7 +153,8 @@ def load_learning_rom(path: str | Path) -> RomRecording:
     if m is None:
         raise InputFileError(
             f"{path}: file name must look like ROM_Subject1_healthyL_Active.mat "
-            "(ROM_<Subject#>_<healthy|impaired><L|R>_<task>) so the arm side is known"
+            "(ROM_<subject>_<healthy|impaired><L|R>_<task>, <subject> letters, digits or -) "
+            "so the person, condition and arm side are known"
         )
     try:
         content = scipy.io.loadmat(path)

@@ -124,6 +124,23 @@ def test_unparseable_name(tmp_path):
         load_learning_rom(path)
 
 
+@pytest.mark.parametrize("stem", ["ROM_P_07_healthyR_Active", "ROM__healthyR_Active",
+                                  "ROM_P07_healthyX_Active", "ROM_P07_braceR_Active"])
+def test_bad_subject_condition_or_side_is_named(tmp_path, stem):
+    with pytest.raises(ValueError, match="file name must look like"):
+        load_learning_rom(_write(tmp_path, stem, np.ones((4, 7))))
+
+
+def test_other_datasets_may_name_their_people(tmp_path):
+    # another lab's data converted to this format need not call its people SubjectN
+    for stem, subject in (("ROM_P07_impairedL_Active", "P07"), ("ROM_labB-3_healthyR_Free", "labB-3")):
+        rec = load_learning_rom(_write(tmp_path, stem, np.ones((4, 7))))
+        assert rec.subject == subject and rec.q.shape == (4, 4)
+    recs = load_learning_rom_dir(tmp_path)
+    assert [(r.subject, r.condition, r.side, r.task) for r in recs] == [
+        ("P07", "impaired", "L", "Active"), ("labB-3", "healthy", "R", "Free")]
+
+
 def test_empty_folder(tmp_path):
     with pytest.raises(ValueError, match="no .mat files"):
         load_learning_rom_dir(tmp_path)
