@@ -13,6 +13,13 @@ Joints (paper Sec. IV, order used everywhere in the package):
  3    ``elbow_flexion``           + flexion, 0 = fully extended, - hyperextension
 ====  ==========================  =====================================================
 
+The angles are a chain, not independent rotations: abduction about a torso-fixed axis,
+then flexion about the abducted arm's axis, then rotation about the humerus, then the
+elbow, all zero with the arm hanging, elbow straight, palm facing the thigh
+(:mod:`reach_drake.body` gives every axis and sign). Recordings in another convention
+must be converted to this chain; the learning-rom angles, read as they are, are not in
+it (README, "The recordings' angles are not this package's chain").
+
 Library APIs take radians (Drake's convention); :data:`BOUNDS_DEG` is the clinical view.
 
 The global box Q covers healthy adult active ROM. Normative values from Norkin & White,
