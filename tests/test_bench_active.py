@@ -474,6 +474,13 @@ def test_plot_styles_tell_every_method_apart():
     assert st["ours_references_residual"][0] == st["ours_references"][0]
     assert st["ours_references_residual"][1] != st["ours_references"][1]
     assert st["calibrate"][0] != st["gp_classifier"][0]
+    # methods with colours of their own are far apart in RGB (calibrate was Dark2's orange,
+    # 0.2 from BALD's tab10 orange, and the two curves overlap on the real arms)
+    import itertools
+
+    own = {m: np.asarray(c[:3]) for m, (c, ls) in st.items() if ls in ("-", "--")}
+    gaps = {(a, b): float(np.linalg.norm(own[a] - own[b])) for a, b in itertools.combinations(own, 2)}
+    assert min(gaps.values()) > 0.25, min(gaps, key=gaps.get)
 
 
 def test_people_who_keep_every_reference_share_one_reference_bank(tmp_path, monkeypatch):

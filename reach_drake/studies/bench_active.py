@@ -147,13 +147,10 @@ METHODS = ["ours", "bald", "space_filling", "raw_parameter", "nearest_generated"
 # methods outside the default run, which --methods still runs: the two model-choice pairs
 # (measured, not adopted: README "Letting the outcomes choose between the bank and a GP")
 # and BALD over the bank with references (README "BALD with the references": what
-# calibrate asks for a real participant; with --lapse 0.05 --lapse-mode miss its configuration), added after
-# the committed active.json, which the default run with --reference-level 0 reproduces (it
-# predates the references' level shift) but for the calibrate method
+# calibrate asks for a real participant; with --lapse 0.05 --lapse-mode miss its configuration)
 EXPERIMENTS = [m for m in METHODS if m.endswith(("_bma", "_hybrid"))] + ["bald_references"]
-# what a run without --methods computes; the committed studies/results/active_level.json is
-# this set (and bald_references) at the default reference level; active.json predates
-# calibrate and the level shift
+# what a run without --methods computes; the committed studies/results/active.json is this
+# set, then the experiments added by --resume --methods, at the default settings
 DEFAULT_METHODS = [m for m in METHODS if m not in EXPERIMENTS]
 SETTINGS = ["in_distribution", "out_of_distribution", "real", "real_misspecified"]
 REAL_SETTINGS = ("real", "real_misspecified")
@@ -1084,7 +1081,8 @@ def run(args) -> int:
 
 def plot_styles() -> dict:
     """method -> (colour, line style) of ``active.png``: one colour per method with a
-    colour of its own (tab10, then Dark2: there are more than ten), dashed for an oracle;
+    colour of its own (tab10, then Dark2: there are more than ten; black for ``calibrate``,
+    the default), dashed for an oracle;
     another estimate from a method's sessions (residual, expected IoU, model averaging) or
     a session that starts as another's (hybrid) takes its base method's colour and a line
     style of its kind."""
@@ -1099,6 +1097,9 @@ def plot_styles() -> dict:
     palette = [plt.cm.tab10(i) for i in range(10)] + [plt.cm.Dark2(i) for i in range(8)]
     own = [m for m in METHODS if variant[m] is None]
     color = {m: palette[i % len(palette)] for i, m in enumerate(own)}
+    # the default method in black (drawn thicker by _plot): Dark2's orange, next in line,
+    # was hard to tell from BALD's tab10 orange
+    color["calibrate"] = (0.0, 0.0, 0.0, 1.0)
     return {m: (color[base_of[m]], variant[m]) if variant[m] else
             (color[m], "--" if m.startswith("oracle") else "-") for m in METHODS}
 
@@ -1115,7 +1116,7 @@ def _plot(results, settings, path):
     for ax, setting in zip(axes[0], settings):
         for m, c in results.get(setting, {}).items():
             color, ls = colors.get(m, (None, "-"))
-            (line,) = ax.plot(x, c, label=m, color=color, ls=ls)
+            (line,) = ax.plot(x, c, label=m, color=color, ls=ls, lw=2.2 if m == "calibrate" else 1.5)
             ci = results.get("ci95", {}).get(setting, {}).get(m)
             if ci is not None and not m.startswith("oracle"):
                 lo, hi = np.asarray(ci, dtype=float).T
