@@ -356,6 +356,30 @@ def test_killed_run_is_marked_partial_and_resumes_to_the_uninterrupted_result(qu
     assert os.path.exists(out / "active.png")
 
 
+def test_a_resume_that_adds_methods_summarises_every_row_of_the_folder(quick, tmp_path):
+    """``--resume --methods B`` into a folder of A's rows: results.json, active.csv and
+    active.png cover A and B (before, results.json held B alone and one had to merge the
+    rows by hand); "complete" and the progress counts are about what was asked for."""
+    out = tmp_path / "two_steps"
+    common = ["bench", "active", "--quick", "--out", str(out), "--data-dir", str(DATA)]
+    assert main(common + ["--settings", "in_distribution", "--methods", "ours"]) == 0
+    assert main(common + ["--settings", "in_distribution,real", "--methods", "space_filling", "--resume"]) == 0
+    final = json.loads((out / "results.json").read_text())
+    assert final["complete"] is True and final["progress"]["total"] == 4  # 2 users x 2 settings
+    assert list(final["in_distribution"]) == ["space_filling", "ours"]  # asked for, then held
+    assert list(final["real"]) == ["space_filling"]
+    whole = json.loads((quick / "results.json").read_text())
+    for m in ("ours", "space_filling"):
+        assert final["in_distribution"][m] == whole["in_distribution"][m]
+        assert final["ci95"]["in_distribution"][m] == whole["ci95"]["in_distribution"][m]
+    assert final["ci95_diff_vs_ours"]["in_distribution"]["space_filling"] == \
+        whole["ci95_diff_vs_ours"]["in_distribution"]["space_filling"]
+    assert final["users_done"]["in_distribution"] == {"space_filling": 2, "ours": 2}
+    csv_rows = (out / "active.csv").read_text().splitlines()[1:]
+    assert sorted({(r.split(",")[0], r.split(",")[2]) for r in csv_rows}) == [
+        ("in_distribution", "ours"), ("in_distribution", "space_filling"), ("real", "space_filling")]
+
+
 def test_bad_belief_setting_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="eta"):
         main(["bench", "active", "--out", str(tmp_path / "a"), "--quick", "--eta", "1.5"])

@@ -116,7 +116,10 @@ Records. Results are written with :class:`reach_drake.results.ResultsRun`: one r
 rewritten atomically with ``"complete": false`` and progress counts until the last row,
 and ``--resume`` continues a killed run (rows depend only on their key, so a resumed run
 equals an uninterrupted one). ``--settings`` and ``--methods`` are not part of the
-configuration hash: a resume may add methods or settings to the same folder.
+configuration hash: a resume may add methods or settings to the same folder, and then
+``results.json``, ``active.csv`` and ``active.png`` cover every row the folder holds (the
+methods and settings asked for first), while ``"complete"`` and the progress counts are
+about what was asked for.
 """
 
 from __future__ import annotations
@@ -725,8 +728,18 @@ def run(args) -> int:
     keys = [(s, m, ui) for s in settings for m in methods for ui in range(n_of[s])]
     key = lambda s, m, ui: f"{s}/{m}/{ui}"  # noqa: E731
 
+    def shown():
+        """The settings and methods results.json, active.csv and active.png cover: those
+        asked for, then (a resume that adds methods or settings to a folder) those the
+        folder's earlier rows hold, so one folder has one summary of all its rows.
+        "complete" and the progress counts are about what was asked for."""
+        held = [k.split("/")[:2] for k in rr.rows]
+        ss = list(settings) + [x for x in SETTINGS if x not in settings and any(h[0] == x for h in held)]
+        ms = list(methods) + [x for x in METHODS if x not in methods and any(h[1] == x for h in held)]
+        return ss, ms
+
     def write(complete=False):
-        results.update(summarize(rr.rows, settings, methods, n_users, args.seed))
+        results.update(summarize(rr.rows, *shown(), n_users, args.seed))
         if not results.get("failures"):
             results.pop("failures", None)
         results["wall_time_s"] = time.time() - t_start
@@ -1057,12 +1070,16 @@ def run(args) -> int:
     with open(args.out / "active.csv", "w", newline="") as fh:
         wtr = csv.writer(fh)
         wtr.writerow(["setting", "user", "method"] + [f"iou@{c}" for c in counts])
-        for s, m, ui in keys:
-            r = rows.get(key(s, m, ui))
-            if r and not r.get("error"):
-                wtr.writerow([s, r["name"], m] + list(r["curve"]))
+        shown_settings, shown_methods = shown()
+        for s in shown_settings:
+            n_s = max([n_of.get(s, n_users)] + [int(k.split("/")[2]) + 1 for k in rows if k.startswith(s + "/")])
+            for m in shown_methods:
+                for ui in range(n_s):
+                    r = rows.get(key(s, m, ui))
+                    if r and not r.get("error"):
+                        wtr.writerow([s, r["name"], m] + list(r["curve"]))
     write(complete=True)
-    _plot(results, settings, args.out / "active.png")
+    _plot(results, [s for s in shown_settings if s in results], args.out / "active.png")
     real_note = f", {n_real} in the real ones" if more_real else ""
     print(f"\nIoU by number of queries ({n_users} users per setting{real_note}), wall time {time.time() - t_start:.0f} s")
     for setting in settings:
