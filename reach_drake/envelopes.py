@@ -396,8 +396,9 @@ def fit_envelope(
         raise ValueError(f"q must have shape (M, {NUM_JOINTS}); got {q.shape}")
     if not np.all(np.isfinite(q)):
         raise ValueError(f"q has non-finite values (row {int(np.argwhere(~np.isfinite(q))[0, 0])})")
+    who = "" if name == "envelope" else f"{name}: "  # a recording's errors name it
     if q.shape[0] < 10:
-        raise ValueError(f"need at least 10 frames to fit an envelope; got {q.shape[0]}")
+        raise ValueError(f"{who}need at least 10 frames to fit an envelope; got {q.shape[0]}")
     if not 0 < nu <= 1:
         raise ValueError(f"nu must be in (0, 1]; got {nu}")
     if int(max_samples) != max_samples or max_samples < 10:
@@ -409,7 +410,10 @@ def fit_envelope(
     if isinstance(gamma, str):
         if gamma != "median":
             raise ValueError(f"gamma must be a positive number or 'median'; got {gamma!r}")
-        gamma_value = median_gamma(x, seed=seed)
+        try:
+            gamma_value = median_gamma(x, seed=seed)
+        except ValueError as e:  # every frame at one posture
+            raise ValueError(f"{who}{e}") from None
     else:
         gamma_value = float(gamma)
         if not (np.isfinite(gamma_value) and gamma_value > 0):
@@ -420,6 +424,20 @@ def fit_envelope(
 
 
 # --------------------------------------------------------------------- metrics
+def fit_envelopes(recordings, **kwargs) -> tuple[list, dict[str, str]]:
+    """:func:`fit_envelope` of every :class:`RomRecording` that gives one (``kwargs`` go to
+    it), and {name: error} for those that do not: too few frames, or every frame at one
+    posture (its ValueError, which names the recording). A study leaves such an arm out
+    with its reason instead of ending on it."""
+    envs, skipped = [], {}
+    for r in recordings:
+        try:
+            envs.append(fit_envelope(r.q, name=r.name, **kwargs))
+        except ValueError as e:
+            skipped[r.name] = str(e)
+    return envs, skipped
+
+
 def iou(a, b) -> float:
     """Intersection over union of two boolean occupancy arrays of the same shape.
 

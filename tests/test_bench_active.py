@@ -380,6 +380,36 @@ def test_a_resume_that_adds_methods_summarises_every_row_of_the_folder(quick, tm
         ("in_distribution", "ours"), ("in_distribution", "space_filling"), ("real", "space_filling")]
 
 
+def test_a_recording_without_an_envelope_is_left_out_and_named(tmp_path, capsys):
+    """A readable recording whose frames give no envelope (here 5 frames) is left out of
+    the real users with its reason, and the run goes on with the others; a folder of
+    only such recordings is a one-line error before the bank is decoded."""
+    import scipy.io
+
+    good = scipy.io.loadmat(DATA / "ROM_Subject0_healthyR_Active.mat")["ROM_Subject0_healthyR_Active"]
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    scipy.io.savemat(lab / "ROM_A1_healthyR_Active.mat", {"ROM_A1_healthyR_Active": good[::20]})
+    scipy.io.savemat(lab / "ROM_B2_impairedL_Active.mat", {"ROM_B2_impairedL_Active": good[:5]})
+    out = tmp_path / "o"
+    assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(lab),
+                 "--settings", "real", "--methods", "ours"]) == 0
+    printed = capsys.readouterr().out
+    assert "left out of the real users, no envelope: ROM_B2_impairedL_Active: need at least 10 frames" in printed
+    res = json.loads((out / "results.json").read_text())
+    assert res["complete"] is True
+    assert set(res["skipped_recordings"]) == {"ROM_B2_impairedL_Active"}
+    assert {json.loads(l)["row"]["name"].split("#")[0] for l in (out / "rows.jsonl").read_text().splitlines()[1:]} \
+        == {"ROM_A1_healthyR_Active"}
+    (lab / "ROM_A1_healthyR_Active.mat").unlink()
+    capsys.readouterr()
+    assert main(["bench", "active", "--quick", "--out", str(tmp_path / "o2"), "--data-dir", str(lab),
+                 "--settings", "real", "--methods", "ours"]) == 2
+    err = capsys.readouterr()
+    assert "no recording gives an envelope (ROM_B2_impairedL_Active: need at least 10 frames" in err.err
+    assert "decoded" not in err.out and "Traceback" not in err.err
+
+
 def test_bad_belief_setting_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="eta"):
         main(["bench", "active", "--out", str(tmp_path / "a"), "--quick", "--eta", "1.5"])

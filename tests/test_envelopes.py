@@ -11,6 +11,7 @@ from reach_drake.envelopes import (
     count_islands,
     count_islands_batch,
     fit_envelope,
+    fit_envelopes,
     iou,
     load_learning_rom,
     load_learning_rom_dir,
@@ -139,6 +140,26 @@ def test_other_datasets_may_name_their_people(tmp_path):
     recs = load_learning_rom_dir(tmp_path)
     assert [(r.subject, r.condition, r.side, r.task) for r in recs] == [
         ("P07", "impaired", "L", "Active"), ("labB-3", "healthy", "R", "Free")]
+
+
+def test_envelope_errors_name_the_recording():
+    with pytest.raises(ValueError, match="ROM_X_healthyR_Active: need at least 10 frames to fit an envelope; got 5"):
+        fit_envelope(np.zeros((5, 4)), name="ROM_X_healthyR_Active")
+    with pytest.raises(ValueError, match="ROM_X_healthyR_Active: cannot choose gamma: all points coincide"):
+        fit_envelope(np.tile([0.3, 0.5, 0.1, 1.0], (20, 1)), name="ROM_X_healthyR_Active")
+    with pytest.raises(ValueError, match="^need at least 10 frames"):  # no name given
+        fit_envelope(np.zeros((5, 4)))
+
+
+def test_fit_envelopes_keeps_the_fittable_and_names_the_rest(tmp_path):
+    rng = np.random.default_rng(0)
+    ok = load_learning_rom(_write(tmp_path, "ROM_A1_healthyR_Active", rng.uniform(0, 90, (40, 7))))
+    few = load_learning_rom(_write(tmp_path, "ROM_B2_impairedL_Active", rng.uniform(0, 90, (5, 7))))
+    still = load_learning_rom(_write(tmp_path, "ROM_C3_healthyR_Active", np.full((30, 7), 20.0)))
+    envs, skipped = fit_envelopes([ok, few, still])
+    assert [e.name for e in envs] == ["ROM_A1_healthyR_Active"]
+    assert skipped == {"ROM_B2_impairedL_Active": "ROM_B2_impairedL_Active: need at least 10 frames to fit an envelope; got 5",
+                       "ROM_C3_healthyR_Active": "ROM_C3_healthyR_Active: cannot choose gamma: all points coincide"}
 
 
 def test_empty_folder(tmp_path):

@@ -109,6 +109,17 @@ def test_study_prior_quick(tmp_path):
     assert {r["method"] for r in table} == {"uniform", "grid", "text", "text_no_inversion"}
 
 
+def test_study_prior_names_a_folder_without_an_envelope(tmp_path, capsys):
+    import scipy.io
+
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    scipy.io.savemat(lab / "ROM_B2_impairedL_Active.mat", {"ROM_B2_impairedL_Active": np.ones((5, 7))})
+    assert cli_main(["study", "prior", "--quick", "--settings", "real", "--data-dir", str(lab),
+                     "--out", str(tmp_path / "o")]) == 2
+    assert "no recording gives an envelope (ROM_B2_impairedL_Active: need at least 10 frames" in capsys.readouterr().err
+
+
 def test_study_rom_text_quick(tmp_path, data_dir):
     out = tmp_path / "rt"
     assert cli_main(["study", "rom-text", "--quick", "--data-dir", str(data_dir), "--out", str(out)]) == 0

@@ -639,7 +639,7 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from ..belief import Belief, BeliefConfig, CandidatePool, binary_entropy
-    from ..envelopes import expected_iou_estimate, fit_envelope
+    from ..envelopes import expected_iou_estimate, fit_envelopes
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
     from ..model_choice import DEFAULT_GP, averaged_occupancy, bank_log_predictive, gp_forecasts_better
@@ -655,6 +655,15 @@ def run(args) -> int:
     methods = [m for m in args.methods.split(",") if m]
     cfg = belief_config(args)
     recs = _check_inputs(args, settings, methods)
+    folder_recs = recs  # every readable recording of the folder (who the references' people are)
+    real_envs, skipped = fit_envelopes(recs)
+    if skipped:
+        recs = [r for r in recs if r.name not in skipped]
+        for error in skipped.values():
+            print(f"left out of the real users, no envelope: {error}", flush=True)
+        if not recs:
+            raise UserError(f"--data-dir {args.data_dir}: no recording gives an envelope ("
+                            + "; ".join(skipped.values()) + ")")
     methods = [m for m in METHODS if m in methods]  # canonical order
     settings = [s for s in SETTINGS if s in settings]
     n_users, max_q, m_pool = args.users, args.max_queries, args.pool
@@ -717,6 +726,8 @@ def run(args) -> int:
                                                      "users (generated) / subjects (real) resampled, paired",
                                                "quick": bool(args.quick), "seed": args.seed,
                                                "settings": settings, "methods": methods}}
+    if skipped:  # readable recordings whose frames give no envelope (e.g. fewer than 10)
+        results["skipped_recordings"] = skipped
     # a real setting's users: every arm x the same number of outcome seeds (--quick: 2)
     n_real = n_users if args.quick else real_user_count(n_users, len(recs))
     n_of = {s: n_real if s in REAL_SETTINGS else n_users for s in settings}
@@ -771,7 +782,6 @@ def run(args) -> int:
         raw_pool = CandidatePool(pool_q, evaluate_bank(raw_params, pool_q))
         raw_bits = pack(occupancy_grid(raw_params))
 
-    real_envs = [fit_envelope(r.q, name=r.name) for r in recs]
     real_subject = {r.name: r.subject for r in recs}
     env_subjects = [real_subject[e.name] for e in real_envs]
     real_F = np.stack([RealTruth(e).f(pool_q) for e in real_envs]) if real_envs else None
@@ -790,7 +800,7 @@ def run(args) -> int:
         from ..references import own_subjects_in_folder
 
         if subject not in gone_of:
-            gone_of[subject] = own_subjects_in_folder(refs, recs, subject)
+            gone_of[subject] = own_subjects_in_folder(refs, folder_recs, subject)
         return gone_of[subject]
 
     def bank_key(subject):
