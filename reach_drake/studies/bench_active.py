@@ -243,7 +243,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="spread of the references' whole-boundary level shift (references.perturb "
                         "level_deg) [deg] (default: references.DEFAULT_LEVEL_DEG)")
     p.add_argument("--resume", action="store_true",
-                   help="continue the run recorded in --out (rows.jsonl) instead of starting afresh")
+                   help="continue the run recorded in --out (rows.jsonl) instead of starting afresh; "
+                        "other --methods / --settings add to the folder, whose results then cover every row")
     add_belief_arguments(p, ("gamma", "eta", "delta", "lapse", "lapse_mode", "tail_table"), notes={
         "gamma": "the simulated outcomes keep BeliefConfig's default",
         "lapse": "the simulated outcomes keep their own model"})
