@@ -65,6 +65,23 @@ def check_out_file(parser: argparse.ArgumentParser, path) -> None:
         parser.error(str(e))
 
 
+def real_envelopes(recs, data_dir) -> tuple[list, list, dict[str, str]]:
+    """A study's real users from the recordings of ``data_dir``: the envelopes
+    (:func:`reach_drake.envelopes.fit_envelopes`), the recordings they came from, and
+    {name: error} of those left out (too few frames, one posture), each printed. Raises
+    :class:`~reach_drake.results.UserError` when there were recordings and none gives an
+    envelope."""
+    from ..envelopes import fit_envelopes
+    from ..results import UserError
+
+    envs, skipped = fit_envelopes(recs)
+    for error in skipped.values():
+        print(f"left out of the real users, no envelope: {error}", flush=True)
+    if recs and not envs:
+        raise UserError(f"--data-dir {data_dir}: no recording gives an envelope (" + "; ".join(skipped.values()) + ")")
+    return envs, [r for r in recs if r.name not in skipped], skipped
+
+
 def resumed_json(parser: argparse.ArgumentParser, path, resume: bool, settings: dict,
                  key: str = "settings") -> dict | None:
     """For a one-file script's ``--resume``: the data a killed run left in ``path`` when

@@ -130,7 +130,7 @@ from collections import Counter
 import time
 from dataclasses import replace
 
-from . import add_belief_arguments, belief_config
+from . import add_belief_arguments, belief_config, real_envelopes
 from pathlib import Path
 
 import numpy as np
@@ -640,7 +640,7 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from ..belief import Belief, BeliefConfig, CandidatePool, binary_entropy
-    from ..envelopes import expected_iou_estimate, fit_envelopes
+    from ..envelopes import expected_iou_estimate
     from ..field import evaluate_bank, occupancy_grid
     from ..latent import load_model
     from ..model_choice import DEFAULT_GP, averaged_occupancy, bank_log_predictive, gp_forecasts_better
@@ -657,14 +657,7 @@ def run(args) -> int:
     cfg = belief_config(args)
     recs = _check_inputs(args, settings, methods)
     folder_recs = recs  # every readable recording of the folder (who the references' people are)
-    real_envs, skipped = fit_envelopes(recs)
-    if skipped:
-        recs = [r for r in recs if r.name not in skipped]
-        for error in skipped.values():
-            print(f"left out of the real users, no envelope: {error}", flush=True)
-        if not recs:
-            raise UserError(f"--data-dir {args.data_dir}: no recording gives an envelope ("
-                            + "; ".join(skipped.values()) + ")")
+    real_envs, recs, skipped = real_envelopes(recs, args.data_dir)
     methods = [m for m in METHODS if m in methods]  # canonical order
     settings = [s for s in SETTINGS if s in settings]
     n_users, max_q, m_pool = args.users, args.max_queries, args.pool

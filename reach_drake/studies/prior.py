@@ -197,7 +197,9 @@ def _run(args) -> int:
 
     real = []
     if "real" in settings:
-        from ..envelopes import fit_envelopes, load_learning_rom_dir
+        from ..envelopes import load_learning_rom_dir
+
+        from . import real_envelopes
 
         if not Path(args.data_dir).is_dir():
             raise UserError(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)")
@@ -209,13 +211,8 @@ def _run(args) -> int:
             raise UserError(f"no learning-rom recordings in {args.data_dir}")
         if args.quick:
             recs = [r for r in recs if r.condition == "impaired"][:1] or recs[:1]
-        envs, skipped = fit_envelopes(recs)
-        for error in skipped.values():  # e.g. too few frames: left out, said
-            print(f"left out of the real users, no envelope: {error}", flush=True)
-        real = list(zip(envs, [r for r in recs if r.name not in skipped]))
-        if not real:
-            raise UserError(f"--data-dir {args.data_dir}: no recording gives an envelope ("
-                            + "; ".join(skipped.values()) + ")")
+        envs, recs, _ = real_envelopes(recs, args.data_dir)
+        real = list(zip(envs, recs))
 
     config = {"settings": settings, "users": n_users, "pool": m_pool, "seed": args.seed,
               "embeddings": model.num_embeddings, "latent_dim": model.latent_dim,
