@@ -656,8 +656,6 @@ def run(args) -> int:
     methods = [m for m in args.methods.split(",") if m]
     cfg = belief_config(args)
     recs = _check_inputs(args, settings, methods)
-    folder_recs = recs  # every readable recording of the folder (who the references' people are)
-    real_envs, recs, skipped = real_envelopes(recs, args.data_dir)
     methods = [m for m in METHODS if m in methods]  # canonical order
     settings = [s for s in SETTINGS if s in settings]
     n_users, max_q, m_pool = args.users, args.max_queries, args.pool
@@ -685,6 +683,9 @@ def run(args) -> int:
         if args.reference_share is not None and not 0.0 < args.reference_share < 1.0:
             raise UserError(f"--reference-share must be in (0, 1); got {args.reference_share}")
 
+    # after the cheap option checks, before the model: an arm without an envelope is left out
+    folder_recs = recs  # every readable recording of the folder (who the references' people are)
+    real_envs, recs, skipped = real_envelopes(recs, args.data_dir)
     try:
         model = load_model(args.model)
     except (FileNotFoundError, ValueError) as e:
