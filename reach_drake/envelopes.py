@@ -7,7 +7,8 @@ penn-figueroa-lab/learning-rom, folder ``solved_angles/2023-04-01``). Each ``.ma
 holds one matrix named like the file, one row per motion-capture frame, seven columns in
 degrees in the toolbox order ``ShRot, ShAA, ShFE, ElFE, ElPS, WrFE, WrDev``
 (``ROM_toolbox_23s/solve_raw2ROM.m``: "7DoF order : ShRot, ShAA, ShFE, ElFE, ElPS, WrFE,
-WrDev").
+WrDev"). Recordings converted from elsewhere may stop after the first four columns, the
+only ones this package reads (:data:`MIN_COLUMNS`).
 
 As in the paper (Sec. V, "one-class SVM envelopes fit to the data ... as calibrated
 reference envelopes"), a recording becomes a reference envelope through a one-class SVM
@@ -38,6 +39,10 @@ LEARNING_ROM_COLUMNS: dict[str, int] = {
     "WrFE": 5,
     "WrDev": 6,
 }
+
+#: A matrix may stop after the toolbox's first four columns (ShRot, ShAA, ShFE, ElFE): the
+#: forearm and wrist angles after them are not used.
+MIN_COLUMNS = 1 + max(LEARNING_ROM_COLUMNS[c] for c in ("ShRot", "ShAA", "ShFE", "ElFE"))
 
 #: Toolbox angle that feeds each package joint (see :mod:`reach_drake.space`).
 JOINT_SOURCES: dict[str, str] = {
@@ -139,8 +144,8 @@ def load_learning_rom(path: str | Path) -> RomRecording:
         MissingInputError (a FileNotFoundError): the file does not exist.
         InputFileError (a ValueError): the name does not follow ``ROM_<subject>_
             <healthy|impaired><L|R>_<task>.mat``, the file is not a readable MATLAB file,
-            holds no 2-D numeric matrix, the matrix does not have the 7 toolbox columns,
-            or every frame is NaN.
+            holds no 2-D numeric matrix, the matrix has neither the 7 toolbox columns nor
+            at least their first :data:`MIN_COLUMNS` (the ones used), or every frame is NaN.
     """
     import scipy.io
 
@@ -161,10 +166,11 @@ def load_learning_rom(path: str | Path) -> RomRecording:
     except Exception as e:  # scipy raises several types for non-MATLAB content
         raise InputFileError(f"{path}: not a readable MATLAB .mat file ({e})") from None
     raw = _pick_matrix(content, path)
-    if raw.shape[1] != len(LEARNING_ROM_COLUMNS):
+    if not MIN_COLUMNS <= raw.shape[1] <= len(LEARNING_ROM_COLUMNS):
         raise InputFileError(
             f"{path}: matrix has {raw.shape[1]} columns; expected "
-            f"{len(LEARNING_ROM_COLUMNS)} ({', '.join(LEARNING_ROM_COLUMNS)})"
+            f"{len(LEARNING_ROM_COLUMNS)} ({', '.join(LEARNING_ROM_COLUMNS)}), or at least "
+            f"the first {MIN_COLUMNS} of them in that order"
         )
     cols = [LEARNING_ROM_COLUMNS[JOINT_SOURCES[j]] for j in JOINT_NAMES]
     deg = raw[:, cols]
@@ -275,6 +281,27 @@ def load_learning_rom_dir(folder: str | Path, *, option: str = "--data-dir") -> 
     :func:`check_data_dir` and :func:`load_learning_rom`); the message names it.
     """
     return [load_learning_rom(f) for f in check_data_dir(folder, option=option)]
+
+
+def read_learning_rom_dir(folder: str | Path, *, option: str = "--data-dir"
+                          ) -> tuple[list[RomRecording], dict[str, str]]:
+    """The readable recordings of ``folder`` (sorted by file name) and {file stem: error}
+    for the ``.mat`` files that are not (each error names its file): a study leaves a bad
+    file out with its reason instead of refusing the whole folder.
+
+    Raises as :func:`check_data_dir` for the folder itself, and
+    :class:`~reach_drake.results.InputFileError` when no file in it is readable (the
+    message lists every file's error).
+    """
+    recs, bad = [], {}
+    for f in check_data_dir(folder, option=option):
+        try:
+            recs.append(load_learning_rom(f))
+        except (InputFileError, MissingInputError) as e:  # (a folder named like a .mat file)
+            bad[f.stem] = str(e)
+    if not recs:
+        raise InputFileError(f"{option} {folder}: no readable recording (" + "; ".join(bad.values()) + ")")
+    return recs, bad
 
 
 # ---------------------------------------------------------------- one-class SVM

@@ -278,7 +278,7 @@ def test_bad_inputs_are_one_line_errors_before_the_bank_is_decoded(tmp_path, cap
     empty = tmp_path / "empty"
     empty.mkdir()
     cases["empty"] = (empty, "no .mat files")
-    for name, content in (("five", np.ones((20, 5))), ("nan", np.full((20, 7), np.nan))):
+    for name, content in (("three", np.ones((20, 3))), ("nan", np.full((20, 7), np.nan))):
         d = tmp_path / name
         d.mkdir()
         f = d / "ROM_Subject9_healthyR_Active.mat"
@@ -381,9 +381,10 @@ def test_a_resume_that_adds_methods_summarises_every_row_of_the_folder(quick, tm
 
 
 def test_a_recording_without_an_envelope_is_left_out_and_named(tmp_path, capsys):
-    """A readable recording whose frames give no envelope (here 5 frames) is left out of
-    the real users with its reason, and the run goes on with the others; a folder of
-    only such recordings is a one-line error before the bank is decoded."""
+    """A readable recording whose frames give no envelope (here 5 frames) and a file that
+    is no recording (text; a matrix of 3 columns) are left out of the real users with
+    their reasons, and the run goes on with the others; a folder of only such files is
+    a one-line error before the bank is decoded."""
     import scipy.io
 
     good = scipy.io.loadmat(DATA / "ROM_Subject0_healthyR_Active.mat")["ROM_Subject0_healthyR_Active"]
@@ -391,14 +392,22 @@ def test_a_recording_without_an_envelope_is_left_out_and_named(tmp_path, capsys)
     lab.mkdir()
     scipy.io.savemat(lab / "ROM_A1_healthyR_Active.mat", {"ROM_A1_healthyR_Active": good[::20]})
     scipy.io.savemat(lab / "ROM_B2_impairedL_Active.mat", {"ROM_B2_impairedL_Active": good[:5]})
+    (lab / "ROM_C3_healthyL_Active.mat").write_text("not a mat file\n")
+    scipy.io.savemat(lab / "ROM_D4_healthyR_Active.mat", {"ROM_D4_healthyR_Active": good[::20, :3]})
     out = tmp_path / "o"
     assert main(["bench", "active", "--quick", "--out", str(out), "--data-dir", str(lab),
                  "--settings", "real", "--methods", "ours"]) == 0
     printed = capsys.readouterr().out
     assert "left out of the real users, no envelope: ROM_B2_impairedL_Active: need at least 10 frames" in printed
+    assert f"left out of the real users, unreadable: {lab / 'ROM_C3_healthyL_Active.mat'}: not a readable" in printed
+    assert "ROM_D4_healthyR_Active.mat: matrix has 3 columns" in printed
     res = json.loads((out / "results.json").read_text())
     assert res["complete"] is True
-    assert set(res["skipped_recordings"]) == {"ROM_B2_impairedL_Active"}
+    assert set(res["skipped_recordings"]) == {"ROM_B2_impairedL_Active", "ROM_C3_healthyL_Active",
+                                              "ROM_D4_healthyR_Active"}
+    assert "3 columns" in res["skipped_recordings"]["ROM_D4_healthyR_Active"]
+    (lab / "ROM_C3_healthyL_Active.mat").unlink()
+    (lab / "ROM_D4_healthyR_Active.mat").unlink()
     assert {json.loads(l)["row"]["name"].split("#")[0] for l in (out / "rows.jsonl").read_text().splitlines()[1:]} \
         == {"ROM_A1_healthyR_Active"}
     (lab / "ROM_A1_healthyR_Active.mat").unlink()

@@ -108,9 +108,29 @@ def test_no_matrix(tmp_path):
 
 
 def test_short_columns(tmp_path):
-    path = _write(tmp_path, "ROM_Subject0_healthyR_Active", np.ones((4, 5)))
-    with pytest.raises(ValueError, match="5 columns; expected 7"):
+    path = _write(tmp_path, "ROM_Subject0_healthyR_Active", np.ones((4, 3)))
+    with pytest.raises(ValueError, match="3 columns; expected 7 .*or at least the first 4"):
         load_learning_rom(path)
+    path = _write(tmp_path, "ROM_Subject0_healthyL_Active", np.ones((4, 9)))
+    with pytest.raises(ValueError, match="9 columns; expected 7"):
+        load_learning_rom(path)
+
+
+@pytest.mark.parametrize("n_cols", [4, 5, 6])
+def test_the_first_four_columns_are_enough(tmp_path, n_cols):
+    """A converted recording may keep only the toolbox's first columns (ShRot, ShAA, ShFE,
+    ElFE and optionally the next ones): the same angles as the full matrix, NaN handling
+    included (a NaN in a wrist column keeps its frame)."""
+    rng = np.random.default_rng(3)
+    full = rng.uniform(-40, 120, size=(30, 7))
+    full[4, 1] = np.nan  # a used column: dropped
+    full[7, 6] = np.nan  # the wrist: kept (when present)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = load_learning_rom(_write(tmp_path / "a", "ROM_Subject0_impairedL_Active", full))
+    b = load_learning_rom(_write(tmp_path / "b", "ROM_Subject0_impairedL_Active", full[:, :n_cols]))
+    np.testing.assert_array_equal(a.q, b.q)
+    assert a.n_dropped_nan == b.n_dropped_nan == 1 and a.side == b.side == "L"
 
 
 def test_all_nan(tmp_path):

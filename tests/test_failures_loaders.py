@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from reach_drake.envelopes import check_data_dir, load_learning_rom
+from reach_drake.envelopes import check_data_dir, load_learning_rom, read_learning_rom_dir
 from reach_drake.results import InputFileError, MissingInputError, UserError
 
 NAME = "ROM_Subject0_healthyR_Active"
@@ -30,13 +30,13 @@ def test_check_data_dir_names_the_folder(tmp_path):
     assert check_data_dir(tmp_path, validate=True) == [good]
 
 
-@pytest.mark.parametrize("kind", ["five_columns", "all_nan", "text"])
+@pytest.mark.parametrize("kind", ["three_columns", "all_nan", "text"])
 def test_bad_mat_files_are_user_errors_naming_the_file(tmp_path, kind):
     _mat(tmp_path, "ROM_Subject1_healthyL_Active", np.ones((20, 7)))
     bad = tmp_path / f"{NAME}.mat"
-    if kind == "five_columns":
-        scipy.io.savemat(bad, {NAME: np.ones((20, 5))})
-        message = "5 columns; expected 7"
+    if kind == "three_columns":
+        scipy.io.savemat(bad, {NAME: np.ones((20, 3))})
+        message = "3 columns; expected 7"
     elif kind == "all_nan":
         scipy.io.savemat(bad, {NAME: np.full((20, 7), np.nan)})
         message = "all 20 frames are NaN"
@@ -51,6 +51,20 @@ def test_bad_mat_files_are_user_errors_naming_the_file(tmp_path, kind):
     assert len(check_data_dir(tmp_path)) == 2
     with pytest.raises(InputFileError, match=str(bad)):
         check_data_dir(tmp_path, validate=True)
+    # a study's reading of the folder leaves the bad file out, with its error
+    recs, skipped = read_learning_rom_dir(tmp_path)
+    assert [r.name for r in recs] == ["ROM_Subject1_healthyL_Active"]
+    assert list(skipped) == [NAME] and str(bad) in skipped[NAME] and message.split(";")[0] in skipped[NAME]
+
+
+def test_a_folder_of_only_bad_files_is_one_error_naming_them(tmp_path):
+    (tmp_path / f"{NAME}.mat").write_text("text\n")
+    scipy.io.savemat(tmp_path / "ROM_P07_impairedL_Active.mat", {"ROM_P07_impairedL_Active": np.ones((9, 8))})
+    with pytest.raises(InputFileError) as err:
+        read_learning_rom_dir(tmp_path, option="--real-dir")
+    msg = str(err.value)
+    assert msg.startswith(f"--real-dir {tmp_path}: no readable recording (") and "\n" not in msg
+    assert f"{NAME}.mat: not a readable MATLAB" in msg and "8 columns; expected 7" in msg
 
 
 def test_train_checkpoint_save_is_atomic(tmp_path):

@@ -118,6 +118,19 @@ def test_study_prior_names_a_folder_without_an_envelope(tmp_path, capsys):
     assert cli_main(["study", "prior", "--quick", "--settings", "real", "--data-dir", str(lab),
                      "--out", str(tmp_path / "o")]) == 2
     assert "no recording gives an envelope (ROM_B2_impairedL_Active: need at least 10 frames" in capsys.readouterr().err
+    # an unreadable file beside it is left out too, and named in the same one-line error
+    (lab / "ROM_A1_healthyR_Active.mat").write_text("text\n")
+    assert cli_main(["study", "prior", "--quick", "--settings", "real", "--data-dir", str(lab),
+                     "--out", str(tmp_path / "o")]) == 2
+    captured = capsys.readouterr()
+    assert f"left out of the real users, unreadable: {lab / 'ROM_A1_healthyR_Active.mat'}" in captured.out
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "ROM_A1_healthyR_Active.mat: not a readable MATLAB" in err[0]
+    assert "ROM_B2_impairedL_Active: need at least 10 frames" in err[0]
+    (lab / "ROM_B2_impairedL_Active.mat").unlink()  # only the unreadable file: the folder's error
+    assert cli_main(["study", "prior", "--quick", "--settings", "real", "--data-dir", str(lab),
+                     "--out", str(tmp_path / "o")]) == 2
+    assert f"--data-dir {lab}: no readable recording (" in capsys.readouterr().err
 
 
 def test_study_rom_text_quick(tmp_path, data_dir):

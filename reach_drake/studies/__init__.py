@@ -65,10 +65,32 @@ def check_out_file(parser: argparse.ArgumentParser, path) -> None:
         parser.error(str(e))
 
 
-def real_envelopes(recs, data_dir) -> tuple[list, list, dict[str, str]]:
+def real_recordings(data_dir) -> tuple[list, dict[str, str]]:
+    """The readable recordings of ``data_dir`` and {file stem: error} of its unreadable
+    ``.mat`` files, each printed (:func:`reach_drake.envelopes.read_learning_rom_dir`: one
+    bad file does not refuse the folder). Raises :class:`~reach_drake.results.UserError`
+    (one line naming the folder or the files) when the folder is missing or empty or no
+    file in it is readable."""
+    from ..envelopes import read_learning_rom_dir
+    from ..results import UserError
+
+    try:
+        recs, bad = read_learning_rom_dir(data_dir)
+    except FileNotFoundError:
+        raise UserError(f"--data-dir {data_dir} is not a folder (learning-rom .mat files)") from None
+    except ValueError as e:  # the loader names the folder or the files
+        raise UserError(str(e)) from None
+    for error in bad.values():
+        print(f"left out of the real users, unreadable: {error}", flush=True)
+    return recs, bad
+
+
+def real_envelopes(recs, data_dir, unreadable: dict[str, str] | None = None
+                   ) -> tuple[list, list, dict[str, str]]:
     """A study's real users from the recordings of ``data_dir``: the envelopes
     (:func:`reach_drake.envelopes.fit_envelopes`), the recordings they came from, and
-    {name: error} of those left out (too few frames, one posture), each printed. Raises
+    {name: error} of those left out, each printed: too few frames, one posture, and the
+    files already found ``unreadable`` (:func:`real_recordings`, listed first). Raises
     :class:`~reach_drake.results.UserError` when there were recordings and none gives an
     envelope."""
     from ..envelopes import fit_envelopes
@@ -77,9 +99,10 @@ def real_envelopes(recs, data_dir) -> tuple[list, list, dict[str, str]]:
     envs, skipped = fit_envelopes(recs)
     for error in skipped.values():
         print(f"left out of the real users, no envelope: {error}", flush=True)
+    left_out = {**(unreadable or {}), **skipped}
     if recs and not envs:
-        raise UserError(f"--data-dir {data_dir}: no recording gives an envelope (" + "; ".join(skipped.values()) + ")")
-    return envs, [r for r in recs if r.name not in skipped], skipped
+        raise UserError(f"--data-dir {data_dir}: no recording gives an envelope (" + "; ".join(left_out.values()) + ")")
+    return envs, [r for r in recs if r.name not in skipped], left_out
 
 
 def resumed_json(parser: argparse.ArgumentParser, path, resume: bool, settings: dict,

@@ -130,7 +130,7 @@ from collections import Counter
 import time
 from dataclasses import replace
 
-from . import add_belief_arguments, belief_config, real_envelopes
+from . import add_belief_arguments, belief_config, real_envelopes, real_recordings
 from pathlib import Path
 
 import numpy as np
@@ -216,7 +216,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..envelopes import DEFAULT_DATA_DIR
 
     p.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
-                   help="folder of learning-rom .mat files for the real users (default: %(default)s)")
+                   help="folder of learning-rom .mat files for the real users (default: %(default)s); "
+                        "files that cannot be read, or give no envelope, are left out with their reason")
     p.add_argument("--model", type=Path, default=None, help="latent checkpoint (default: shipped model)")
     p.add_argument("--users", type=int, default=20,
                    help="test users per setting (default: %(default)s); a real setting takes every "
@@ -607,8 +608,8 @@ def _default_per_reference() -> int:
 
 # ------------------------------------------------------------------------ run
 def _check_inputs(args, settings, methods):
-    """Every cheap check, before the bank is decoded. Returns the real recordings."""
-    from ..envelopes import load_learning_rom_dir
+    """Every cheap check, before the bank is decoded. Returns the readable real recordings
+    and {file stem: error} of the unreadable ones (left out, printed)."""
     from ..results import UserError
 
     for s in settings:
@@ -624,15 +625,10 @@ def _check_inputs(args, settings, methods):
                         f"{args.users}, {args.max_queries}, {args.pool}")
     if args.model is not None and not Path(args.model).is_file():
         raise UserError(f"--model {args.model}: no such file")
-    recs = []
+    recs, unreadable = [], {}
     if set(settings) & set(REAL_SETTINGS) or "nearest_real" in methods:
-        try:
-            recs = load_learning_rom_dir(args.data_dir)
-        except FileNotFoundError:
-            raise UserError(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)") from None
-        except ValueError as e:  # the loader names the file
-            raise UserError(f"--data-dir: {e}") from None
-    return recs
+        recs, unreadable = real_recordings(args.data_dir)
+    return recs, unreadable
 
 
 def run(args) -> int:
@@ -655,7 +651,7 @@ def run(args) -> int:
     settings = [s for s in args.settings.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
     cfg = belief_config(args)
-    recs = _check_inputs(args, settings, methods)
+    recs, unreadable = _check_inputs(args, settings, methods)
     methods = [m for m in METHODS if m in methods]  # canonical order
     settings = [s for s in SETTINGS if s in settings]
     n_users, max_q, m_pool = args.users, args.max_queries, args.pool
@@ -685,7 +681,7 @@ def run(args) -> int:
 
     # after the cheap option checks, before the model: an arm without an envelope is left out
     folder_recs = recs  # every readable recording of the folder (who the references' people are)
-    real_envs, recs, skipped = real_envelopes(recs, args.data_dir)
+    real_envs, recs, skipped = real_envelopes(recs, args.data_dir, unreadable)
     try:
         model = load_model(args.model)
     except (FileNotFoundError, ValueError) as e:
@@ -721,7 +717,7 @@ def run(args) -> int:
                                                      "users (generated) / subjects (real) resampled, paired",
                                                "quick": bool(args.quick), "seed": args.seed,
                                                "settings": settings, "methods": methods}}
-    if skipped:  # readable recordings whose frames give no envelope (e.g. fewer than 10)
+    if skipped:  # unreadable files, and recordings whose frames give no envelope (e.g. fewer than 10)
         results["skipped_recordings"] = skipped
     # a real setting's users: every arm x the same number of outcome seeds (--quick: 2)
     n_real = n_users if args.quick else real_user_count(n_users, len(recs))

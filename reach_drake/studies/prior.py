@@ -91,7 +91,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--data-dir", type=Path, default=DEFAULT_DATA_DIR,
-                   help="learning-rom .mat files for the real users (default: %(default)s)")
+                   help="learning-rom .mat files for the real users (default: %(default)s); files that "
+                        "cannot be read, or give no envelope, are left out with their reason")
     p.add_argument("--model", type=Path, default=None, help="latent checkpoint (default: shipped model)")
     p.add_argument("--users", type=int, default=20, help="users per generated setting (default: %(default)s); "
                    "the real setting uses every arm once")
@@ -195,23 +196,14 @@ def _run(args) -> int:
     cfg = replace(belief_config(args), tree_depth=0)  # a new prior per user: no policy tree
     outcome_gamma = BeliefConfig().gamma
 
-    real = []
+    real, skipped = [], {}
     if "real" in settings:
-        from ..envelopes import load_learning_rom_dir
+        from . import real_envelopes, real_recordings
 
-        from . import real_envelopes
-
-        if not Path(args.data_dir).is_dir():
-            raise UserError(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files)")
-        try:
-            recs = load_learning_rom_dir(args.data_dir)
-        except (ValueError, FileNotFoundError) as e:
-            raise UserError(str(e)) from None
-        if not recs:
-            raise UserError(f"no learning-rom recordings in {args.data_dir}")
+        recs, unreadable = real_recordings(args.data_dir)  # one line naming the folder when bad
         if args.quick:
             recs = [r for r in recs if r.condition == "impaired"][:1] or recs[:1]
-        envs, recs, _ = real_envelopes(recs, args.data_dir)
+        envs, recs, skipped = real_envelopes(recs, args.data_dir, unreadable)
         real = list(zip(envs, recs))
 
     config = {"settings": settings, "users": n_users, "pool": m_pool, "seed": args.seed,
@@ -219,6 +211,8 @@ def _run(args) -> int:
               "checkpoint": str(args.model or "shipped"), "belief": vars(cfg), "quick": bool(args.quick),
               "outcome_gamma": outcome_gamma, "temperature": tau, "counts": COUNTS, "methods": METHODS,
               "real": [r.name for _, r in real]}
+    if skipped:  # unreadable files, recordings without an envelope: left out, with why
+        config["skipped_recordings"] = skipped
     run_ = ResultsRun(args.out, command="study prior", config=config, resume=bool(args.resume))
 
     t0 = time.time()

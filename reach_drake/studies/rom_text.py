@@ -101,13 +101,13 @@ def _items(args):
     held = HELD_OUT[:8] if args.quick else HELD_OUT
     items = [(f"kb:{i:02d}", "kb", t, None, f"{c}/{s}") for i, (t, c, s) in enumerate(held)]
     if not args.no_real:
-        from ..envelopes import load_learning_rom_dir
         from ..results import UserError
+        from . import real_recordings
 
         if not Path(args.data_dir).is_dir():
             raise UserError(f"--data-dir {args.data_dir} is not a folder (learning-rom .mat files); "
                             "use --no-real to leave the real arms out")
-        for r in load_learning_rom_dir(args.data_dir):
+        for r in real_recordings(args.data_dir)[0]:  # an unreadable file is printed and left out
             side = {"L": "left", "R": "right"}[r.side]
             text = (f"a brace emulating hemiplegia on the {side} arm" if r.condition == "impaired"
                     else f"a healthy adult, no impairment, {side} arm")
