@@ -697,9 +697,10 @@ class SelectionInfo:
 
     Attributes:
         index: the chosen pool index.
-        p_bar: the fast engine's verified p_bar at the pick: float64 sums over all N rows
-            (relative error <= 2^-24 from the float32 table), or from the definition when
-            it decided a tie; None for tree and dense picks.
+        p_bar: the fast engine's verified p_bar at the pick: float64 sums over the rows
+            within ``_FastEngine._DEAD_NATS`` of the best (relative error <= 2^-24 from
+            the float32 table; the rows left out weigh at most e^-20 of the best each),
+            or from the definition when it decided a tie; None for tree and dense picks.
         from_tree: looked up in the precomputed policy tree (no other work done).
         verified: candidates whose score was computed over all N embeddings, with a
             rigorous rounding bound, for this pick (fast engine).
@@ -746,15 +747,23 @@ class _FastEngine:
     """
 
     _BINS_PER_NAT = 2
-    _NBINS = 80  # rows more than 39.5 nats below the best are always dropped
+    # rows more than 15.5 nats below the best are always dropped: each weighs at most
+    # e^-15.5 = 1.9e-7 of the best, so even 10,000 of them widen the intervals by 2e-3
+    # of it at most (and the sums never need them)
+    _NBINS = 32
     _COPY_COST = 4.0  # copying a row into the compact table costs about 4 row-sums (measured)
     _SLACK_BINS = 2  # kept beyond the cut: one nat, so small weight shifts need no append
-    _DEAD_NATS = 48.0  # rows this far below the best are skipped until a rescan
+    # rows this far below the best are skipped until a rescan (the bins' 16 nats plus 4:
+    # the best log-weight may fall 3 nats before a rescan; was 48 with 40 nats of bins,
+    # which kept 2-5x more rows "alive" for each sync's O(alive) bookkeeping; paired on
+    # the shipped bank, 1.11 [1.07, 1.15] times the cycle rate, the same picks)
+    _DEAD_NATS = 20.0
     # sums over this many rows are bandwidth-bound: a second core makes them ~1.8x faster
     # (on a quiet machine; 600 rows x 4,096: 387 -> 214 us)
     _PARALLEL_ROWS = 256
-    # first verifications sum the rows within this many nats of the best: a few hundred
-    # late in a session instead of thousands alive (the rest weighs ~1e-9 of the mass)
+    # first verifications sum the rows within this many nats of the best, the rest's mass
+    # bounding them (with _DEAD_NATS 20 that is every alive row; paired on the shipped
+    # bank, 12 nats was no faster, 1.000 [0.991, 1.009], and 8 slower, 0.961 [0.929, 0.984])
     _NEAR_NATS = 20.0
     _NEAR_MIN_ALIVE = 512  # below this many alive rows all of them are read anyway
 
@@ -874,6 +883,7 @@ class _FastEngine:
         ``_DEAD_NATS - _NBINS / _BINS_PER_NAT``; only the alive rows are looked at.
         """
         nb, per = self._NBINS, self._BINS_PER_NAT
+        self.l = l  # (read only by an exact tie decision before the next sync)
         if not monotone or self.alive is None or self.rescan:
             self._scan(l)
             self.rescan = False
@@ -1221,8 +1231,13 @@ class _FastEngine:
             ties, p = ties[tied], p[tied]
         if ties.size > 1:  # equal to float32 precision: decide from the float64 definition
             ties = np.sort(ties)
-            ex = _exact_columns(self.FT, ties, self.w, self.z, cfg.gamma, bald=self.bald,
-                                rows=self.vrows, lapse=cfg.lapse, lapse_mode=cfg.lapse_mode)
+            w, z, rows = self.w, self.z, self.vrows
+            if self.n_dead:  # over every row, as the dense engine: at _TIE the dead rows'
+                # mass (up to n_dead e^-_DEAD_NATS of the best) can order the tied scores
+                w = np.exp(self.l - self.l.max())
+                z, rows = float(w.sum()), None
+            ex = _exact_columns(self.FT, ties, w, z, cfg.gamma, bald=self.bald,
+                                rows=rows, lapse=cfg.lapse, lapse_mode=cfg.lapse_mode)
             score = _score(ex["p"], ex.get("e"), cfg)
             n_ties, i = int(ties.size), _first_best(score)
             ties, p = ties[[i]], ex["p"][[i]]
