@@ -15,6 +15,11 @@ the work, may differ). Each configuration's rate is its cycles over its summed w
 CPU) time; the ratio B / A gets a percentile-bootstrap 95% interval, resampling
 participants (their rounds together) so each resample keeps A and B paired.
 
+``--a-belief FILE`` runs A with another version of ``reach_drake/belief.py`` (e.g. ``git show
+REV:reach_drake/belief.py > /tmp/belief_rev.py``), so two versions of the engine are
+compared in one process, paired the same way (each builds its own pool tables from the
+same bank; B is the installed package's).
+
 ``--a`` / ``--b`` / ``--base`` take ``FIELD=VALUE`` comma lists of BeliefConfig fields
 (``--base`` applies to both; numbers, true/false and strings are read as such). Banks:
 ``synthetic`` (bench speed's random fields, ``--n``), ``model`` (the shipped latent
@@ -86,8 +91,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=2, help="repetitions of every pair (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0, help="seed of pool, bank, participants, outcomes")
     ap.add_argument("--threads", type=int, default=1, help="BLAS threads (default: %(default)s)")
+    ap.add_argument("--a-belief", type=Path, default=None, metavar="FILE",
+                    help="run A with this version of reach_drake/belief.py (default: the installed one)")
     ap.add_argument("--out", type=Path, default=None, help="also write the results to this JSON file")
     a = ap.parse_args(argv)
+    if a.a_belief is not None and not a.a_belief.is_file():
+        ap.error(f"--a-belief {a.a_belief}: no such file")
     for name in ("n", "m", "sessions", "session", "rounds", "threads"):
         if getattr(a, name) < 1:
             ap.error(f"--{name} must be >= 1; got {getattr(a, name)}")
@@ -95,16 +104,17 @@ def main(argv=None) -> int:
     from scipy.special import expit
     from threadpoolctl import threadpool_limits
 
-    from reach_drake.belief import Belief, BeliefConfig, CandidatePool
+    import reach_drake.belief as installed
     from reach_drake.results import atomic_write_json
     from reach_drake.studies import check_out_file
     from reach_drake.studies import bench_speed as bs
 
+    modules = {"A": installed if a.a_belief is None else belief_module(a.a_belief), "B": installed}
     base = parse_fields(a.base, "--base")
     cfgs = {}
     for key, text in (("A", a.a), ("B", a.b)):
         try:
-            cfgs[key] = BeliefConfig(**{**base, **parse_fields(text, f"--{key.lower()}")})
+            cfgs[key] = modules[key].BeliefConfig(**{**base, **parse_fields(text, f"--{key.lower()}")})
         except (TypeError, ValueError) as e:
             raise SystemExit(f"--{key.lower()} {text!r} (with --base {a.base!r}): {e}") from None
     check_out_file(ap, a.out)
@@ -115,8 +125,11 @@ def main(argv=None) -> int:
     else:
         bank = bs.shipped_bank(a.m, a.seed, references=a.bank == "model_references")
     truth = bs.ground_truth_fields(a.sessions, bank.configs, a.seed + 1, population=True, progress=False)
-    pool = CandidatePool(bank.configs, bank.F)
-    beliefs = {k: Belief(pool, c) for k, c in cfgs.items()}  # tables and policy trees: untimed
+    pool = installed.CandidatePool(bank.configs, bank.F)
+    pools = {"A": pool if modules["A"] is installed else modules["A"].CandidatePool(bank.configs, bank.F),
+             "B": pool}
+    # tables and policy trees: untimed
+    beliefs = {k: modules[k].Belief(pools[k], c) for k, c in cfgs.items()}
     print(f"{bank.source}: N = {pool.n_fields}, M = {pool.size}; {a.sessions} participants x {a.rounds} "
           f"rounds x {a.session} cycles, {a.threads} thread(s)", flush=True)
     wall = {k: np.zeros((a.sessions, a.rounds)) for k in cfgs}
@@ -140,7 +153,8 @@ def main(argv=None) -> int:
     res = {"command": " ".join(["studies/speed_ab.py"] + (argv if argv is not None else sys.argv[1:])),
            "bank": a.bank, "source": bank.source, "n": int(pool.n_fields), "m": int(pool.size),
            "sessions": a.sessions, "session": a.session, "rounds": a.rounds, "threads": a.threads,
-           "configs": {k: dataclasses.asdict(c) for k, c in cfgs.items()}}
+           "configs": {k: dataclasses.asdict(c) for k, c in cfgs.items()},
+           "a_belief": None if a.a_belief is None else str(a.a_belief)}
     for k in cfgs:
         res[k] = {"hz": cycles / float(wall[k].sum()), "hz_cpu": cycles / float(cpu[k].sum()),
                   "session_wall_s": wall[k].round(5).tolist()}
@@ -156,6 +170,19 @@ def main(argv=None) -> int:
         atomic_write_json(a.out, res)
         print(f"wrote {a.out}")
     return 0
+
+
+def belief_module(path: Path):
+    """``reach_drake/belief.py`` of another version, loaded from ``path`` as a module of the
+    package (its relative imports resolve against the installed ``reach_drake``)."""
+    import importlib.util
+
+    name = "reach_drake._belief_a"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # (dataclasses look their module up while the file runs)
+    spec.loader.exec_module(module)
+    return module
 
 
 def text_of(a, key: str) -> str:

@@ -48,3 +48,20 @@ def test_a_tiny_run_writes_both_rates_and_a_bad_setting_is_named(tmp_path):
                         str(tmp_path / "bad.json")], capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "lapse must be in [0, 1); got 2" in r.stderr
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_a_belief_file_runs_another_version_of_the_engine_as_a(tmp_path):
+    import reach_drake.belief as installed
+
+    copy = tmp_path / "belief_other.py"
+    copy.write_text(Path(installed.__file__).read_text())
+    out = tmp_path / "ab.json"
+    r = subprocess.run([sys.executable, str(SCRIPT), "--a", "", "--b", "", "--a-belief", str(copy),
+                        "--bank", "synthetic", "--n", "60", "--m", "64", "--sessions", "2", "--session", "5",
+                        "--rounds", "1", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["a_belief"] == str(copy) and res["A"]["hz"] > 0 and res["B"]["hz"] > 0
+    r = subprocess.run([sys.executable, str(SCRIPT), "--a", "", "--b", "", "--a-belief", str(tmp_path / "none.py")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and f"--a-belief {tmp_path / 'none.py'}: no such file" in r.stderr
