@@ -756,7 +756,8 @@ class _FastEngine:
     # rows this far below the best are skipped until a rescan (the bins' 16 nats plus 4:
     # the best log-weight may fall 3 nats before a rescan; was 48 with 40 nats of bins,
     # which kept 2-5x more rows "alive" for each sync's O(alive) bookkeeping; paired on
-    # the shipped bank, 1.11 [1.07, 1.15] times the cycle rate, the same picks)
+    # the shipped bank, 1.10 [1.04, 1.16] times the cycle rate, the same picks:
+    # studies/results/speed_ab_dead20_model.json)
     _DEAD_NATS = 20.0
     # sums over this many rows are bandwidth-bound: a second core makes them ~1.8x faster
     # (on a quiet machine; 600 rows x 4,096: 387 -> 214 us)
@@ -789,6 +790,7 @@ class _FastEngine:
         self._rebuild(np.arange(n))
         self.rho = 150.0  # verifications per unit of dropped mass (running estimate)
         self.alive: np.ndarray | None = None  # rows within _DEAD_NATS of the best
+        self.l: np.ndarray | None = None  # the log-weights of the last sync
         self.rescan = True
         self.last: SelectionInfo | None = None
         self.fell_back = False  # the last pick found no candidate inside the gate
