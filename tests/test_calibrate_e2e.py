@@ -162,6 +162,30 @@ def test_cli_runs_a_session_from_a_scenario_file(bank_model, tmp_path, monkeypat
     assert err.startswith("reach-drake calibrate: error: --participant 'robot:1'") and "\n" not in err
 
 
+def test_cli_takes_a_real_recording_from_any_folder(bank_model, tmp_path, monkeypatch, data_dir):
+    """real:PATH.mat names a recording file anywhere, --data-dir the folder for real:NAME;
+    either way the session runs on that recording, and a missing one is one line."""
+    import shutil
+
+    import reach_drake.latent as latent
+
+    monkeypatch.setattr(latent, "load_model", lambda path=None: bank_model)
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    shutil.copy(data_dir / "ROM_Subject1_impairedR_Active.mat", lab / "ROM_P07_impairedR_Active.mat")
+    monkeypatch.chdir(tmp_path)
+    for i, argv in enumerate((["--participant", "real:lab/ROM_P07_impairedR_Active.mat"],
+                              ["--data-dir", "lab", "--participant", "real:ROM_P07_impairedR_Active"])):
+        out = tmp_path / f"out{i}"
+        assert cli_main(["calibrate", *argv, "--queries", "2", "--no-references", "--out", str(out),
+                         "--no-progress"]) == 0
+        about = json.loads((out / "results.json").read_text())["participant"]
+        assert about["source"] == "real" and about["envelope"] == "ROM_P07_impairedR_Active"
+        assert about["file"] == str(lab / "ROM_P07_impairedR_Active.mat") and about["subject"] == "P07"
+    assert cli_main(["calibrate", "--participant", "real:lab/ROM_Nobody_healthyR_Active.mat",
+                     "--out", str(tmp_path / "o")]) == 2
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_file(), reason="the shipped model is not built yet")
 def test_twenty_query_session_with_the_shipped_model(tmp_path):

@@ -210,6 +210,8 @@ def test_participant_specs_and_sources():
     assert parse_participant("ood:3", config).source == "ood"
     assert parse_participant("ood:3", config).index == 3
     assert parse_participant("real:ROM_Subject1_impairedR_Active", config).envelope == "ROM_Subject1_impairedR_Active"
+    by_file = parse_participant("real:/data/lab B/ROM_P07_impairedL_Active.mat", config)
+    assert (by_file.source, by_file.envelope, by_file.data_dir) == ("real", "ROM_P07_impairedL_Active", "/data/lab B")
     for bad in ("ood:x", "population:-1", "robot:1", "real:"):
         with pytest.raises(ValueError, match="--participant"):
             parse_participant(bad, config)

@@ -62,8 +62,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "relative paths in it are relative to its folder")
     p.add_argument("--participant", default=None, metavar="SPEC",
                    help="who to calibrate: population:INDEX, ood:INDEX (generated test users of "
-                        "the scenario's participant.seed) or real:NAME (a learning-rom recording "
-                        "in participant.data_dir, e.g. real:ROM_Subject0_impairedR_Active)")
+                        "the scenario's participant.seed), real:NAME (a learning-rom recording "
+                        "in participant.data_dir, e.g. real:ROM_Subject0_impairedR_Active) or "
+                        "real:PATH.mat (a recording file anywhere; its folder becomes the data dir)")
+    p.add_argument("--data-dir", type=Path, default=None, metavar="DIR",
+                   help="folder of learning-rom .mat recordings for real:NAME (overrides the "
+                        "scenario's participant.data_dir)")
     p.add_argument("--queries", type=int, default=None, metavar="T",
                    help="outcomes to observe (overrides session.num_queries)")
     p.add_argument("--record", type=Path, default=None, metavar="OUT.html",
@@ -103,6 +107,9 @@ def parse_participant(spec: str, config):
     if source == "real":
         if not rest:
             raise ValueError(f"--participant {spec!r}: give the recording, e.g. real:ROM_Subject0_impairedR_Active")
+        if rest.lower().endswith(".mat"):  # a file: its folder is the data dir
+            path = Path(rest).expanduser().absolute()
+            return dataclasses.replace(config, source="real", envelope=path.stem, data_dir=str(path.parent))
         return dataclasses.replace(config, source="real", envelope=rest)
     raise ValueError(f"--participant {spec!r}: expected population:INDEX, ood:INDEX or real:NAME")
 
@@ -618,6 +625,8 @@ def run(args) -> int:
     # and a missing file is an error (load_scenario names it).
     scenario = load_scenario(filename=args.scenario if args.scenario is not None else DEFAULT_SCENARIO_FILE)
     try:
+        if args.data_dir is not None:  # (before the spec: a real:PATH.mat names its own folder)
+            scenario.participant = dataclasses.replace(scenario.participant, data_dir=str(args.data_dir.absolute()))
         if args.participant is not None:
             scenario.participant = parse_participant(args.participant, scenario.participant)
         if args.queries is not None:
