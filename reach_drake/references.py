@@ -7,8 +7,8 @@ the real recordings at hand: each learning-rom arm's one-class-SVM envelope
 (:func:`reach_drake.envelopes.fit_envelope`) is fitted by the compositional field
 (:func:`reach_drake.fit.fit_occupancy`, 5 primitives per pair, 3 negative, the box inside
 the joint space, f pulled toward the envelope's signed distance so that the belief's
-likelihood can use it, see ``REFERENCE_DISTANCE_WEIGHT``), and :func:`reference_bank` perturbs every fit into many plausible
-neighbours. The belief can then carry those neighbours next to the latent model's
+likelihood can use it, see ``REFERENCE_DISTANCE_WEIGHT``), and :func:`reference_bank`
+perturbs every fit into many plausible neighbours. The belief can then carry those neighbours next to the latent model's
 embeddings (``ours_references`` in ``reach-drake bench active``; ``belief.references``
 in a scenario).
 

@@ -12,7 +12,8 @@ _BELIEF_OPTIONS = {
     "min_distance": ("--min-distance", "minimum query distance, normalised units"),
     "tree_depth": ("--tree-depth", "the fast engine's policy-tree depth"),
     "lapse": ("--lapse", "the belief's lapse rate in [0, 1)"),
-    "lapse_mode": ("--lapse-mode", "the outcomes a lapse produces: coin (successes and failures) or miss (failures only)"),
+    "lapse_mode": ("--lapse-mode",
+                   "the outcomes a lapse produces: coin (successes and failures) or miss (failures only)"),
     "tail_table": ("--tail-table", "on or off: the pool's table of the likelihood's tails "
                                    "(8 N M bytes; off computes them at every update, the same results)"),
 }

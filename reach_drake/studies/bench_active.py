@@ -1082,7 +1082,8 @@ def run(args) -> int:
     write(complete=True)
     _plot(results, [s for s in shown_settings if s in results], args.out / "active.png")
     real_note = f", {n_real} in the real ones" if more_real else ""
-    print(f"\nIoU by number of queries ({n_users} users per setting{real_note}), wall time {time.time() - t_start:.0f} s")
+    print(f"\nIoU by number of queries ({n_users} users per setting{real_note}), "
+          f"wall time {time.time() - t_start:.0f} s")
     for setting in settings:
         print(f"  {setting}:")
         for m, c in results.get(setting, {}).items():

@@ -63,7 +63,8 @@ def run(args) -> int:
     res = {"grid_points": int(args.n**4), "single_field_ms": single_ms, "batch": int(args.batch),
            "batch_values_s": batch_s, "batch_occupancy_s": batch_occ_s,
            "values_shape": list(values.shape)}
-    print(f"one field on {args.n}^4 = {args.n**4} points: {single_ms:.2f} ms (median of {args.repeats}; target <= 5 ms)")
+    print(f"one field on {args.n}^4 = {args.n**4} points: {single_ms:.2f} ms "
+          f"(median of {args.repeats}; target <= 5 ms)")
     print(f"{args.batch} fields on {args.n}^4: values {batch_s:.2f} s, occupancy {batch_occ_s:.2f} s (target <= 10 s)")
     if not args.no_bank:
         res.update(_bank_timing(args, model))

@@ -97,7 +97,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--users", type=int, default=20, help="users per generated setting (default: %(default)s); "
                    "the real setting uses every arm once")
     p.add_argument("--pool", type=int, default=4096, help="candidate pool size (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the test users, pool and outcome draws (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the test users, pool and outcome draws (default: %(default)s)")
     p.add_argument("--settings", default=",".join(SETTINGS), help="comma list (default: all)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 2 generated users and 1 real arm, 512 candidates, 1,000 embeddings")

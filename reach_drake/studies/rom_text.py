@@ -38,10 +38,12 @@ PERCENTILES = (1.0, 99.0)
 
 # (description, condition, stage) -- written after the knowledge base was frozen
 HELD_OUT: list[tuple[str, str, str]] = [
-    ("My left shoulder has been frozen solid for months; the doctor says I'm in the frozen stage of adhesive capsulitis.",
+    ("My left shoulder has been frozen solid for months; the doctor says I'm in the frozen stage "
+     "of adhesive capsulitis.",
      "adhesive_capsulitis", "frozen"),
     ("Frozen shoulder, now slowly thawing out after a year of physio.", "adhesive_capsulitis", "thawing"),
-    ("Painful stiff shoulder that is getting worse, my doctor thinks it is capsulitis.", "adhesive_capsulitis", "freezing"),
+    ("Painful stiff shoulder that is getting worse, my doctor thinks it is capsulitis.",
+     "adhesive_capsulitis", "freezing"),
     ("I had adhesive capsulitis years ago and have mostly recovered.", "adhesive_capsulitis", "recovered"),
     ("Mild stroke two years ago, my right arm is slightly weaker.", "stroke_hemiparesis", "mild"),
     ("I had a CVA last spring with moderate weakness of my left arm.", "stroke_hemiparesis", "moderate"),
@@ -68,7 +70,8 @@ HELD_OUT: list[tuple[str, str, str]] = [
     ("Advanced Parkinson disease with severe rigidity.", "parkinsons_rigidity", "severe"),
     ("Duchenne muscular dystrophy; I still walk and can raise my arms overhead.", "duchenne_md", "brooke_1"),
     ("Boy with DMD in a wheelchair who cannot raise his hands above his head.", "duchenne_md", "brooke_3"),
-    ("Rheumatoid arthritis for many years with joint damage in the shoulder and elbow.", "rheumatoid_arthritis", "severe"),
+    ("Rheumatoid arthritis for many years with joint damage in the shoulder and elbow.",
+     "rheumatoid_arthritis", "severe"),
     ("Recently diagnosed with RA, mild shoulder pain.", "rheumatoid_arthritis", "mild"),
     ("Rheumatoid arthritis affecting my elbows.", "rheumatoid_arthritis", "moderate"),
     ("Broke my shoulder (proximal humerus) and just came out of the sling at six weeks.",
@@ -184,7 +187,8 @@ def _run(args) -> int:
     res["units"] = "deg^2 (MSE), deg (RMSE)"
     res["paper_table_iii_mse"] = {"shoulder_flexion": [29.06, 24.94], "shoulder_abduction": [11.77, 20.93],
                                   "shoulder_rotation": [12.12, 10.08], "elbow_flexion": [27.18, 25.84],
-                                  "note": "paper's Table III (lower, upper), LLM on real stroke patients; units not stated"}
+                                  "note": "paper's Table III (lower, upper), LLM on real stroke patients; "
+                                          "units not stated"}
     res["rows"] = {k: run_.get(k) for k, *_ in items}
     res["wall_time_s"] = time.time() - t0
     run_.write(res, complete=True, total=len(items))

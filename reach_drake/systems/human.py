@@ -449,7 +449,8 @@ class ReachReference(LeafSystem):
     :func:`feasible_setpoint` (the person cannot enter f_true < 0, so an infeasible target
     ends at the envelope boundary) and starts a minimum-jerk motion q0 -> setpoint of
     duration T = max(min_duration, c max|setpoint - q0| / peak_speed) (c = 1.875,
-    :data:`~reach_drake.body.MIN_JERK_PEAK_VELOCITY`, the peak of ds/dtau). Between changes it samples that motion at the middle of each period
+    :data:`~reach_drake.body.MIN_JERK_PEAK_VELOCITY`, the peak of ds/dtau). Between changes it
+    samples that motion at the middle of each period
     (zero-order hold). A target equal to ``rest`` (the band's rest posture) is reached
     whatever the envelope: relaxing into the band is passive, not an active reach, and a
     recorded envelope need not hold the rest posture (for three of the four shared real
