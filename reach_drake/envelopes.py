@@ -297,7 +297,7 @@ def read_learning_rom_dir(folder: str | Path, *, option: str = "--data-dir"
     for f in check_data_dir(folder, option=option):
         try:
             recs.append(load_learning_rom(f))
-        except (InputFileError, MissingInputError) as e:  # (a folder named like a .mat file)
+        except InputFileError as e:  # (MissingInputError too: a folder named like a .mat file)
             bad[f.stem] = str(e)
     if not recs:
         raise InputFileError(f"{option} {folder}: no readable recording (" + "; ".join(bad.values()) + ")")

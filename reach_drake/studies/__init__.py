@@ -75,12 +75,10 @@ def real_recordings(data_dir) -> tuple[list, dict[str, str]]:
     from ..envelopes import read_learning_rom_dir
     from ..results import UserError
 
-    try:
+    try:  # its other errors are UserErrors naming the folder or the files already
         recs, bad = read_learning_rom_dir(data_dir)
     except FileNotFoundError:
         raise UserError(f"--data-dir {data_dir} is not a folder (learning-rom .mat files)") from None
-    except ValueError as e:  # the loader names the folder or the files
-        raise UserError(str(e)) from None
     for error in bad.values():
         print(f"left out of the real users, unreadable: {error}", flush=True)
     return recs, bad
