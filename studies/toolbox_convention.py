@@ -126,7 +126,9 @@ def write_converted(q_rad: np.ndarray, name: str, folder: Path) -> Path:
         out[:, LEARNING_ROM_COLUMNS[JOINT_SOURCES[joint]]] = deg[:, j]
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.mat"
-    scipy.io.savemat(path, {name: out})
+    tmp = folder / f".{name}.mat.tmp"
+    scipy.io.savemat(tmp, {name: out}, appendmat=False)
+    tmp.replace(path)  # a killed run leaves the earlier file or none, never half of one
     return path
 
 

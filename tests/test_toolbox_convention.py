@@ -78,3 +78,4 @@ def test_written_recordings_read_back_as_the_converted_angles(tmp_path, side):
     rec = load_learning_rom(path)
     assert rec.name == name and rec.side == side
     np.testing.assert_allclose(rec.q, q[ok], atol=1e-12)  # the loader's left-arm mirror is the identity
+    assert sorted(p.name for p in (tmp_path / "conv").iterdir()) == [f"{name}.mat"]  # no temporary left
