@@ -20,6 +20,7 @@ status is 1 only if every run failed. The runs' own folders go to a temporary di
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import subprocess
 import sys
@@ -70,8 +71,9 @@ def main(argv=None) -> int:
 
     check_out_file(ap, a.out)
     runs: list[dict] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        base = a.keep if a.keep is not None else Path(tmp)
+    # no temporary directory is made when --keep names where the runs go
+    with (contextlib.nullcontext(str(a.keep)) if a.keep is not None else tempfile.TemporaryDirectory()) as tmp:
+        base = Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
         for k in range(a.runs):
             folder = base / f"run_{k}"

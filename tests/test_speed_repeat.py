@@ -25,7 +25,11 @@ def test_summary_counts_the_runs_that_reach_the_target():
     assert s["model"]["fast_hz"]["reached"] == 2 and s["model"]["fast_hz"]["n"] == 3  # 2,000 counts
 
 
-def test_runs_in_fresh_processes_and_writes_a_complete_file(tmp_path):
+def test_runs_in_fresh_processes_and_writes_a_complete_file(tmp_path, monkeypatch):
+    def no_temporary():
+        raise AssertionError("--keep was given: no temporary directory should be made")
+
+    monkeypatch.setattr(speed_repeat.tempfile, "TemporaryDirectory", no_temporary)
     out = tmp_path / "repeat.json"
     assert speed_repeat.main(["--runs", "2", "--out", str(out), "--keep", str(tmp_path / "runs"), "--",
                               *SMALL, "--extra-banks", ""]) == 0
