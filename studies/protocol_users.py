@@ -38,7 +38,7 @@ with a real arm was computed, and no variant was tried against them):
 recorded (tests and free take), tests only, free take only -- and for each kind the best
 single IoU over the users with each shared arm on the 16^4 grid, read by name (the
 loader's reading, bench active's truths) and through the toolbox's convention
-(``toolbox_convention.py``), plus the envelopes' fill of the grid. The users are the same
+(:mod:`reach_drake.conventions`), plus the envelopes' fill of the grid. The users are the same
 for every kind (paired). A few minutes on two workers for 500 users.
 """
 
@@ -163,20 +163,14 @@ def _envelopes_of(args) -> dict:
 
 def real_envelopes(data_dir: Path) -> tuple[list[str], dict[str, np.ndarray]]:
     """Each shared arm's 16^4 envelope read by name and through the toolbox's convention."""
-    import scipy.io
-
-    from reach_drake.envelopes import _pick_matrix, fit_envelope, load_learning_rom_dir
-    from toolbox_convention import toolbox_to_chain
+    from reach_drake.conventions import recording_in_chain
+    from reach_drake.envelopes import fit_envelope, load_learning_rom_dir
 
     names, by_name, conv = [], [], []
     for rec in load_learning_rom_dir(data_dir):
-        path = data_dir / f"{rec.name}.mat"
-        raw = _pick_matrix(scipy.io.loadmat(path), path)
-        raw = raw[np.all(np.isfinite(raw[:, :4]), axis=1)]
-        q, ok = toolbox_to_chain(raw, rec.side)
         names.append(rec.name)
         by_name.append(fit_envelope(rec.q, name=rec.name).occupancy(16))
-        conv.append(fit_envelope(q[ok], name=rec.name).occupancy(16))
+        conv.append(fit_envelope(recording_in_chain(rec)[0], name=rec.name).occupancy(16))
     return names, {"by_name": np.stack(by_name), "converted": np.stack(conv)}
 
 

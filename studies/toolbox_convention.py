@@ -58,72 +58,17 @@ from pathlib import Path
 
 import numpy as np
 
-# the chest frame C (X right, Y forward, Z up) in the package's world frame W: columns X_C, Y_C, Z_C
-P_WC = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-
-
-def toolbox_rotation(raw_deg: np.ndarray, side: str) -> np.ndarray:
-    """(M, 3, 3) chest-to-upper-arm rotations R_CU' of a right arm (a left arm mirrored) from
-    the toolbox's corrected (ShRot, ShAA, ShFE) [deg] (the first three columns of ``raw_deg``)."""
-    from reach_drake.body import _rot
-
-    if side not in ("L", "R"):
-        raise ValueError(f"side must be 'L' or 'R'; got {side!r}")
-    raw = np.deg2rad(np.asarray(raw_deg, float)[:, :3])
-    shrot, shaa, shfe = raw[:, 0], raw[:, 1], raw[:, 2]
-    if side == "R":
-        a, b = shrot, np.pi / 2 - shaa
-    else:
-        a, b = -shrot, shaa - np.pi / 2
-    R = _rot(2, 1.0, a) @ _rot(1, 1.0, b) @ _rot(0, 1.0, shfe - np.pi / 2)  # Rz Ry Rx
-    if side == "L":
-        M = np.diag([-1.0, 1.0, 1.0])  # mirror through the sagittal plane (X_C is lateral)
-        R = M @ R @ M
-    return R
-
-
-def toolbox_to_chain(raw_deg: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
-    """This package's joint angles (M, 4) [rad] of learning-rom frames ``raw_deg`` (M, >= 4)
-    [deg] read through the toolbox's convention (module docstring), and a mask of the
-    frames whose posture lies inside the joint space Q (the others' rows are not meaningful)."""
-    from reach_drake.body import _rot, _rotation_to_angles, _wrap_into
-    from reach_drake.space import SPACE
-
-    raw = np.asarray(raw_deg, float)
-    if raw.ndim != 2 or raw.shape[1] < 4:
-        raise ValueError(f"raw_deg must have shape (M, >= 4); got {raw.shape}")
-    R_CU = toolbox_rotation(raw, side)
-    # the package's upper arm at the T-pose, palm down: abduction 90 deg
-    R_tpose = _rot(0, -1.0, np.array([np.pi / 2]))[0]
-    R_WU = P_WC @ R_CU @ P_WC.T @ R_tpose
-    elbow = np.deg2rad(raw[:, 3])
-    lo, hi = SPACE.lower, SPACE.upper
-    q = np.full((raw.shape[0], 4), np.nan)
-    ok = np.zeros(raw.shape[0], bool)
-    for branch in (1.0, -1.0):  # |flexion| <= 90 first
-        qb = np.column_stack([_rotation_to_angles(R_WU, branch), elbow])
-        inside = (qb[:, 3] >= lo[3]) & (qb[:, 3] <= hi[3])
-        for j in range(3):
-            qb[:, j], within = _wrap_into(qb[:, j], lo[j], hi[j])
-            inside &= within
-        take = inside & ~ok
-        q[take] = qb[take]
-        ok |= inside
-    return q, ok
+from reach_drake.conventions import recording_in_chain, toolbox_columns, toolbox_to_chain  # noqa: F401
 
 
 def write_converted(q_rad: np.ndarray, name: str, folder: Path) -> Path:
     """Write converted angles (M, 4) [rad, package order] as ``folder/name.mat`` in the
-    loader's format (four columns ShRot, ShAA, ShFE, ElFE in degrees)."""
+    loader's format (four columns ShRot, ShAA, ShFE, ElFE in degrees,
+    :func:`reach_drake.conventions.toolbox_columns`: the file's fingerprint is then the
+    converted reference's, :func:`reach_drake.conventions.converted_fingerprint`)."""
     import scipy.io
 
-    from reach_drake.envelopes import JOINT_SOURCES, LEARNING_ROM_COLUMNS
-    from reach_drake.space import JOINT_NAMES
-
-    deg = np.rad2deg(np.asarray(q_rad, float))
-    out = np.zeros((deg.shape[0], 4))
-    for j, joint in enumerate(JOINT_NAMES):
-        out[:, LEARNING_ROM_COLUMNS[JOINT_SOURCES[joint]]] = deg[:, j]
+    out = toolbox_columns(q_rad)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.mat"
     tmp = folder / f".{name}.mat.tmp"
@@ -132,21 +77,17 @@ def write_converted(q_rad: np.ndarray, name: str, folder: Path) -> Path:
     return path
 
 
-def _arm(rec, path: Path, bits, write_dir: Path | None = None) -> dict:
-    """The row of one recording ``rec`` (read by name from ``path``)."""
-    import scipy.io
-
-    from reach_drake.envelopes import _pick_matrix, fit_envelope
+def _arm(rec, bits, write_dir: Path | None = None) -> dict:
+    """The row of one recording ``rec`` (read by name by the loader)."""
+    from reach_drake.envelopes import fit_envelope
     from reach_drake.studies.bench_active import iou_packed, pack
     from real_convention import elevation_deg
 
-    raw = _pick_matrix(scipy.io.loadmat(path), path)
-    raw = raw[np.all(np.isfinite(raw[:, :4]), axis=1)]
-    q, ok = toolbox_to_chain(raw, rec.side)
+    q, outside = recording_in_chain(rec)
     if write_dir is not None:
-        write_converted(q[ok], rec.name, write_dir)
-    row = {"name": rec.name, "frames": int(raw.shape[0]), "converted_outside_Q": int((~ok).sum())}
-    for label, qq in (("by_name", rec.q), ("converted", q[ok])):
+        write_converted(q, rec.name, write_dir)
+    row = {"name": rec.name, "frames": int(rec.q.shape[0]), "converted_outside_Q": outside}
+    for label, qq in (("by_name", rec.q), ("converted", q)):
         env = fit_envelope(qq, name=rec.name)
         occ = env.occupancy(16)
         el = elevation_deg(qq)
@@ -177,7 +118,7 @@ def main(argv=None) -> int:
     bits = pack(occupancy_grid(model.decode()))
     rows = []
     for r in recs:
-        row = _arm(r, a.data_dir / f"{r.name}.mat", bits, a.write_dir)
+        row = _arm(r, bits, a.write_dir)
         rows.append(row)
         b, c = row["by_name"], row["converted"]
         print(f"{row['name']}: elevation p1-p99 {b['elevation_p1_p99_deg'][0]:.0f}-{b['elevation_p1_p99_deg'][1]:.0f}"
