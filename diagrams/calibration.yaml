@@ -81,7 +81,9 @@ references:
   # enabled: false (measured to help real arms; README "Reference users").
   for_real_participants: true
   file: null                # relative: to this file's folder; null = the shipped
-                            # reach_drake/data/references.npz
+                            # reach_drake/data/references.npz (the four shared arms, each
+                            # read by name and through the toolbox's convention: README
+                            # "Both readings of the references")
   per_reference: 500
   seed: 0
   exclude_subjects: []      # a real participant's own person is always left out

@@ -36,8 +36,15 @@ within the references' own dataset.
 
 The shipped file ``reach_drake/data/references.npz`` holds the fits of the four arms in
 ``../shared/data/learning_rom`` (Keyvanian et al., IEEE Humanoids 2023; public repository
-penn-figueroa-lab/learning-rom); ``reach-drake references --data-dir DIR --out FILE``
-rebuilds it or builds one from other recordings.
+penn-figueroa-lab/learning-rom), each in two readings (:attr:`Reference.reading`): the
+loader's, columns by name, as a new participant's learning-rom file is read; and through
+the toolbox's own convention into the package's chain (:mod:`reach_drake.conventions`), as
+a recording already converted to this package's convention (another lab's data) reads.
+A person's envelope may come in either, so the bank carries the real arms in both: on
+the shared arms read by name the second reading costs a little, on the same arms in the
+package's convention it is what lets the references help at all (README, "Both readings of
+the references"). ``reach-drake references --data-dir DIR --out FILE`` rebuilds it or
+builds one from other recordings (``--readings``, ``--reuse``).
 """
 
 from __future__ import annotations
@@ -94,7 +101,13 @@ class Reference:
         fit_iou: IoU of the fit with the recording's SVM envelope on the 16^4 grid.
         fingerprint: the source recording's
             :func:`~reach_drake.envelopes.recording_fingerprint` ("" when unknown: files
-            written before it was recorded); see :func:`own_subjects`.
+            written before it was recorded); see :func:`own_subjects`. For the
+            ``"toolbox"`` reading, the fingerprint of a file holding the converted angles
+            (:func:`~reach_drake.conventions.converted_fingerprint`).
+        reading: how the recording's angles were read: ``"by_name"`` (the loader's
+            columns by name, as a participant's file in that format is read) or
+            ``"toolbox"`` (through the toolbox's own convention into the package's chain,
+            :mod:`reach_drake.conventions`); its name then ends in ``":toolbox"``.
     """
 
     name: str
@@ -102,43 +115,68 @@ class Reference:
     params: FieldParams
     fit_iou: float
     fingerprint: str = ""
+    reading: str = "by_name"
 
 
 _ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "amplitudes")
 
 
+def reading_name(name: str, reading: str) -> str:
+    """A reference's name: the recording's, with ``":toolbox"`` for that reading."""
+    return name if reading == "by_name" else f"{name}:{reading}"
+
+
 def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = True,
-                   log=None) -> list[Reference]:
-    """Fit every learning-rom recording in ``data_dir`` (about 25 s per recording).
+                   log=None, readings=None, reuse=()) -> list[Reference]:
+    """Fit every learning-rom recording in ``data_dir`` in each of ``readings`` (default
+    both, :data:`~reach_drake.conventions.READINGS`; about 25 s per recording and reading):
+    every recording of the first reading in file order, then of the next.
 
     ``settings``: :class:`~reach_drake.fit.FitSettings`; default: the fit's defaults with
     ``distance_weight = REFERENCE_DISTANCE_WEIGHT``. ``log``: a
-    :class:`~reach_drake.results.ResultsRun` that records each arm's fit as it finishes
-    (key: the recording name); arms it already holds are taken from it, not refitted.
+    :class:`~reach_drake.results.ResultsRun` that records each fit as it finishes (key: the
+    reference's name); fits it already holds are taken from it, not refitted. ``reuse``:
+    references (e.g. an earlier file's) taken as they are, not refitted, where one has the
+    same name, reading and fingerprint (so the same frames) as a fit this call would make.
     """
     from tqdm import tqdm
 
+    from .conventions import READINGS, converted_fingerprint, recording_in_chain
     from .envelopes import fit_envelope, load_learning_rom_dir
     from .fit import FitSettings, fit_occupancy
 
+    readings = tuple(READINGS if readings is None else readings)
+    bad = [r for r in readings if r not in READINGS]
+    if bad or not readings or len(set(readings)) != len(readings):
+        raise ValueError(f"readings must be distinct values of {', '.join(READINGS)}; got {list(readings)}")
     settings = settings or FitSettings(distance_weight=REFERENCE_DISTANCE_WEIGHT)
+    kept = {(r.name, r.reading, r.fingerprint): r for r in reuse if r.fingerprint}
 
     recs = load_learning_rom_dir(data_dir)
     out = []
-    for rec in tqdm(recs, desc="references", unit="arm", disable=not progress):
-        if log is not None and log.done(rec.name):
-            row = log.get(rec.name)
-            out.append(Reference(rec.name, rec.subject, _params_from_row(row["params"]),
-                                 float(row["fit_iou"]), rec.fingerprint))
+    # reading-major: a file of the first reading alone keeps its references' indices, and so
+    # their perturbations (reference_bank draws reference i's from the seed and i)
+    jobs = [(rec, reading) for reading in readings for rec in recs]
+    for rec, reading in tqdm(jobs, desc="references", unit="fit", disable=not progress):
+        name = reading_name(rec.name, reading)
+        q = rec.q if reading == "by_name" else recording_in_chain(rec)[0]
+        fingerprint = rec.fingerprint if reading == "by_name" else converted_fingerprint(q)
+        if (name, reading, fingerprint) in kept:
+            out.append(kept[(name, reading, fingerprint)])
             continue
-        env = fit_envelope(rec.q, seed=seed, name=rec.name)
+        if log is not None and log.done(name):
+            row = log.get(name)
+            out.append(Reference(name, rec.subject, _params_from_row(row["params"]),
+                                 float(row["fit_iou"]), fingerprint, reading))
+            continue
+        env = fit_envelope(q, seed=seed, name=name)
         fr = fit_occupancy(env.occupancy(16), 5, 3, seed=seed, settings=settings)
-        out.append(Reference(rec.name, rec.subject, fr.params, float(fr.iou), rec.fingerprint))
+        out.append(Reference(name, rec.subject, fr.params, float(fr.iou), fingerprint, reading))
         if log is not None:
-            log.add(rec.name, {"subject": rec.subject, "fit_iou": float(fr.iou),
-                               "params": _params_row(fr.params)})
-            log.write({"fitted": [r.name for r in out]}, complete=False, total=len(recs),
-                      unit="arms", resumed=log.resumed)
+            log.add(name, {"subject": rec.subject, "fit_iou": float(fr.iou), "reading": reading,
+                           "params": _params_row(fr.params)})
+            log.write({"fitted": [r.name for r in out]}, complete=False, total=len(jobs),
+                      unit="fits", resumed=log.resumed)
     return out
 
 
@@ -167,7 +205,8 @@ def save_references(refs: list[Reference], path) -> Path:
     stacked = FieldParams.stack([r.params for r in refs])
     meta = {"version": REFERENCES_VERSION, "alpha": stacked.alpha,
             "names": [r.name for r in refs], "subjects": [r.subject for r in refs],
-            "fit_iou": [r.fit_iou for r in refs], "fingerprints": [r.fingerprint for r in refs]}
+            "fit_iou": [r.fit_iou for r in refs], "fingerprints": [r.fingerprint for r in refs],
+            "readings": [r.reading for r in refs]}
     buf = io.BytesIO()
     np.savez(buf, meta=json.dumps(meta), signs=stacked.signs, pairs=stacked.pairs,
              **{k: getattr(stacked, k) for k in _ARRAYS})
@@ -206,8 +245,15 @@ def load_references(path=None) -> list[Reference]:
         prints = meta.get("fingerprints", [""] * len(meta["names"]))  # absent in older files
         if len(prints) != len(meta["names"]) or not all(isinstance(f, str) for f in prints):
             raise ValueError(f"{len(prints)} fingerprints for {len(meta['names'])} references")
-        return [Reference(n, s, batch[i], float(iou), fp)
-                for i, (n, s, iou, fp) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"], prints))]
+        from .conventions import READINGS
+
+        readings = meta.get("readings", ["by_name"] * len(meta["names"]))  # absent in older files
+        if len(readings) != len(meta["names"]) or not all(r in READINGS for r in readings):
+            raise ValueError(f"readings must be {len(meta['names'])} values of {', '.join(READINGS)}; "
+                             f"got {readings!r}")
+        return [Reference(n, s, batch[i], float(iou), fp, rd)
+                for i, (n, s, iou, fp, rd) in enumerate(zip(meta["names"], meta["subjects"], meta["fit_iou"],
+                                                            prints, readings))]
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise InputFileError(f"{path}: bad references file ({type(e).__name__}: {e})") from None
 
@@ -401,6 +447,14 @@ def add_arguments(parser) -> None:
                              "FOLDER/references.npz; a name not ending in .npz is refused); "
                              "checked writable before fitting (default: the shipped %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of SVM subsampling and fits")
+    parser.add_argument("--readings", default="by_name,toolbox",
+                        help="comma list of how each recording's angles are read: by_name (the "
+                             "loader's columns by name) and toolbox (the toolbox's own convention, "
+                             "converted into the package's chain: reach_drake.conventions); one "
+                             "reference per recording and reading (default: %(default)s)")
+    parser.add_argument("--reuse", type=Path, default=None, metavar="FILE",
+                        help="a references file whose fits of the same recordings (same frames, "
+                             "name and reading) are taken as they are instead of refitted")
     parser.add_argument("--resume", action="store_true",
                         help="continue an interrupted run: arms already fitted in FILE.parts/ "
                              "(kept while the run goes on) are not fitted again; refused when "
@@ -430,23 +484,30 @@ def run(args) -> int:
     import shutil
 
     from .envelopes import check_data_dir
-    from .results import ResultsRun
+    from .results import ResultsRun, UserError
+
+    from .conventions import READINGS
 
     files = check_data_dir(args.data_dir, validate=True)
+    readings = [r for r in str(args.readings).split(",") if r]
+    bad = [r for r in readings if r not in READINGS]
+    if bad or not readings or len(set(readings)) != len(readings):
+        raise UserError(f"--readings {args.readings!r}: give distinct values of {', '.join(READINGS)}")
+    reuse = load_references(args.reuse) if args.reuse is not None else []
     out = output_file(args.out)
     parts = parts_folder(out)
     config = {"version": REFERENCES_VERSION, "seed": args.seed,
               "data_dir": str(Path(args.data_dir).resolve()), "files": [f.name for f in files],
-              "distance_weight": REFERENCE_DISTANCE_WEIGHT}
+              "distance_weight": REFERENCE_DISTANCE_WEIGHT, "readings": readings}
     log = ResultsRun(parts, command="references", config=config,
                      resume="always" if args.resume else "never")
     if log.resumed:
         print(f"resuming: {log.resumed} of {len(files)} arms already fitted in {parts}")
-    refs = fit_references(args.data_dir, seed=args.seed, log=log)
+    refs = fit_references(args.data_dir, seed=args.seed, log=log, readings=readings, reuse=reuse)
     save_references(refs, out)
     shutil.rmtree(parts, ignore_errors=True)  # the file holds everything now
     for r in refs:
-        print(f"{r.name:<36} subject {r.subject:<10} fit IoU {r.fit_iou:.3f}")
+        print(f"{r.name:<44} subject {r.subject:<10} fit IoU {r.fit_iou:.3f}")
     print(f"wrote {out} ({len(refs)} references)")
     return 0
 

@@ -79,8 +79,9 @@ def test_quick_benchmark_writes_curves(quick):
         assert res["ci95_diff_vs_ours"][setting]["bald"][0] == [0.0, 0.0]  # same prior at 0 queries
     assert res["cost_per_query_cpu_ms"]["gp_classifier"] > 0 and res["cost_per_query_cpu_ms"]["ours"] > 0
     refs = res["settings"]["references"]
-    assert refs["leave_subject_out"] and refs["per_reference"] == 50 and len(refs["names"]) == 4
-    assert len(refs["banks"]["generated users"]) == 4  # generated users: every reference
+    # the four shared arms, each read by name and through the toolbox's convention
+    assert refs["leave_subject_out"] and refs["per_reference"] == 50 and len(refs["names"]) == 8
+    assert len(refs["banks"]["generated users"]) == 8  # generated users: every reference
     for subject, sources in refs["banks"].items():  # real users: never their own subject
         if subject != "generated users":
             assert sources and not any(f"_{subject}_" in name for name in sources)
@@ -456,7 +457,7 @@ def test_references_leave_out_the_users_person_not_everyone_called_so(quick, tmp
                  "--methods", "oracle_references", "--per-reference", "2"]) == 0
     res = json.loads((out / "results.json").read_text())
     assert res["settings"]["references"]["left_out"] == {"Subject0": []}
-    assert len(res["settings"]["references"]["banks"]["Subject0"]) == 4
+    assert len(res["settings"]["references"]["banks"]["Subject0"]) == 8
     assert "failures" not in res and len(res["real"]["oracle_references"]) == len(res["queries"])
 
 

@@ -173,15 +173,27 @@ def test_interrupted_references_run_resumes_without_refitting(data_dir, tmp_path
     assert not out.exists()
     partial = json.loads((parts_folder(out) / "results.json").read_text())
     assert partial["complete"] is False and partial["progress"]["done"] == 2
-    assert partial["progress"]["total"] == 4
+    assert partial["progress"]["total"] == 8  # four arms, each read by name and converted
     interrupt_at, calls[:] = None, []
     assert main(["references", "--data-dir", str(data_dir), "--out", str(out), "--resume"]) == 0
-    assert len(calls) == 2  # only the two arms not fitted before
+    assert len(calls) == 6  # only the six fits not made before
     assert not parts_folder(out).exists()
     fresh = tmp_path / "fresh.npz"
     assert main(["references", "--data-dir", str(data_dir), "--out", str(fresh)]) == 0
     a, b = load_references(out), load_references(fresh)
-    assert [r.name for r in a] == [r.name for r in b] == sorted(p.stem for p in data_dir.glob("*.mat"))
+    stems = sorted(p.stem for p in data_dir.glob("*.mat"))
+    assert [r.name for r in a] == [r.name for r in b] == stems + [f"{n}:toolbox" for n in stems]
+    # --reuse takes the fits of the same frames, name and reading from a file: only the
+    # converted readings are fitted when the by-name ones are there
+    calls[:] = []
+    by_name = tmp_path / "by_name.npz"
+    assert main(["references", "--data-dir", str(data_dir), "--out", str(by_name), "--readings", "by_name"]) == 0
+    assert len(calls) == 4 and [r.name for r in load_references(by_name)] == stems
+    calls[:] = []
+    both = tmp_path / "both.npz"
+    assert main(["references", "--data-dir", str(data_dir), "--out", str(both), "--reuse", str(by_name)]) == 0
+    assert len(calls) == 4 and [r.fit_iou for r in load_references(both)] == [r.fit_iou for r in b]
+    assert main(["references", "--data-dir", str(data_dir), "--out", str(both), "--readings", "by_name,sideways"]) == 2
     assert [r.fit_iou for r in a] == [r.fit_iou for r in b]
     for ra, rb in zip(a, b):
         for key in ("lower", "upper", "centers", "scales", "rotations", "amplitudes", "pairs"):

@@ -134,9 +134,16 @@ def test_save_load_round_trip(tmp_path):
     assert [r.subject for r in back] == ["A", "A", "B"]
     np.testing.assert_array_equal(back[2].params.centers, refs[2].params.centers)
     assert [r.fingerprint for r in back] == ["", "", ""]
-    marked = [Reference(r.name, r.subject, r.params, r.fit_iou, f"fp{i}") for i, r in enumerate(refs)]
+    assert [r.reading for r in back] == ["by_name"] * 3  # the default
+    marked = [Reference(r.name, r.subject, r.params, r.fit_iou, f"fp{i}", ("by_name", "toolbox")[i % 2])
+              for i, r in enumerate(refs)]
     save_references(marked, path)
     assert [r.fingerprint for r in load_references(path)] == ["fp0", "fp1", "fp2"]
+    assert [r.reading for r in load_references(path)] == ["by_name", "toolbox", "by_name"]
+    bad_reading = [Reference(r.name, r.subject, r.params, r.fit_iou, "", "sideways") for r in refs]
+    save_references(bad_reading, tmp_path / "sideways.npz")
+    with pytest.raises(ValueError, match="sideways"):
+        load_references(tmp_path / "sideways.npz")
     with pytest.raises(FileNotFoundError, match="not found"):
         load_references(tmp_path / "missing.npz")
     np.savez(tmp_path / "bad.npz", x=np.zeros(3))
@@ -148,12 +155,15 @@ def test_save_load_round_trip(tmp_path):
 
 def test_shipped_references_fit_the_shared_arms(data_dir):
     refs = load_references()
-    assert len(refs) == 4 and {r.subject for r in refs} == {"Subject0", "Subject1"}
+    assert len(refs) == 8 and {r.subject for r in refs} == {"Subject0", "Subject1"}
     assert all(r.fit_iou > 0.9 for r in refs)
-    # the shipped fits are of the shared recordings
+    # the shipped fits are of the shared recordings, each read by name and through the
+    # toolbox's convention, the by-name ones first (their perturbations keep their indices)
     from reach_drake.envelopes import load_learning_rom_dir
 
-    assert sorted(r.name for r in refs) == sorted(r.name for r in load_learning_rom_dir(data_dir))
+    names = sorted(r.name for r in load_learning_rom_dir(data_dir))
+    assert [r.reading for r in refs] == ["by_name"] * 4 + ["toolbox"] * 4
+    assert [r.name for r in refs] == names + [f"{n}:toolbox" for n in names]
     q = SPACE.lower + np.random.default_rng(0).random((4000, 4)) * SPACE.span
     for r in refs:  # the fitted boxes are joint limits inside Q
         assert np.all(r.params.lower >= SPACE.lower) and np.all(r.params.upper <= SPACE.upper)
@@ -205,10 +215,17 @@ def test_shipped_references_know_their_recordings(data_dir, tmp_path):
 
     from reach_drake.envelopes import folder_fingerprints, load_learning_rom, load_learning_rom_dir
 
+    from reach_drake.conventions import converted_fingerprint, recording_in_chain
+
     recs = load_learning_rom_dir(data_dir)
     refs = load_references()
-    assert {r.name: r.fingerprint for r in refs} == {r.name: r.fingerprint for r in recs}
-    assert len({r.fingerprint for r in recs}) == 4
+    by_name = [r for r in refs if r.reading == "by_name"]
+    assert {r.name: r.fingerprint for r in by_name} == {r.name: r.fingerprint for r in recs}
+    # a converted reference carries the fingerprint of the converted file
+    # (studies/toolbox_convention.py --write-dir): a folder of them leaves its person out too
+    assert {r.name: r.fingerprint for r in refs if r.reading == "toolbox"} == {
+        f"{r.name}:toolbox": converted_fingerprint(recording_in_chain(r)[0]) for r in recs}
+    assert len({r.fingerprint for r in recs}) == 4 and len({r.fingerprint for r in refs}) == 8
     for r in recs:  # the shared folder: a person's other arm is left out as before
         assert own_subjects_in_folder(refs, recs, r.subject) == {r.subject}
     src = data_dir / "ROM_Subject0_healthyR_Active.mat"
@@ -268,7 +285,8 @@ def test_with_references_key_names_only_the_subjects_the_bank_lacks():
     np.testing.assert_array_equal(other.decode().lower, plain.decode().lower)
     s0 = with_references(model, per_reference=2, exclude_subjects=["Subject0", "Subject7"])
     assert s0.key != plain.key and s0.key.endswith("Subject0_level12")
-    assert s0.num_embeddings == plain.num_embeddings - 4  # Subject0's two arms, 2 members each
+    # Subject0's two arms in both readings, 2 members each
+    assert s0.num_embeddings == plain.num_embeddings - 8
 
 
 def test_with_references_draws_each_bank_once_per_process(monkeypatch):
