@@ -30,7 +30,8 @@ def test_speed_times_the_shipped_bank_with_references(tmp_path):
     assert res["complete"] is True and res["progress"] == {"done": 3, "total": 3}
     n_model = load_model().num_embeddings
     assert res["banks"]["model"]["n"] == n_model
-    assert res["banks"]["model_references"]["n"] == n_model + 4 * 3  # the references were appended
+    # the references were appended: four arms in two readings, 3 members each
+    assert res["banks"]["model_references"]["n"] == n_model + 8 * 3
     for b in res["banks"].values():
         assert b["m"] == 64 and b["fast_hz"] > 0 and b["fast_hz_cpu"] > 0
 

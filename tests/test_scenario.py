@@ -271,9 +271,10 @@ def test_references_join_the_bank_without_the_participants_own_subject(tiny_mode
         f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{REAL_DATA}'}}"))
     built = build_diagram(scenario, model=tiny_model)
     bank = built.model
-    assert bank.num_latent == 30 and bank.num_embeddings == 30 + 2 * 3  # Subject1's two arms
+    # Subject1's two arms, each read by name and through the toolbox's convention
+    assert bank.num_latent == 30 and bank.num_embeddings == 30 + 2 * 2 * 3
     assert {n.split("_")[1] for n in bank.names} == {"Subject1"}
-    assert built.pool.n_fields == 36
+    assert built.pool.n_fields == 42
     # the pool's values are the bank's members, the references' too
     from reach_drake.field import evaluate
 
@@ -306,7 +307,7 @@ def test_another_labs_subject0_keeps_the_shipped_subject0s_references(tiny_model
     built = build_diagram(load_scenario(data=text + (
         f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, data_dir: '{lab}'}}")),
         model=tiny_model)
-    assert built.model.num_embeddings == 30 + 4 * 3
+    assert built.model.num_embeddings == 30 + 8 * 3  # four arms in two readings
     # a renamed copy of a shared recording makes the folder the references' dataset, so
     # its Subject0 is then taken for the shared Subject0 as well
     scipy.io.savemat(lab / "ROM_Subject5_impairedR_Active.mat", {"x": raw})
@@ -342,7 +343,7 @@ def test_references_acquisition_applies_only_when_the_bank_holds_the_references(
     real = load_scenario(data=text + f"participant: {{source: real, envelope: ROM_Subject0_impairedR_Active, "
                                       f"data_dir: '{REAL_DATA}'}}")
     built = build_diagram(real, model=tiny_model)
-    assert built.model.num_embeddings == 36  # the references are in the bank ...
+    assert built.model.num_embeddings == 42  # the references are in the bank ...
     assert built.belief.config.acquisition == built.planner.config.acquisition == "bald"  # ... so BALD
     assert built.belief.config.lapse == 0.05
     assert built.belief.config.lapse_mode == built.planner.config.lapse_mode == "miss"  # belief.lapse_mode_real
