@@ -454,7 +454,8 @@ def add_arguments(parser) -> None:
                              "reference per recording and reading (default: %(default)s)")
     parser.add_argument("--reuse", type=Path, default=None, metavar="FILE",
                         help="a references file whose fits of the same recordings (same frames, "
-                             "name and reading) are taken as they are instead of refitted")
+                             "name and reading) are taken as they are, whatever seed made them, "
+                             "instead of refitted")
     parser.add_argument("--resume", action="store_true",
                         help="continue an interrupted run: arms already fitted in FILE.parts/ "
                              "(kept while the run goes on) are not fitted again; refused when "
