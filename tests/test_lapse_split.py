@@ -37,7 +37,9 @@ def test_calibrate_real_sessions_are_bench_actives():
     assert real.bank(subject)[0] is pool  # cached per subject
     assert pool.n_fields == len(real.latent) + len(rp) == bits.shape[0] == prior.shape[0]
     others = sum(r.subject != subject for r in real.recordings)
-    assert len(rp) == others * 500  # the references of the other subject's arms only
+    # the references of the other subject's arms only, each arm in both readings
+    assert sum(r.subject != subject for r in real.references) == 2 * others
+    assert len(rp) == 2 * others * 500
     p, u = real.outcomes(5)
     want = ba.success_probability("real_misspecified", np.asarray(f_true(real.pool_q), float),
                                   env.decision(real.pool_q) >= 0, 0.05)
