@@ -121,6 +121,17 @@ class Reference:
 _ARRAYS = ("lower", "upper", "weights", "centers", "scales", "rotations", "amplitudes")
 
 
+def check_readings(readings) -> tuple[str, ...]:
+    """``readings`` as a tuple, checked: distinct values of
+    :data:`~reach_drake.conventions.READINGS`, at least one; else ``ValueError`` naming them."""
+    from .conventions import READINGS
+
+    readings = tuple(readings)
+    if not readings or len(set(readings)) != len(readings) or any(r not in READINGS for r in readings):
+        raise ValueError(f"readings must be distinct values of {', '.join(READINGS)}; got {list(readings)}")
+    return readings
+
+
 def reading_name(name: str, reading: str) -> str:
     """A reference's name: the recording's, with ``":toolbox"`` for that reading."""
     return name if reading == "by_name" else f"{name}:{reading}"
@@ -145,10 +156,7 @@ def fit_references(data_dir, *, seed: int = 0, settings=None, progress: bool = T
     from .envelopes import fit_envelope, load_learning_rom_dir
     from .fit import FitSettings, fit_occupancy
 
-    readings = tuple(READINGS if readings is None else readings)
-    bad = [r for r in readings if r not in READINGS]
-    if bad or not readings or len(set(readings)) != len(readings):
-        raise ValueError(f"readings must be distinct values of {', '.join(READINGS)}; got {list(readings)}")
+    readings = check_readings(READINGS if readings is None else readings)
     settings = settings or FitSettings(distance_weight=REFERENCE_DISTANCE_WEIGHT)
     kept = {(r.name, r.reading, r.fingerprint): r for r in reuse if r.fingerprint}
 
@@ -487,13 +495,11 @@ def run(args) -> int:
     from .envelopes import check_data_dir
     from .results import ResultsRun, UserError
 
-    from .conventions import READINGS
-
     files = check_data_dir(args.data_dir, validate=True)
-    readings = [r for r in str(args.readings).split(",") if r]
-    bad = [r for r in readings if r not in READINGS]
-    if bad or not readings or len(set(readings)) != len(readings):
-        raise UserError(f"--readings {args.readings!r}: give distinct values of {', '.join(READINGS)}")
+    try:  # before any output is made
+        readings = list(check_readings(r for r in str(args.readings).split(",") if r))
+    except ValueError as e:
+        raise UserError(f"--readings {args.readings!r}: {e}") from None
     reuse = load_references(args.reuse) if args.reuse is not None else []
     out = output_file(args.out)
     parts = parts_folder(out)
@@ -503,7 +509,7 @@ def run(args) -> int:
     log = ResultsRun(parts, command="references", config=config,
                      resume="always" if args.resume else "never")
     if log.resumed:
-        print(f"resuming: {log.resumed} of {len(files)} arms already fitted in {parts}")
+        print(f"resuming: {log.resumed} of {len(files) * len(readings)} fits already made in {parts}")
     refs = fit_references(args.data_dir, seed=args.seed, log=log, readings=readings, reuse=reuse)
     save_references(refs, out)
     shutil.rmtree(parts, ignore_errors=True)  # the file holds everything now

@@ -28,8 +28,8 @@ arm as ShAA = 90 and put most frames behind the body, so it is not the one. This
 worked out from the code and the columns' ranges and medians, before any IoU below was
 computed; no variant of it was tried.
 
-*The conversion* (:func:`toolbox_to_chain`): the rotation R_CU' from the corrected angles (a
-left arm mirrored through the sagittal plane into a right one), expressed in the package's
+*The conversion* (:func:`reach_drake.conventions.toolbox_to_chain`): the rotation R_CU'
+from the corrected angles (a left arm mirrored through the sagittal plane into a right one), expressed in the package's
 world frame (x forward, y left, z up) and offset so that the T-pose with the palm down is
 the package's (abduction 90, flexion 0, rotation 0), then decomposed into the package's
 chain R_WU = Rx(-q0) Ry(-q1) Rz(q2) (of the decomposition's two branches, the one inside
@@ -52,13 +52,12 @@ loader's identity mirror keeps), so the whole pipeline can run on the converted 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from reach_drake.conventions import recording_in_chain, toolbox_columns, toolbox_to_chain  # noqa: F401
+from reach_drake.conventions import recording_in_chain, toolbox_columns
 
 
 def write_converted(q_rad: np.ndarray, name: str, folder: Path) -> Path:
